@@ -1,0 +1,330 @@
+"""Reusable pieces of the NDO-ANC design (DESIGN.md section 5), each testable alone.
+
+* :class:`ConstraintMap` - the nonlinear mapping x = T(s) that removes a constraint
+  -c_a < x < c_b::
+
+      x = c_a c_b (e^s - e^-s) / (c_a e^s + c_b e^-s)      (= c tanh(s) if c_a = c_b = c)
+      s = 0.5 ln( c_b (c_a + x) / (c_a (c_b - x)) )
+      mu = ds/dx = (c_a + c_b) / (2 (c_a + x)(c_b - x))    (= c / (c^2 - x^2))
+
+* :class:`IdentityMap` - the same interface without a constraint (for ``bc``/``anc``).
+* :class:`RBFNetwork` - Gaussian RBFs on a product grid; Phi'Phi factorises over the
+  input dimensions, so it costs ``n_centres * dims`` exp() calls.
+* :class:`MLPAdaptiveLaw` - minimal-learning-parameter law with sigma-modification,
+  theta_hat' = gamma (mu^2 z^2 Phi'Phi / (2 a^2) - sigma theta_hat), discretised exactly
+  with its input held over a sample.
+* :class:`DisturbanceObserver` - the NDO Dhat = p + kappa x, p' = -kappa (F + Dhat), so
+  that Dhat' = kappa (D - Dhat); realised in sampled data with the exact pole
+  exp(-kappa h) and the model derivative F averaged over the sample (trapezoid), which
+  makes it unbiased for a constant D.
+* :class:`SecondOrderFilter` - the second-order integral filter
+  q1' = q2, q2' = -2 zeta omega q2 - omega^2 (q1 - x), discretised exactly (matrix
+  exponential, input held), so omega may exceed 1/h.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a degree-18 Taylor series.
+
+    Only used at set-up (small matrices); avoids a run-time dependency on scipy.
+    """
+    a = np.asarray(a, dtype=float)
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
+    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
+    scaled = a / (2.0**squarings)
+    result = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, 19):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+class ConstraintMap:
+    """Constraint-removing map between a bounded state x in (-c_a, c_b) and s in R.
+
+    Parameters
+    ----------
+    c_b : float
+        Upper bound (x < c_b), same unit as x.
+    c_a : float, optional
+        Magnitude of the lower bound (x > -c_a); defaults to ``c_b`` (symmetric).
+    """
+
+    __slots__ = ("c_a", "c_b", "symmetric", "_hi", "_lo")
+
+    def __init__(self, c_b: float, c_a: float | None = None):
+        c_a = c_b if c_a is None else c_a
+        if not (c_a > 0.0 and c_b > 0.0) or not (math.isfinite(c_a) and math.isfinite(c_b)):
+            raise ValueError(f"constraint bounds must be positive and finite, got ({-c_a}, {c_b})")
+        self.c_a = float(c_a)
+        self.c_b = float(c_b)
+        self.symmetric = self.c_a == self.c_b
+        self._hi = math.nextafter(self.c_b, 0.0)
+        self._lo = -math.nextafter(self.c_a, 0.0)
+
+    def to_x(self, s: float) -> float:
+        """x = T(s), strictly inside the bounds for every finite s."""
+        if self.symmetric:
+            x = self.c_b * math.tanh(s)
+        else:
+            ca, cb = self.c_a, self.c_b
+            if s >= 0.0:
+                e = math.exp(-2.0 * s)
+                x = ca * cb * (1.0 - e) / (ca + cb * e)
+            else:
+                e = math.exp(2.0 * s)
+                x = ca * cb * (e - 1.0) / (ca * e + cb)
+        # Floating point rounds c tanh(s) onto the bound for |s| > ~19: keep it inside.
+        if x >= self._hi:
+            return self._hi
+        if x <= self._lo:
+            return self._lo
+        return x
+
+    def clip(self, x: float) -> float:
+        """``x`` moved strictly inside the bounds (measurements can overshoot them)."""
+        if x >= self._hi:
+            return self._hi
+        if x <= self._lo:
+            return self._lo
+        return x
+
+    def to_s(self, x: float) -> float:
+        """s = T^-1(x); ``x`` is first clipped strictly inside the bounds."""
+        x = self.clip(x)
+        if self.symmetric:
+            return math.atanh(x / self.c_b)
+        return 0.5 * math.log(self.c_b * (self.c_a + x) / (self.c_a * (self.c_b - x)))
+
+    def mu(self, x: float) -> float:
+        """mu = ds/dx [1/unit of x] at ``x`` (clipped inside the bounds)."""
+        x = self.clip(x)
+        return (self.c_a + self.c_b) / (2.0 * (self.c_a + x) * (self.c_b - x))
+
+    def dx_ds(self, x: float) -> float:
+        """dx/ds = 1/mu at ``x``."""
+        x = self.clip(x)
+        return 2.0 * (self.c_a + x) * (self.c_b - x) / (self.c_a + self.c_b)
+
+    def divided_difference(self, s: float, z: float) -> float:
+        """h = (T(s + z) - T(s)) / z, in (0, max slope]; T'(s) for z -> 0."""
+        if abs(z) < 1e-9:
+            return self.dx_ds(self.to_x(s))
+        return (self.to_x(s + z) - self.to_x(s)) / z
+
+    def saturate(self, alpha: float, lam: float, knee: float = 0.0) -> float:
+        """Smooth saturation of a virtual control inside lam times the bounds.
+
+        Identity for alpha within ``knee`` lam c, then a C1 tanh approach to lam c (with
+        ``knee = 0`` it is lam c tanh(alpha / (lam c)), DESIGN.md's form, which already
+        compresses alpha by 17 % at 0.8 lam c; the knee keeps a feasible demand intact).
+        """
+        limit = lam * (self.c_b if alpha >= 0.0 else self.c_a)
+        a0 = knee * limit
+        mag = abs(alpha)
+        if mag <= a0:
+            return alpha
+        span = limit - a0
+        return math.copysign(a0 + span * math.tanh((mag - a0) / span), alpha)
+
+
+class IdentityMap:
+    """No constraint: s = x, mu = 1, no saturation of virtual controls."""
+
+    __slots__ = ("c_b", "c_a")
+
+    def __init__(self, c_b: float = math.inf):
+        self.c_b = c_b
+        self.c_a = c_b
+
+    def to_x(self, s: float) -> float:
+        """x = s."""
+        return s
+
+    def clip(self, x: float) -> float:
+        """x unchanged."""
+        return x
+
+    def to_s(self, x: float) -> float:
+        """s = x."""
+        return x
+
+    def mu(self, x: float) -> float:
+        """1."""
+        return 1.0
+
+    def dx_ds(self, x: float) -> float:
+        """1."""
+        return 1.0
+
+    def divided_difference(self, s: float, z: float) -> float:
+        """1."""
+        return 1.0
+
+    def saturate(self, alpha: float, lam: float, knee: float = 0.0) -> float:
+        """alpha unchanged."""
+        return alpha
+
+
+class RBFNetwork:
+    """Gaussian RBF basis on a product grid of centres over normalised inputs.
+
+    Phi_j(X) = exp(-||X - c_j||^2 / b^2), centres on ``n_centres`` points per dimension
+    evenly spaced in [-1, 1]; inputs are the states divided by their bounds.
+    """
+
+    __slots__ = ("centres", "width", "_k")
+
+    def __init__(self, n_centres: int, width: float):
+        if n_centres < 1:
+            raise ValueError(f"rbf_centres = {n_centres!r} must be >= 1")
+        if not width > 0.0:
+            raise ValueError(f"rbf_width = {width!r} must be > 0")
+        if n_centres == 1:
+            self.centres = (0.0,)
+        else:
+            self.centres = tuple(-1.0 + 2.0 * j / (n_centres - 1) for j in range(n_centres))
+        self.width = float(width)
+        self._k = 2.0 / (self.width * self.width)
+
+    def phi_sq(self, inputs: tuple[float, ...]) -> float:
+        """Phi(X)'Phi(X) = prod_d sum_j exp(-2 (X_d - c_j)^2 / b^2)."""
+        total = 1.0
+        k = self._k
+        exp = math.exp
+        for x in inputs:
+            total *= sum(exp(-k * (x - c) * (x - c)) for c in self.centres)
+        return total
+
+    def basis(self, inputs: tuple[float, ...]) -> np.ndarray:
+        """The full basis vector Phi(X) (for tests and inspection; not on the hot path)."""
+        grids = np.meshgrid(*[np.array(self.centres)] * len(inputs), indexing="ij")
+        d2 = sum((g - x) ** 2 for g, x in zip(grids, inputs, strict=True))
+        return np.exp(-d2 / self.width**2).ravel()
+
+
+class MLPAdaptiveLaw:
+    """theta_hat' = gamma (mu^2 z^2 Phi'Phi / (2 a^2) - sigma theta_hat), theta_hat >= 0."""
+
+    __slots__ = ("gamma", "sigma", "a", "h", "theta", "_decay", "_gain")
+
+    def __init__(self, gamma: float, sigma: float, a: float, h: float, theta_0: float = 0.0):
+        self.gamma, self.sigma, self.a, self.h = gamma, sigma, a, h
+        rate = gamma * sigma
+        self._decay = math.exp(-rate * h)
+        # Exact response to an input r held over the sample: (1 - e^{-rate h}) / rate * gamma r.
+        self._gain = gamma * (-math.expm1(-rate * h) / rate if rate > 0.0 else h)
+        self.theta = theta_0
+
+    def term(self, mu: float, z: float, phi_sq: float) -> float:
+        """The NN compensation mu z theta_hat Phi'Phi / (2 a^2) used in a virtual control."""
+        return mu * z * self.theta * phi_sq / (2.0 * self.a * self.a)
+
+    def update(self, mu: float, z: float, phi_sq: float) -> float:
+        """Advance theta_hat over one sample with the current (mu, z, Phi'Phi) held."""
+        r = (mu * z) ** 2 * phi_sq / (2.0 * self.a * self.a)
+        self.theta = self._decay * self.theta + self._gain * r
+        return self.theta
+
+
+class DisturbanceObserver:
+    """Nonlinear disturbance observer for x' = F(x, u) + D (one backstepping step).
+
+    Dhat = p + kappa x with p' = -kappa (F + Dhat). In sampled data, with x_k measured
+    and F averaged over [t_{k-1}, t_k]::
+
+        Dhat_k = e^{-kappa h} Dhat_{k-1} + (1 - e^{-kappa h}) ((x_k - x_{k-1}) / h - F_mean)
+
+    Parameters
+    ----------
+    kappa : float
+        Observer gain [1/s]; the estimate error decays as exp(-kappa t).
+    h : float
+        Sample period [s].
+    """
+
+    __slots__ = ("kappa", "h", "estimate", "x_prev", "_decay")
+
+    def __init__(self, kappa: float, h: float):
+        self.kappa, self.h = kappa, h
+        self._decay = math.exp(-kappa * h)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate and the previous sample."""
+        self.estimate = 0.0
+        self.x_prev: float | None = None
+
+    @property
+    def p(self) -> float:
+        """The observer's internal state p = Dhat - kappa x (paper form)."""
+        return self.estimate - self.kappa * (self.x_prev or 0.0)
+
+    def update(self, x: float, F_mean: float) -> float:
+        """Take the sample ``x`` and the model's mean derivative over the last sample."""
+        if self.x_prev is not None:
+            residual = (x - self.x_prev) / self.h - F_mean
+            self.estimate = self._decay * self.estimate + (1.0 - self._decay) * residual
+        self.x_prev = x
+        return self.estimate
+
+
+class SecondOrderFilter:
+    """Second-order integral filter q1 ~ x, q2 ~ dx/dt, exact ZOH discretisation.
+
+    Parameters
+    ----------
+    omega : float
+        Natural frequency [rad/s].
+    zeta : float
+        Damping ratio.
+    h : float
+        Sample period [s].
+    """
+
+    __slots__ = ("omega", "zeta", "h", "q1", "q2", "started", "_phi", "_gamma")
+
+    def __init__(self, omega: float, zeta: float, h: float):
+        if not omega > 0.0 or not zeta > 0.0 or not h > 0.0:
+            raise ValueError(
+                f"filter needs omega > 0, zeta > 0, h > 0; got omega={omega}, zeta={zeta}, h={h}"
+            )
+        self.omega, self.zeta, self.h = omega, zeta, h
+        aug = np.zeros((3, 3))
+        aug[0, 1] = 1.0
+        aug[1, 0] = -(omega**2)
+        aug[1, 1] = -2.0 * zeta * omega
+        aug[1, 2] = omega**2
+        e = expm(aug * h)
+        self._phi = (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]))
+        self._gamma = (float(e[0, 2]), float(e[1, 2]))
+        self.reset()
+
+    def reset(self) -> None:
+        """Mark the filter as not started (it starts at its first input)."""
+        self.q1 = 0.0
+        self.q2 = 0.0
+        self.started = False
+
+    def start(self, x: float) -> None:
+        """Start at rest on the input ``x`` if not started yet."""
+        if not self.started:
+            self.q1, self.q2, self.started = x, 0.0, True
+
+    def update(self, x: float) -> tuple[float, float]:
+        """Advance one sample with the input ``x`` held; returns (q1, q2)."""
+        p = self._phi
+        g = self._gamma
+        q1, q2 = self.q1, self.q2
+        self.q1 = p[0] * q1 + p[1] * q2 + g[0] * x
+        self.q2 = p[2] * q1 + p[3] * q2 + g[1] * x
+        return self.q1, self.q2

@@ -1,0 +1,54 @@
+"""The paper's performance indices and the constraint / control-effort figures.
+
+With e = y - y_d: Me = max|e|, mu_e = mean|e|, sigma_e = sqrt(mean((|e| - mu_e)^2)).
+Constraint margin: max_t |x_i(t)| / c_i for x = (y, v, p_L, u) (< 1 means inside).
+Control effort: RMS of u and RMS of du/dt (backward differences).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Indices:
+    """Tracking indices [m]."""
+
+    Me: float
+    mu_e: float
+    sigma_e: float
+
+    def as_dict(self) -> dict[str, float]:
+        """{'Me': ..., 'mu_e': ..., 'sigma_e': ...}."""
+        return asdict(self)
+
+
+def tracking_indices(t: np.ndarray, e: np.ndarray, t_from: float = 0.0) -> Indices:
+    """Me, mu_e, sigma_e of the error ``e`` [m] over samples with ``t >= t_from`` [s]."""
+    t = np.asarray(t, dtype=float)
+    a = np.abs(np.asarray(e, dtype=float))[t >= t_from - 1e-12]
+    if a.size == 0:
+        raise ValueError(f"no samples with t >= {t_from} s (run ends at {t[-1] if t.size else 0} s)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("tracking error contains non-finite values")
+    mu = float(a.mean())
+    return Indices(Me=float(a.max()), mu_e=mu, sigma_e=float(np.sqrt(np.mean((a - mu) ** 2))))
+
+
+def constraint_margins(
+    y: np.ndarray, v: np.ndarray, p_L: np.ndarray, u: np.ndarray, bounds: tuple[float, ...]
+) -> dict[str, float]:
+    """max|x|/c for y, v, p_L and u with ``bounds = (c_y, c_v, c_p, c_u)``."""
+    return {
+        name: float(np.max(np.abs(x)) / c)
+        for name, x, c in zip(("y", "v", "p_L", "u"), (y, v, p_L, u), bounds, strict=True)
+    }
+
+
+def control_effort(t: np.ndarray, u: np.ndarray) -> dict[str, float]:
+    """RMS of u [V] and of du/dt [V/s]."""
+    u = np.asarray(u, dtype=float)
+    du = np.diff(u) / np.diff(np.asarray(t, dtype=float)) if u.size > 1 else np.zeros(1)
+    return {"u_rms": float(np.sqrt(np.mean(u**2))), "du_rms": float(np.sqrt(np.mean(du**2)))}
