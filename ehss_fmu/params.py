@@ -214,7 +214,7 @@ class SolverParams(ParamSet):
     """Settings of the plant's internal fixed-step integrator."""
 
     h_max: float = param(
-        2.0e-4, "s", "h_max", "largest RK4 substep inside one communication step", lo=1e-7, hi=1e-2
+        1.0e-4, "s", "h_max", "largest RK4 substep inside one communication step", lo=1e-7, hi=1e-2
     )
     dp_reg: float = param(
         1.0e4,
@@ -301,9 +301,9 @@ class ControllerConfig(ParamSet):
 class PIDGains(ParamSet):
     """PID on the position error e = y_d - y, filtered derivative, back-calculation."""
 
-    k_p: float = nonnegative(300.0, "V/m", "k_p", "proportional gain")
-    k_i: float = nonnegative(3000.0, "V/(m.s)", "k_i", "integral gain")
-    k_d: float = nonnegative(0.5, "V.s/m", "k_d", "derivative gain")
+    k_p: float = nonnegative(125.0, "V/m", "k_p", "proportional gain")
+    k_i: float = nonnegative(6400.0, "V/(m.s)", "k_i", "integral gain")
+    k_d: float = nonnegative(0.16, "V.s/m", "k_d", "derivative gain")
     T_f: float = positive(2.0e-3, "s", "T_f", "time constant of the derivative filter")
     k_aw: float = nonnegative(100.0, "1/s", "k_aw", "anti-windup back-calculation gain")
 
@@ -312,19 +312,19 @@ class PIDGains(ParamSet):
 class SMCGains(ParamSet):
     """Sliding mode on S = e'' + 2 lam e' + lam^2 e, equivalent control + boundary layer."""
 
-    lam: float = positive(150.0, "rad/s", "lambda", "bandwidth of the sliding surface")
-    k_s: float = nonnegative(300.0, "1/s", "k_s", "linear reaching gain")
-    eta: float = nonnegative(50.0, "m/s3", "eta", "switching gain")
-    phi: float = positive(5.0, "m/s2", "phi", "boundary layer width on S")
+    lam: float = positive(320.0, "rad/s", "lambda", "bandwidth of the sliding surface")
+    k_s: float = nonnegative(330.0, "1/s", "k_s", "linear reaching gain")
+    eta: float = nonnegative(350.0, "m/s3", "eta", "switching gain")
+    phi: float = positive(1.6, "m/s2", "phi", "boundary layer width on S")
 
 
 @dataclass(frozen=True)
 class BCGains(ParamSet):
     """Backstepping with second-order integral filters (no NDO, NN or constraint map)."""
 
-    k_1: float = positive(150.0, "1/s", "k_1", "gain of step 1 (position)")
-    k_2: float = positive(300.0, "1/s", "k_2", "gain of step 2 (velocity)")
-    k_3: float = positive(400.0, "1/s", "k_3", "gain of step 3 (pressure)")
+    k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
+    k_2: float = positive(375.0, "1/s", "k_2", "gain of step 2 (velocity)")
+    k_3: float = positive(1126.0, "1/s", "k_3", "gain of step 3 (pressure)")
     omega: float = positive(1000.0, "rad/s", "omega", "natural frequency of the filters")
     zeta: float = positive(0.9, "1", "zeta", "damping ratio of the filters")
 
@@ -333,9 +333,9 @@ class BCGains(ParamSet):
 class ANCGains(BCGains):
     """Backstepping + RBF NN with minimal-learning-parameter adaptive laws."""
 
-    a_1: float = positive(1.0, "1", "a_1", "NN design constant of step 1")
-    a_2: float = positive(1.0, "1", "a_2", "NN design constant of step 2")
-    a_3: float = positive(1.0, "1", "a_3", "NN design constant of step 3")
+    a_1: float = positive(0.01, "m/s", "a_1", "NN design constant of step 1")
+    a_2: float = positive(0.1, "m/s2", "a_2", "NN design constant of step 2")
+    a_3: float = positive(10.0, "m/s3", "a_3", "NN design constant of step 3")
     gamma_1: float = nonnegative(1.0, "1", "gamma_1", "adaptation rate of step 1")
     gamma_2: float = nonnegative(1.0, "1", "gamma_2", "adaptation rate of step 2")
     gamma_3: float = nonnegative(1.0, "1", "gamma_3", "adaptation rate of step 3")
@@ -350,6 +350,9 @@ class ANCGains(BCGains):
 class NDOANCGains(ANCGains):
     """NDO-ANC: ANC + nonlinear disturbance observers + constraint mapping."""
 
+    a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
+    a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
+    a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
     kappa_2: float = nonnegative(200.0, "1/s", "kappa_2", "NDO gain of step 2")
     kappa_3: float = nonnegative(300.0, "1/s", "kappa_3", "NDO gain of step 3")

@@ -10,8 +10,9 @@ State ``(y, v, p_L)`` [m, m/s, Pa]; inputs ``u`` [V] (valve command) and ``F_ext
 ``sroot(dp) = dp / (dp^2 + dp_reg^2)^(1/4)`` is the orifice root regularised near a zero
 pressure drop: it equals ``sign(dp) sqrt(|dp|)`` to a relative ``(dp_reg/dp)^2 / 4`` and
 has the finite slope ``1/sqrt(dp_reg)`` at zero (no NaN for ``p_L`` beyond the supply,
-no infinite gain). The integrator is fixed-step classical RK4 with the input held over
-each communication step, split into ``ceil(h / h_max)`` equal substeps.
+no infinite gain). The integrator is classical RK4 with the input held over each
+communication step, split into at least ``ceil(h / h_max)`` equal substeps, and into more
+where the orifice or the friction law makes the step stiff (:func:`substeps`).
 """
 
 from __future__ import annotations
@@ -78,6 +79,51 @@ def rhs(
     return v, dv, dp
 
 
+def sroot_slope(dp: float, dp_reg: float) -> float:
+    """d sroot / d dp [1/sqrt(Pa)]: (dp^2/2 + dp_reg^2) / (dp^2 + dp_reg^2)^(5/4)."""
+    q = dp * dp + dp_reg * dp_reg
+    return (0.5 * dp * dp + dp_reg * dp_reg) / (q * math.sqrt(math.sqrt(q)))
+
+
+#: Largest |lambda| dt an RK4 substep may take on the stiff orifice and friction modes.
+STIFF_STEP = 0.4
+MAX_SUBSTEPS = 2000
+
+
+def substeps(
+    t: float, state: tuple[float, float, float], h: float, x_v: float, F_ext: float,
+    model: PlantModel,
+) -> int:
+    """Number of RK4 substeps for one communication step of ``h`` [s].
+
+    At least ``ceil(h / h_max)``; more where the flow law is stiff: near a zero pressure
+    drop across an open orifice (the load pressure approaching supply) the pressure
+    mode's rate 4 beta_e/V_t C_d w |x_v| sroot'(dp)/sqrt(rho) reaches 1e5 1/s. The drop
+    is taken at its smallest value the current pressure rate can reach within the step,
+    so a pressure heading for the supply is caught before it gets there. Likewise a
+    velocity that may cross the friction's tanh band within the step gets substeps that
+    move it by less than v_s/2 each.
+    """
+    p = model.params
+    n = math.ceil(h / model.solver.h_max - 1e-9)
+    _, dv_dt, dp_dt = rhs(t, state[0], state[1], state[2], x_v, F_ext, model)
+    p_L = state[2]
+    dp = p.p_s - p.p_r - (p_L if x_v >= 0.0 else -p_L)
+    dp_near = max(abs(dp) - abs(dp_dt) * h, 0.0)
+    gain = 4.0 * p.beta_e / p.V_t
+    lam = gain * (p.C_d * p.w * abs(x_v) / math.sqrt(p.rho)) * sroot_slope(
+        dp_near, model.solver.dp_reg
+    ) + gain * p.C_t
+    n = max(n, math.ceil(h * lam / STIFF_STEP))
+    d = model.disturbance
+    if d.F_c:
+        n = max(n, math.ceil(h * d.F_c / (d.v_s * p.m) / STIFF_STEP))
+        # Crossing the tanh band |v| < v_s: resolve it with substeps of < v_s / 2 each.
+        if abs(state[1]) - abs(dv_dt) * h < 3.0 * d.v_s:
+            n = max(n, math.ceil(abs(dv_dt) * h / (0.5 * d.v_s)))
+    return max(1, min(n, MAX_SUBSTEPS))
+
+
 def rk4_step(
     t: float,
     state: tuple[float, float, float],
@@ -90,9 +136,9 @@ def rk4_step(
 
     Uses ``ceil(h / h_max)`` classical RK4 substeps of equal length.
     """
-    n = max(1, math.ceil(h / model.solver.h_max - 1e-9))
-    dt = h / n
     x_v = valve_opening(u, model.params)
+    n = substeps(t, state, h, x_v, F_ext, model)
+    dt = h / n
     y, v, p_L = state
     for i in range(n):
         ti = t + i * dt
@@ -166,3 +212,27 @@ class Plant:
         """(x_v [m], Q_L [m3/s]) at the current state for the command ``u`` [V]."""
         x_v = valve_opening(u, self.model.params)
         return x_v, load_flow(x_v, self.state[2], self.model.params, self.model.solver.dp_reg)
+
+
+def inverse_dynamics(
+    reference: object, params: PlantParams, t: "np.ndarray", dp_reg: float = SolverParams().dp_reg
+) -> dict[str, "np.ndarray"]:
+    """Open-loop command that makes the nominal plant follow ``reference`` exactly.
+
+    From the jet (y_d, v_d, a_d, j_d): p_L = (m a + K y + B v)/A,
+    dp_L = (m j + K v + B a)/A, Q_L = V_t/(4 beta_e) dp_L + A v + C_t p_L, then the
+    orifice law solved for x_v and u = x_v / k_v. Returns arrays ``u`` [V], ``p_L`` [Pa],
+    ``Q_L`` [m3/s] over the times ``t`` [s] (a feasibility check of a reference).
+    """
+    import numpy as np
+
+    p = params
+    jets = np.array([reference(float(ti)) for ti in t])  # type: ignore[operator]
+    y, v, a, j = jets.T
+    p_L = (p.m * a + p.K * y + p.B * v) / p.A
+    dp_L = (p.m * j + p.K * v + p.B * a) / p.A
+    Q_L = p.V_t / (4.0 * p.beta_e) * dp_L + p.A * v + p.C_t * p_L
+    dp = p.p_s - p.p_r - np.where(Q_L >= 0.0, p_L, -p_L)
+    root = dp / np.sqrt(np.sqrt(dp * dp + dp_reg * dp_reg))
+    x_v = Q_L * math.sqrt(p.rho) / (p.C_d * p.w * root)
+    return {"u": x_v / p.k_v, "p_L": p_L, "Q_L": Q_L}

@@ -1,0 +1,99 @@
+"""Tune each controller's gains for its best tracking (how the defaults were found).
+
+Coordinate descent in log-space on the gains named in ``SEARCH``: each gain is scaled by
+1/f and f (f = 4, 1.6, 1.25, then 1.1) while that lowers the cost. Cost = mean over
+the four paper references of log(mu_e) over t >= 0.5 s of a 2 s run at h = 1 ms,
+Jacobi order, on the nominal plant parameters with the paper's disturbances
+(``PAPER_DISTURBANCE``). A candidate is rejected (infinite cost) if the run diverges,
+any state reaches its bound, or it is unstable on two +-10 % perturbed plants (seeds
+1001, 1002). Shared filters keep omega = 1000 rad/s, zeta = 0.9 for all backstepping
+controllers.
+
+Usage::
+
+    python tools/tune.py [ALGORITHM ...]        # prints the tuned gains per algorithm
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+from ehss_fmu.controllers import make_controller
+from ehss_fmu.params import GAINS, PAPER_DISTURBANCE, PlantParams, perturb
+from ehss_fmu.plant import PlantModel
+from ehss_fmu.references import SIGNALS
+from ehss_fmu.simulate import simulate
+
+SEARCH = {
+    "pid": ("k_p", "k_i", "k_d"),
+    "smc": ("lam", "k_s", "eta", "phi"),
+    "bc": ("k_1", "k_2", "k_3"),
+    "anc": ("k_1", "k_2", "k_3", "a_1", "a_2", "a_3", "gamma_1", "gamma_2", "gamma_3"),
+    "ndo_anc": (
+        "k_1", "k_2", "k_3", "kappa_1", "kappa_2", "kappa_3", "a_1", "a_2", "a_3",
+        "gamma_1", "gamma_2", "gamma_3",
+    ),
+}  # fmt: skip
+
+
+def run_cost(args: tuple[str, object, str, int | None]) -> float:
+    """log(mu_e) of one run, inf if it diverges or violates a bound."""
+    algorithm, gains, reference, seed = args
+    params = PlantParams() if seed is None else perturb(PlantParams(), 0.1, seed)
+    plant = PlantModel(params, PAPER_DISTURBANCE)
+    ctrl = make_controller(algorithm, gains)
+    try:
+        r = simulate(ctrl, reference, 2.0, plant=plant)
+    except (OverflowError, ValueError, ZeroDivisionError):
+        return math.inf
+    if r.error or r.violated():
+        return math.inf
+    mu = r.indices(0.5).mu_e
+    return math.log(mu) if seed is None else 0.0
+
+
+def cost(algorithm: str, gains: object, pool: ProcessPoolExecutor) -> float:
+    """Mean log(mu_e) over the references; inf if any check fails."""
+    jobs = [(algorithm, gains, ref, None) for ref in SIGNALS]
+    jobs += [(algorithm, gains, ref, seed) for ref in SIGNALS for seed in (1001, 1002)]
+    values = list(pool.map(run_cost, jobs))
+    if any(math.isinf(v) for v in values):
+        return math.inf
+    return sum(values[: len(SIGNALS)]) / len(SIGNALS)
+
+
+def tune(algorithm: str, pool: ProcessPoolExecutor) -> object:
+    """Coordinate descent from the current defaults; returns the best gains found."""
+    best = GAINS[algorithm]()
+    best_cost = cost(algorithm, best, pool)
+    print(f"{algorithm}: start cost {best_cost:.4f}", flush=True)
+    for factor in (4.0, 1.6, 1.25, 1.1):
+        improved = True
+        while improved:
+            improved = False
+            for name in SEARCH[algorithm]:
+                for f in (factor, 1.0 / factor):
+                    trial = dataclasses.replace(best, **{name: getattr(best, name) * f})
+                    c = cost(algorithm, trial, pool)
+                    if c < best_cost - 1e-4:
+                        best, best_cost, improved = trial, c, True
+                        print(f"  {name} -> {getattr(best, name):.4g}  cost {c:.4f}", flush=True)
+                        break
+    print(f"{algorithm}: final cost {best_cost:.4f}  mean mu_e {math.exp(best_cost) * 1e3:.4f} mm")
+    print("  " + repr(best))
+    return best
+
+
+def main(argv: list[str]) -> None:
+    """Tune the algorithms named in ``argv`` (default: all five)."""
+    algorithms = argv or list(GAINS)
+    with ProcessPoolExecutor() as pool:
+        for algorithm in algorithms:
+            tune(algorithm, pool)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
