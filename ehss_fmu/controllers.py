@@ -29,6 +29,11 @@ u = (y_d''' - f2' - f3 - 2 lam e'' - lam^2 e' - k_s S - eta sat(S/phi)) / g3.
 ``pid``: u = k_p e + I + D on e = y_d - y, D a first-order filtered derivative, I with
 back-calculation anti-windup, u clipped to +-c_u.
 
+Delay compensation (``sample_delay = 1``, the Jacobi master's one-sample delay): the
+model-based laws act on the state predicted one sample ahead with the nominal model, the
+NDO estimates (``ndo_anc``) and the command already on its way, and on the reference
+shifted by its Taylor series. PID has no model and sees the delay as it is.
+
 Every controller has ``reset()`` and ``step(t, measurements, reference) -> u`` with
 measurements (y [m], v [m/s], p_L [Pa]) and reference (y_d, dy_d, ddy_d, dddy_d).
 """
@@ -59,6 +64,7 @@ from .params import (
     SolverParams,
 )
 from .plant import sroot
+from .references import shift_jet
 
 Measurements = tuple[float, float, float]
 Jet = tuple[float, float, float, float]
@@ -91,6 +97,31 @@ class NominalModel:
         """Input gain b sroot(p_s - p_r - sgn(u) p_L) [m/(s3 V)] for a command of ``sign``."""
         p_L = self.x3_to_p * x3
         return self.b * sroot(self.dp_supply - (p_L if sign >= 0.0 else -p_L), self.dp_reg)
+
+    def derivatives(
+        self, x1: float, x2: float, x3: float, u: float, D: tuple[float, float, float]
+    ) -> tuple[float, float, float]:
+        """(x1', x2', x3') of the nominal model plus the disturbance estimates ``D``."""
+        return (
+            x2 + D[0],
+            x3 + self.f2(x1, x2) + D[1],
+            self.f3(x2, x3) + self.g3(x3, u) * u + D[2],
+        )
+
+    def predict(
+        self, x: tuple[float, float, float], u: float, D: tuple[float, float, float], h: float,
+        substeps: int = 4,
+    ) -> tuple[float, float, float]:
+        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay)."""
+        x1, x2, x3 = x
+        dt = h / substeps
+        for _ in range(substeps):
+            a = self.derivatives(x1, x2, x3, u, D)
+            b = self.derivatives(x1 + dt * a[0], x2 + dt * a[1], x3 + dt * a[2], u, D)
+            x1 += 0.5 * dt * (a[0] + b[0])
+            x2 += 0.5 * dt * (a[1] + b[1])
+            x3 += 0.5 * dt * (a[2] + b[2])
+        return x1, x2, x3
 
 
 class Controller:
@@ -223,6 +254,13 @@ class Backstepping(Controller):
         f3 = m.f3(x2, x3)
         D1, D2, D3 = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
+        if self.sample_delay:
+            # u reaches the plant one sample late: act on the state and reference at t + h,
+            # predicted with the nominal model, the estimates and the u already on its way.
+            x1, x2, x3 = m.predict((x1, x2, x3), self.u_history[0], (D1, D2, D3), self.h)
+            reference = shift_jet(reference, self.h)
+            f2 = m.f2(x1, x2)
+            f3 = m.f3(x2, x3)
         lam = self.lam
         knee = self.knee
         F1, F2 = self.filters
@@ -302,12 +340,16 @@ class SlidingMode(Controller):
     name = "smc"
     INTERNALS = ("S", "e", "de", "dde")
 
-    def __init__(self, gains: SMCGains, nominal: PlantParams, bounds: Bounds, h: float):
+    def __init__(
+        self, gains: SMCGains, nominal: PlantParams, bounds: Bounds, h: float, sample_delay: int = 1
+    ):
         self.gains, self.model, self.bounds, self.h = gains, NominalModel(nominal), bounds, h
+        self.sample_delay = sample_delay
         self.reset()
 
     def reset(self) -> None:
-        """Nothing is integrated; clears the recorded internals."""
+        """Forget the last command; clears the recorded internals."""
+        self.u_prev = 0.0
         self._last = dict.fromkeys(self.INTERNALS, 0.0)
 
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
@@ -315,6 +357,9 @@ class SlidingMode(Controller):
         g, m = self.gains, self.model
         y, v, p_L = measurements
         x3 = m.p_to_x3 * p_L
+        if self.sample_delay:
+            y, v, x3 = m.predict((y, v, x3), self.u_prev, (0.0, 0.0, 0.0), self.h)
+            reference = shift_jet(reference, self.h)
         f2 = m.f2(y, v)
         acc = x3 + f2
         e = y - reference[0]
@@ -330,6 +375,7 @@ class SlidingMode(Controller):
         u = num / m.g3(x3, num)
         c_u = self.bounds.c_u
         u = c_u if u > c_u else (-c_u if u < -c_u else u)
+        self.u_prev = u
         self._last = {"S": S, "e": e, "de": de, "dde": dde}
         return u
 
@@ -424,5 +470,5 @@ def make_controller(
     if algorithm in ("ndo_anc", "anc", "bc"):
         return Backstepping(gains, nominal, bounds, h, sample_delay)
     if algorithm == "smc":
-        return SlidingMode(gains, nominal, bounds, h)
+        return SlidingMode(gains, nominal, bounds, h, sample_delay)
     return PID(gains, bounds, h)

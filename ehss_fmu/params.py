@@ -147,9 +147,12 @@ class PlantParams(ParamSet):
         return math.sqrt(4.0 * self.beta_e * self.A**2 / (self.V_t * self.m))
 
 
-#: Fields of :class:`PlantParams` that the "model uncertainty" perturbs (p_s, p_r and
-#: u_max are set by the rig, not uncertain).
-UNCERTAIN_FIELDS = ("m", "A", "B", "K", "beta_e", "V_t", "C_t", "C_d", "w", "rho", "k_v")
+#: Fields of :class:`PlantParams` that the "model uncertainty" perturbs. The valve's
+#: flow gain C_d w k_v / sqrt(rho) is one identifiable quantity: its uncertainty is
+#: carried by k_v alone (perturbing the four factors independently would make the flow
+#: gain up to 35 % uncertain, not the paper's 10 %). A is the cylinder's geometry, and
+#: p_s, p_r, u_max are set by the rig.
+UNCERTAIN_FIELDS = ("m", "B", "K", "beta_e", "V_t", "C_t", "k_v")
 
 
 def perturb(params: PlantParams, fraction: float, seed: int) -> PlantParams:

@@ -125,6 +125,17 @@ class QuasiSine(ParamSet):
         return (self.offset - a * y[0], -a * y[1], -a * y[2], -a * y[3])
 
 
+def shift_jet(jet: Jet, h: float) -> Jet:
+    """The jet ``h`` [s] later by its Taylor series (exact for cubics)."""
+    y, d1, d2, d3 = jet
+    return (
+        y + h * (d1 + h * (d2 / 2.0 + h * d3 / 6.0)),
+        d1 + h * (d2 + h * d3 / 2.0),
+        d2 + h * d3,
+        d3,
+    )
+
+
 #: Reference name -> its parameter dataclass (defaults are the paper's values).
 SIGNALS: dict[str, type] = {
     "arctan_sine": ArctanSine,

@@ -1,0 +1,185 @@
+"""The reusable pieces alone: constraint map, RBF network, adaptive law, NDO, filter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from ehss_fmu.components import (
+    ConstraintMap,
+    DisturbanceObserver,
+    MLPAdaptiveLaw,
+    RBFNetwork,
+    SecondOrderFilter,
+    expm,
+)
+
+MAPS = [ConstraintMap(0.1), ConstraintMap(5.0), ConstraintMap(2.0, c_a=0.5)]
+
+
+@pytest.mark.parametrize("cmap", MAPS, ids=["sym-0.1", "sym-5", "asym"])
+def test_constraint_map_round_trip_and_derivative(cmap: ConstraintMap) -> None:
+    xs = np.linspace(-cmap.c_a, cmap.c_b, 2003)[1:-1]
+    for x in xs:
+        s = cmap.to_s(x)
+        assert cmap.to_x(s) == pytest.approx(x, rel=1e-12, abs=1e-12 * cmap.c_b)
+        d = 1e-7 * (cmap.c_a + cmap.c_b)
+        if -cmap.c_a + 2 * d < x < cmap.c_b - 2 * d:
+            fd = (cmap.to_s(x + d) - cmap.to_s(x - d)) / (2 * d)
+            assert cmap.mu(x) == pytest.approx(fd, rel=1e-5)
+            assert cmap.dx_ds(x) * cmap.mu(x) == pytest.approx(1.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("cmap", MAPS, ids=["sym-0.1", "sym-5", "asym"])
+def test_constraint_map_is_monotonic_and_strictly_inside(cmap: ConstraintMap) -> None:
+    s = np.linspace(-20.0, 20.0, 40001)
+    x = np.array([cmap.to_x(v) for v in s])
+    assert np.all(np.diff(x) >= 0.0)
+    assert np.all(x < cmap.c_b) and np.all(x > -cmap.c_a)
+    for v in (-1e6, -40.0, 40.0, 1e6):
+        assert -cmap.c_a < cmap.to_x(v) < cmap.c_b
+
+
+@pytest.mark.parametrize("cmap", MAPS, ids=["sym-0.1", "sym-5", "asym"])
+def test_saturation_is_bounded_c1_and_identity_below_knee(cmap: ConstraintMap) -> None:
+    lam, knee = 0.95, 0.7
+    for alpha in np.linspace(-3 * cmap.c_a, 3 * cmap.c_b, 3001):
+        abar = cmap.saturate(alpha, lam, knee)
+        assert -lam * cmap.c_a < abar < lam * cmap.c_b or abar == alpha
+        if -knee * lam * cmap.c_a <= alpha <= knee * lam * cmap.c_b:
+            assert abar == alpha
+    for edge in (knee * lam * cmap.c_b, -knee * lam * cmap.c_a):
+        d = 1e-7 * cmap.c_b
+        slope_in = (cmap.saturate(edge, lam, knee) - cmap.saturate(edge - d, lam, knee)) / d
+        slope_out = (cmap.saturate(edge + d, lam, knee) - cmap.saturate(edge, lam, knee)) / d
+        assert slope_in == pytest.approx(1.0, abs=1e-5)
+        assert slope_out == pytest.approx(1.0, abs=1e-5)
+    # knee = 0 is DESIGN.md's lam c tanh(alpha / (lam c)).
+    sym = MAPS[1]
+    assert sym.saturate(3.0, lam, 0.0) == pytest.approx(lam * 5.0 * math.tanh(3.0 / (lam * 5.0)))
+
+
+def test_divided_difference_reproduces_the_map() -> None:
+    cmap = ConstraintMap(5.0)
+    for s in (-3.0, -0.2, 0.0, 1.5):
+        for z in (-2.0, -1e-12, 0.0, 0.3):
+            h = cmap.divided_difference(s, z)
+            assert 0.0 < h <= 5.0
+            assert cmap.to_x(s) + h * z == pytest.approx(cmap.to_x(s + z), abs=1e-9)
+
+
+def test_rbf_factorised_phi_sq_equals_full_basis() -> None:
+    net = RBFNetwork(5, 0.5)
+    rng = np.random.default_rng(3)
+    for dims in (1, 2, 3):
+        for _ in range(20):
+            x = tuple(rng.uniform(-1.2, 1.2, dims))
+            phi = net.basis(x)
+            assert phi.size == 5**dims
+            assert net.phi_sq(x) == pytest.approx(float(phi @ phi), rel=1e-12)
+
+
+def test_adaptive_law_matches_its_ode_and_stays_bounded() -> None:
+    gamma, sigma, a, h = 50.0, 2.0, 0.3, 1e-3
+    law = MLPAdaptiveLaw(gamma, sigma, a, h)
+    mu, z, phi = 3.0, 0.4, 0.8
+    r = (mu * z) ** 2 * phi / (2 * a * a)
+    for _ in range(100):
+        law.update(mu, z, phi)
+    exact = r / sigma * (1.0 - math.exp(-gamma * sigma * 0.1))  # theta(0.1 s), input held
+    assert law.theta == pytest.approx(exact, rel=1e-12)
+    for _ in range(100000):
+        law.update(mu, z, phi)
+    assert law.theta <= r / sigma * (1 + 1e-12)
+
+
+def test_ndo_estimate_converges_within_five_time_constants() -> None:
+    """x' = -2 x + u(t) + D(t); the NDO sees samples of x and the model -2 x + u."""
+    kappa, h = 400.0, 1e-3
+
+    def u(t: float) -> float:
+        return math.sin(3 * t) + 0.5
+
+    def disturbance(t: float) -> float:
+        return 0.3 + 0.2 * math.sin(2 * math.pi * 0.5 * t)
+
+    t_end = 0.2
+    sol = solve_ivp(
+        lambda t, x: [-2 * x[0] + u(t) + disturbance(t)],
+        (0, t_end),
+        [0.1],
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+        dense_output=True,
+    )
+    ndo = DisturbanceObserver(kappa, h)
+    x_prev = None
+    amplitude = 0.5  # max |D|
+    for k in range(int(round(t_end / h)) + 1):
+        t = k * h
+        x = float(sol.sol(t)[0])
+        F_mean = 0.0 if x_prev is None else 0.5 * ((-2 * x_prev + u(t - h)) + (-2 * x + u(t)))
+        est = ndo.update(x, F_mean)
+        x_prev = x
+        if t >= 5.0 / kappa:
+            # The estimate is the mean of D over the last sample.
+            assert abs(est - disturbance(t - h / 2)) < 0.02 * amplitude, t
+
+
+def test_ndo_paper_form_state_is_consistent() -> None:
+    ndo = DisturbanceObserver(100.0, 1e-3)
+    ndo.update(0.2, 0.0)
+    ndo.update(0.21, 5.0)
+    assert ndo.p + ndo.kappa * ndo.x_prev == pytest.approx(ndo.estimate)
+
+
+def test_second_order_filter_estimates_derivative() -> None:
+    omega, zeta, h = 1000.0, 0.9, 1e-3
+    filt = SecondOrderFilter(omega, zeta, h)
+    # Phase lag ~ 2 zeta w_in / omega: 3.6 % at omega / 50 (it is 9 % at omega / 20).
+    w_in = omega / 50.0
+    filt.start(0.0)
+    errors = []
+    for k in range(2000):
+        t = k * h
+        q1, q2 = filt.q1, filt.q2
+        if t > 0.05:
+            errors.append(abs(q2 - w_in * math.cos(w_in * t)))
+        filt.update(math.sin(w_in * t))
+    assert max(errors) < 0.05 * w_in
+
+
+def test_second_order_filter_discretisation_is_exact() -> None:
+    """One step equals scipy's tight solution of the filter ODE under the ramp input."""
+    omega, zeta, h = 2000.0, 0.7, 1e-3
+    filt = SecondOrderFilter(omega, zeta, h)
+    filt.start(0.3)
+    filt.update(0.3)  # at rest on 0.3
+    x_prev, x_now = 0.3, 0.8
+    filt.update(x_now)  # the step from x_prev = 0.3 (slope 0) ...
+    q_start = (filt.q1, filt.q2)
+    filt.update(1.0)  # ... and this one with the input ramping 0.8 -> 0.8 + (0.8 - 0.3)
+    slope = (1.0 - x_now) / h
+
+    def ode(t: float, q: np.ndarray) -> list[float]:
+        x = 1.0 + slope * t
+        return [q[1], -2 * zeta * omega * q[1] - omega**2 * (q[0] - x)]
+
+    sol = solve_ivp(ode, (0, h), q_start, method="DOP853", rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose([filt.q1, filt.q2], sol.y[:, -1], rtol=1e-8, atol=1e-9)
+    a = np.array([[0, 1, 0], [-(omega**2), -2 * zeta * omega, omega**2], [0, 0, 0]]) * h
+    np.testing.assert_allclose(expm(a), scipy.linalg.expm(a), rtol=1e-10, atol=1e-12)
+
+
+def test_component_bad_parameters_are_named() -> None:
+    with pytest.raises(ValueError, match="omega"):
+        SecondOrderFilter(-1.0, 0.9, 1e-3)
+    with pytest.raises(ValueError, match="rbf_width"):
+        RBFNetwork(5, 0.0)
+    with pytest.raises(ValueError, match="bounds"):
+        ConstraintMap(-1.0)
