@@ -1,0 +1,64 @@
+"""Build the two FMUs (pythonfmu) and pack the SSP (``ehss build``).
+
+``build_all(out)`` writes ``out/plant.fmu``, ``out/controller.fmu`` and ``out/ehss.ssp``
+(the SSD and every ``.ssv`` of ``ssp/`` plus both FMUs under ``resources/``). Each FMU
+bundles the ``ehss_fmu`` core as a project file, so a host needs only Python with numpy.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+
+from . import ssp
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+ROOT = PACKAGE_DIR.parent
+SCRIPTS = {
+    "plant": ROOT / "plant_fmu" / "ehss_plant.py",
+    "controller": ROOT / "controller_fmu" / "ehss_controller.py",
+}
+
+
+def _core_copy(tmp: Path) -> Path:
+    """A clean copy of the core package (no caches) to bundle as a project file."""
+    dest = tmp / "ehss_fmu"
+    shutil.copytree(PACKAGE_DIR, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return dest
+
+
+def build_fmu(name: str, out: Path) -> Path:
+    """Build ``out/<name>.fmu`` for ``name`` in ('plant', 'controller')."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = SCRIPTS[name]
+    if not script.exists():
+        raise FileNotFoundError(f"FMU script {script} is missing (run from a source checkout)")
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="ehss_build_") as tmp:
+        core = _core_copy(Path(tmp))
+        dest = out / f"{name}.fmu"
+        FmuBuilder.build_FMU(script, dest=dest, project_files=[core])
+    return dest
+
+
+def pack_ssp(out: Path, fmus: dict[str, Path] | None = None) -> Path:
+    """Zip the SSD, the parameter sets and the FMUs into ``out/ehss.ssp``."""
+    fmus = fmus or {name: out / f"{name}.fmu" for name in SCRIPTS}
+    path = out / "ehss.ssp"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, text in ssp.sources().items():
+            arc = name if name == ssp.SSD_NAME else f"resources/{name}"
+            zf.writestr(arc, text)
+        for name, fmu in fmus.items():
+            zf.write(fmu, f"resources/{name}.fmu")
+    return path
+
+
+def build_all(out: Path | str = "build") -> dict[str, Path]:
+    """Build both FMUs and the SSP into ``out``; returns their paths."""
+    out = Path(out)
+    fmus = {name: build_fmu(name, out) for name in SCRIPTS}
+    return {**fmus, "ssp": pack_ssp(out, fmus)}

@@ -1,0 +1,523 @@
+"""A fixed-step co-simulation master for SSP packages, built on fmpy.
+
+It reads an ``.ssp`` with fmpy's SSD/SSV readers (schema-validated), instantiates each
+component with :class:`fmpy.fmi2.FMU2Slave`, and applies parameters in this order:
+the SSD's ParameterBindings, then any ``.ssv`` the caller names, then per-run overrides
+(``{"plant.m": 22.0}``). It honours the DefaultExperiment (start/stop time and the OSP
+``baseStepSize``) unless the caller overrides them.
+
+Stepping (communication points t_k = t_0 + k h):
+
+* ``jacobi`` (default; libcosim's and ``fmpy.ssp.simulate_ssp``'s semantics): at t_k
+  every input is set from the outputs at t_k, then every component steps to t_k+1.
+* ``gauss_seidel``: components step one after another in ``sequence`` (default: the
+  SSD's element order), each reading the outputs its predecessors just produced.
+
+Recorded at t_k: every connector of every component, as ``component.connector``:
+outputs as they are at t_k, inputs as the values used for the step from t_k.
+Gets and sets are batched per component. An FMU that fails a step (fmi2Discard,
+fmi2Error, fmi2Fatal) stops the run: the samples recorded so far are kept in the
+result, whose ``error`` names the component, the time and the FMU's own log messages.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Callable, Iterable, Mapping
+from ctypes import byref
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
+
+import numpy as np
+
+ORDERS = ("jacobi", "gauss_seidel")
+_OSP = "{http://opensimulationplatform.com/SSP/OSPAnnotations}"
+_SSD = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+
+
+class MasterError(Exception):
+    """A problem found before or during a co-simulation, with a message that names it."""
+
+
+@dataclass
+class CosimResult:
+    """Time series of one co-simulation run.
+
+    ``data`` is a numpy structured array with a ``time`` column and one column per
+    connector (``component.connector``); ``error`` is None for a complete run.
+    """
+
+    data: np.ndarray
+    error: str | None = None
+    log: list[tuple[str, int, str]] = field(default_factory=list)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Column names."""
+        return self.data.dtype.names or ()
+
+    def write_csv(self, path: Path | str) -> Path:
+        """Write all columns as CSV (header row of names)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(self.names)
+            for row in self.data:
+                writer.writerow([repr(float(x)) for x in row])
+        return path
+
+
+def _callbacks(sink: list[tuple[str, int, str]]):
+    """fmi2 callbacks whose logger appends (instance, status, message) to ``sink``."""
+    from fmpy.fmi1 import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+
+    def logger(env, instance, status, category, message):  # noqa: ARG001
+        sink.append(
+            ((instance or b"").decode("utf-8", "replace"), int(status), (message or b"").decode("utf-8", "replace"))
+        )
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    try:
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(byref(callbacks))
+    except Exception:  # pragma: no cover - the proxy only formats printf arguments
+        pass
+    return callbacks
+
+
+def read_default_experiment(ssp: Path) -> dict[str, float]:
+    """startTime, stopTime and the OSP baseStepSize of the SSD's DefaultExperiment."""
+    with zipfile.ZipFile(ssp) as zf:
+        root = ElementTree.fromstring(zf.read("SystemStructure.ssd"))
+    out: dict[str, float] = {}
+    exp = root.find(f"{_SSD}DefaultExperiment")
+    if exp is not None:
+        for key in ("startTime", "stopTime"):
+            if exp.get(key) is not None:
+                out[key] = float(exp.get(key))  # type: ignore[arg-type]
+        step = exp.find(f".//{_OSP}FixedStepAlgorithm")
+        if step is not None and step.get("baseStepSize"):
+            out["stepSize"] = float(step.get("baseStepSize"))  # type: ignore[arg-type]
+    return out
+
+
+def _parse_value(kind: str, text: str) -> Any:
+    if kind == "Real":
+        return float(text)
+    if kind == "Integer":
+        return int(text)
+    if kind == "Boolean":
+        return text.strip().lower() in ("true", "1")
+    return text
+
+
+def read_parameter_file(path: Path | str) -> dict[str, Any]:
+    """Parameters of an ``.ssv`` file (schema-validated) as ``{name: value}``."""
+    from fmpy.ssp.ssd import read_ssv
+
+    path = Path(path)
+    if not path.exists():
+        raise MasterError(f"parameter file {path} does not exist")
+    try:
+        pset = read_ssv(str(path))
+    except Exception as exc:
+        raise MasterError(f"parameter file {path} is not a valid SSV 1.0 file: {exc}") from exc
+    return {p.name: _parse_value(p.type, p.value) for p in pset.parameters}
+
+
+class _Component:
+    """One FMU instance with its variable maps and batched I/O references."""
+
+    def __init__(self, name: str, fmu_path: Path, workdir: Path, sink: list):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        if not fmu_path.exists():
+            raise MasterError(f"component {name!r}: FMU {fmu_path.name} is missing from the SSP")
+        self.name = name
+        self.md = read_model_description(str(fmu_path))
+        if self.md.coSimulation is None:
+            raise MasterError(f"component {name!r}: {fmu_path.name} has no co-simulation interface")
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        unzip = extract(str(fmu_path), unzipdir=str(workdir / name))
+        self.sink = sink
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        self.alive = False
+
+    def variable(self, name: str, what: str) -> Any:
+        if name not in self.vars:
+            close = [n for n in self.vars if n.split(".")[-1] == name.split(".")[-1]][:3]
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise MasterError(f"component {self.name!r} has no variable {name!r} ({what}){hint}")
+        return self.vars[name]
+
+    def set_values(self, values: Mapping[str, Any], source: str) -> None:
+        """Set parameters/start values by name, checking names and types."""
+        grouped: dict[str, tuple[list[int], list[Any]]] = {}
+        for key, value in values.items():
+            var = self.variable(key, source)
+            if var.causality not in ("parameter", "input") and var.variability != "tunable":
+                raise MasterError(
+                    f"{self.name}.{key} is an {var.causality}, not a parameter or input ({source})"
+                )
+            grouped.setdefault(var.type, ([], []))
+            grouped[var.type][0].append(var.valueReference)
+            grouped[var.type][1].append(_coerce(self.name, key, var.type, value, source))
+        setters = {
+            "Real": self.fmu.setReal,
+            "Integer": self.fmu.setInteger,
+            "Boolean": self.fmu.setBoolean,
+            "String": self.fmu.setString,
+        }
+        for kind, (vrs, vals) in grouped.items():
+            setters[kind](vrs, vals)
+
+
+def _coerce(component: str, name: str, kind: str, value: Any, source: str) -> Any:
+    where = f"{component}.{name}"
+    if kind == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise MasterError(f"{where} is Real; got {value!r} ({type(value).__name__}) from {source}")
+        return float(value)
+    if kind == "Integer":
+        if isinstance(value, bool) or not (
+            isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+        ):
+            raise MasterError(f"{where} is Integer; got {value!r} from {source}")
+        return int(value)
+    if kind == "String":
+        if not isinstance(value, str):
+            raise MasterError(f"{where} is String; got {value!r} ({type(value).__name__}) from {source}")
+        return value
+    if kind == "Boolean":
+        return bool(value)
+    raise MasterError(f"{where} has unsupported type {kind}")
+
+
+ParameterFiles = Iterable[str | Path | tuple[str, str | Path]]
+
+
+def simulate_ssp(
+    ssp: str | Path,
+    parameter_files: ParameterFiles = (),
+    overrides: Mapping[str, Any] | None = None,
+    start_time: float | None = None,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    order: str = "jacobi",
+    sequence: Iterable[str] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> CosimResult:
+    """Run the system of an ``.ssp`` package and return every connector's time series.
+
+    Parameters
+    ----------
+    ssp : path
+        The SSP package (zip with ``SystemStructure.ssd`` and the FMUs).
+    parameter_files : iterable
+        ``.ssv`` files applied after the SSD's bindings. A plain path holds names
+        ``component.variable``; a ``(component, path)`` pair holds names relative to
+        that component (the form libcosim binds).
+    overrides : mapping, optional
+        ``{"component.variable": value}`` applied last.
+    start_time, stop_time, step_size : float, optional
+        Override the DefaultExperiment [s].
+    order : {'jacobi', 'gauss_seidel'}
+        Stepping order (module docstring).
+    sequence : iterable of str, optional
+        Component order for Gauss-Seidel (default: the SSD's element order).
+    progress : callable, optional
+        Called with the fraction done (0..1) every ~2 % of the run.
+
+    Raises
+    ------
+    MasterError
+        For anything wrong before the first step. Failures during the run are
+        returned in ``CosimResult.error`` with the samples recorded so far.
+    """
+    from fmpy.ssp.ssd import read_ssd
+
+    ssp = Path(ssp)
+    if order not in ORDERS:
+        raise MasterError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
+    if not ssp.exists():
+        raise MasterError(f"SSP file {ssp} does not exist")
+    try:
+        ssd = read_ssd(str(ssp))
+    except Exception as exc:
+        raise MasterError(f"{ssp}: not a valid SSP 1.0 package: {exc}") from exc
+    experiment = read_default_experiment(ssp)
+    t0 = experiment.get("startTime", 0.0) if start_time is None else start_time
+    t_end = experiment.get("stopTime", 1.0) if stop_time is None else stop_time
+    h = experiment.get("stepSize") if step_size is None else step_size
+    if h is None:
+        raise MasterError("no step size: the SSD has no osp:FixedStepAlgorithm baseStepSize "
+                          "and none was given")
+    for label, value in (("start_time", t0), ("stop_time", t_end), ("step_size", h)):
+        if not math.isfinite(value):
+            raise MasterError(f"{label} = {value!r} is not finite")
+    if not h > 0:
+        raise MasterError(f"step_size = {h!r} s must be > 0")
+    if not t_end > t0:
+        raise MasterError(f"stop_time = {t_end!r} s must exceed start_time = {t0!r} s")
+    n_steps = int(round((t_end - t0) / h))
+
+    sink: list[tuple[str, int, str]] = []
+    callbacks = _callbacks(sink)
+    workdir = Path(tempfile.mkdtemp(prefix="ehss_master_"))
+    components: dict[str, _Component] = {}
+    try:
+        with zipfile.ZipFile(ssp) as zf:
+            zf.extractall(workdir / "ssp")
+        for element in ssd.system.elements:
+            if element.source is None:
+                raise MasterError(f"component {element.name!r} has no source FMU")
+            components[element.name] = _Component(
+                element.name, workdir / "ssp" / element.source, workdir / "fmus", sink
+            )
+        # Parameters: SSD bindings, then caller files, then overrides.
+        values: dict[str, dict[str, Any]] = {name: {} for name in components}
+        for element in ssd.system.elements:
+            for binding in element.parameterBindings:
+                prefix = binding.prefix or ""
+                for pset in binding.parameterValues:
+                    for p in pset.parameters:
+                        name = p.name[len(prefix) :] if prefix and p.name.startswith(prefix) else p.name
+                        values[element.name][name] = (_parse_value(p.type, p.value), "SSD binding")
+        for item in parameter_files:
+            if isinstance(item, tuple):
+                comp, path = item
+                if comp not in components:
+                    raise MasterError(f"parameter file {path}: no component {comp!r} in the SSP "
+                                      f"(components: {', '.join(components)})")
+                for key, value in read_parameter_file(path).items():
+                    values[comp][key] = (value, str(path))
+            else:
+                for key, value in read_parameter_file(item).items():
+                    comp, _, var = key.partition(".")
+                    if comp not in components or not var:
+                        raise MasterError(
+                            f"parameter file {item}: {key!r} does not name a component "
+                            f"({', '.join(components)}) as 'component.variable'"
+                        )
+                    values[comp][var] = (value, str(item))
+        for key, value in (overrides or {}).items():
+            comp, _, var = key.partition(".")
+            if comp not in components or not var:
+                raise MasterError(
+                    f"override {key!r} does not name a component ({', '.join(components)}) "
+                    "as 'component.variable'"
+                )
+            values[comp][var] = (value, "override")
+
+        # Connections, checked before anything is instantiated.
+        links = []
+        for c in ssd.system.connections:
+            for comp_name, conn in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
+                if comp_name not in components:
+                    raise MasterError(f"connection names unknown component {comp_name!r}")
+            src = components[c.startElement].variable(c.startConnector, "connection source")
+            dst = components[c.endElement].variable(c.endConnector, "connection target")
+            if src.causality != "output":
+                raise MasterError(f"{c.startElement}.{c.startConnector} is not an output")
+            if dst.causality != "input":
+                raise MasterError(f"{c.endElement}.{c.endConnector} is not an input")
+            if src.type != dst.type:
+                raise MasterError(
+                    f"type mismatch: {c.startElement}.{c.startConnector} ({src.type}) -> "
+                    f"{c.endElement}.{c.endConnector} ({dst.type})"
+                )
+            links.append((c.startElement, src.valueReference, c.endElement, dst.valueReference))
+        for name in components:
+            for key, (value, source) in values[name].items():
+                var = components[name].variable(key, source)
+                _coerce(name, key, var.type, value, source)
+
+        # Recorded connectors (Real), per component in SSD order.
+        columns: list[tuple[str, str, int, str]] = []
+        for element in ssd.system.elements:
+            comp = components[element.name]
+            for conn in element.connectors:
+                var = comp.variable(conn.name, "connector")
+                if var.type != "Real":
+                    continue
+                columns.append((element.name, conn.name, var.valueReference, var.causality))
+
+        # Instantiate and initialise.
+        for name, comp in components.items():
+            comp.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+            comp.alive = True
+            comp.fmu.setupExperiment(startTime=t0, stopTime=t_end)
+            comp.fmu.enterInitializationMode()
+            comp.set_values({k: v for k, (v, _) in values[name].items()}, "parameters")
+        for name, comp in components.items():
+            before = len(sink)
+            _call(comp, "exitInitializationMode", t0, sink)
+            errors = [m for (_, status, m) in sink[before:] if status >= 3]
+            if errors:
+                raise MasterError(f"component {name!r} rejected its parameters: " + "; ".join(errors))
+
+        return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
+    finally:
+        for comp in components.values():
+            if comp.alive:
+                try:
+                    comp.fmu.terminate()
+                except Exception:
+                    pass
+                try:
+                    comp.fmu.freeInstance()
+                except Exception:
+                    pass
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _call(comp: _Component, method: str, t: float, sink: list, *args: Any) -> None:
+    """Call an FMI function; turn its failure into a MasterError with the FMU's log."""
+    from fmpy.fmi1 import FMICallException
+
+    before = len(sink)
+    try:
+        getattr(comp.fmu, method)(*args)
+    except FMICallException as exc:
+        msgs = [m for (inst, status, m) in sink[before:] if status >= 2]
+        if "fatal" in str(exc):
+            comp.alive = False  # after fmi2Fatal the instance must not be touched again
+        detail = "; ".join(msgs) if msgs else "no log message"
+        raise MasterError(f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}") from exc
+
+
+def _run(
+    components: dict[str, _Component],
+    links: list[tuple[str, int, str, int]],
+    columns: list[tuple[str, str, int, str]],
+    t0: float,
+    h: float,
+    n_steps: int,
+    order: str,
+    sequence: Iterable[str] | None,
+    sink: list,
+    progress: Callable[[float], None] | None,
+) -> CosimResult:
+    names = list(components)
+    seq = list(sequence) if sequence is not None else names
+    unknown = [s for s in seq if s not in components]
+    if unknown or sorted(seq) != sorted(names):
+        raise MasterError(f"sequence {seq} must name each component once: {', '.join(names)}")
+    outputs = {
+        n: [vr for (c, _, vr, caus) in columns if c == n and caus == "output"] for n in names
+    }
+    for src, vr, _, _ in links:
+        if vr not in outputs[src]:
+            outputs[src].append(vr)
+    inputs_of: dict[str, list[tuple[str, int, int]]] = {n: [] for n in names}
+    for src, svr, dst, dvr in links:
+        inputs_of[dst].append((src, svr, dvr))
+    col_index = {(c, vr): i for i, (c, _, vr, _) in enumerate(columns)}
+    data = np.full((n_steps + 1, len(columns) + 1), np.nan)
+    current: dict[str, dict[int, float]] = {}
+
+    def read(name: str) -> None:
+        vrs = outputs[name]
+        current[name] = dict(zip(vrs, components[name].fmu.getReal(vrs), strict=True)) if vrs else {}
+
+    def feed(name: str, row: np.ndarray) -> None:
+        links_in = inputs_of[name]
+        if not links_in:
+            return
+        vrs = [dvr for (_, _, dvr) in links_in]
+        vals = [current[src][svr] for (src, svr, _) in links_in]
+        components[name].fmu.setReal(vrs, vals)
+        for vr, val in zip(vrs, vals, strict=True):
+            i = col_index.get((name, vr))
+            if i is not None:
+                row[i + 1] = val
+
+    def record_outputs(row: np.ndarray) -> None:
+        for (c, _, vr, caus), i in zip(columns, range(len(columns)), strict=True):
+            if caus == "output":
+                row[i + 1] = current[c][vr]
+
+    def record_unfed_inputs(row: np.ndarray) -> None:
+        pending = [(i, c, vr) for i, (c, _, vr, caus) in enumerate(columns)
+                   if caus == "input" and math.isnan(row[i + 1])]
+        by_comp: dict[str, list[tuple[int, int]]] = {}
+        for i, c, vr in pending:
+            by_comp.setdefault(c, []).append((i, vr))
+        for c, items in by_comp.items():
+            vals = components[c].fmu.getReal([vr for _, vr in items])
+            for (i, _), val in zip(items, vals, strict=True):
+                row[i + 1] = val
+
+    error = None
+    k_done = -1
+    next_report = 0.0
+    for name in names:
+        read(name)
+    for k in range(n_steps + 1):
+        t = t0 + k * h
+        row = data[k]
+        row[0] = t
+        try:
+            record_outputs(row)
+            if k == n_steps:
+                for name in names:
+                    feed(name, row)
+                record_unfed_inputs(row)
+                k_done = k
+                break
+            if order == "jacobi":
+                for name in names:
+                    feed(name, row)
+                record_unfed_inputs(row)
+                for name in names:
+                    _call(components[name], "doStep", t, sink, t, h)
+                for name in names:
+                    read(name)
+            else:
+                for name in seq:
+                    feed(name, row)
+                    _call(components[name], "doStep", t, sink, t, h)
+                    read(name)
+                record_unfed_inputs(row)
+        except MasterError as exc:
+            error = str(exc)
+            k_done = k - 1 if k > 0 else 0
+            break
+        k_done = k
+        if progress is not None and k / n_steps >= next_report:
+            progress(k / n_steps)
+            next_report += 0.02
+    if progress is not None and error is None:
+        progress(1.0)
+    dtype = [("time", "f8")] + [(f"{c}.{conn}", "f8") for (c, conn, _, _) in columns]
+    rows = data[: k_done + 1]
+    structured = np.empty(len(rows), dtype=dtype)
+    for i, (name, _) in enumerate(dtype):
+        structured[name] = rows[:, i]
+    return CosimResult(data=structured, error=error, log=list(sink))

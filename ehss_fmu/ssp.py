@@ -1,0 +1,182 @@
+"""SSP sources: the system description and the ``.ssv`` parameter sets, generated.
+
+The committed files in ``ssp/`` are the output of :func:`write_sources`; a test checks
+that they equal what the tables and dataclasses generate, so they cannot drift.
+
+* ``SystemStructure.ssd`` - ``controller`` and ``plant`` wired in a loop (Jacobi, 1 ms,
+  2 s), every FMU input/output a connector, ``plant_nominal.ssv`` bound to the plant and
+  ``controller_ndo_anc.ssv`` to the controller. It uses the forms both fmpy's SSP 1.0
+  schema check and libcosim accept: prefixed namespaces, a type child on every
+  connector, the OSP step-size annotation, parameter names relative to the component.
+* ``plant_nominal.ssv`` - every plant parameter at its default.
+* ``plant_uncertain.ssv`` - the paper's condition: parameters perturbed by up to 10 %
+  (seed 0) and friction, load and flow disturbances on.
+* ``controller_<algorithm>.ssv`` - ``algorithm`` and that algorithm's tuned gains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+from .fmu_tables import Variable, controller_table, plant_table
+from .params import (
+    ALGORITHMS,
+    GAINS,
+    PAPER_DISTURBANCE,
+    DisturbanceParams,
+    PlantParams,
+    perturb,
+)
+
+SSD_NAME = "SystemStructure.ssd"
+STEP = 1e-3
+STOP = 2.0
+UNCERTAIN_SEED = 0
+UNCERTAINTY = 0.1
+
+NS = (
+    'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"\n'
+    '  xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"\n'
+    '  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"\n'
+    '  xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"'
+)
+
+
+def format_value(value: Any) -> tuple[str, str]:
+    """(SSV type, text) of a parameter value; reals with 17 significant digits."""
+    if isinstance(value, str):
+        return "String", value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return "Integer", str(value)
+    return "Real", repr(float(value))
+
+
+def ssv(name: str, values: dict[str, Any]) -> str:
+    """An SSV 1.0 parameter set with ``values`` (names relative to the component)."""
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<ssv:ParameterSet version="1.0" name={quoteattr(name)}',
+        '  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">',
+        " <ssv:Parameters>",
+    ]
+    for key, value in values.items():
+        kind, text = format_value(value)
+        lines.append(
+            f"  <ssv:Parameter name={quoteattr(key)}><ssv:{kind} value={quoteattr(text)}/>"
+            "</ssv:Parameter>"
+        )
+    lines += [" </ssv:Parameters>", "</ssv:ParameterSet>", ""]
+    return "\n".join(lines)
+
+
+def _defaults(table: list[Variable]) -> dict[str, Any]:
+    return {v.name: v.start for v in table if v.causality == "parameter"}
+
+
+def parameter_sets() -> dict[str, str]:
+    """File name -> SSV text for every committed parameter set."""
+    sets = {"plant_nominal.ssv": ssv("plant_nominal", _defaults(plant_table()))}
+    uncertain = _defaults(plant_table())
+    params = perturb(PlantParams(), UNCERTAINTY, UNCERTAIN_SEED)
+    for f in dataclasses.fields(PlantParams):
+        uncertain[f.name] = getattr(params, f.name)
+    for f in dataclasses.fields(DisturbanceParams):
+        uncertain[f.name] = getattr(PAPER_DISTURBANCE, f.name)
+    sets["plant_uncertain.ssv"] = ssv("plant_uncertain", uncertain)
+    for algorithm in ALGORITHMS:
+        values: dict[str, Any] = {"algorithm": algorithm}
+        gains = GAINS[algorithm]()
+        for f in dataclasses.fields(gains):
+            values[f"{algorithm}.{f.name}"] = getattr(gains, f.name)
+        sets[f"controller_{algorithm}.ssv"] = ssv(f"controller_{algorithm}", values)
+    return sets
+
+
+def _connectors(table: list[Variable]) -> str:
+    rows = []
+    for v in table:
+        if v.causality in ("input", "output"):
+            rows.append(
+                f'    <ssd:Connector name="{v.name}" kind="{v.causality}"><ssc:Real/></ssd:Connector>'
+            )
+    return "\n".join(rows)
+
+
+#: (start component, start connector, end component, end connector).
+CONNECTIONS = (
+    ("plant", "y", "controller", "y"),
+    ("plant", "v", "controller", "v"),
+    ("plant", "p_L", "controller", "p_L"),
+    ("controller", "u", "plant", "u"),
+)
+
+
+def system_description(
+    plant_set: str = "plant_nominal.ssv", controller_set: str = "controller_ndo_anc.ssv"
+) -> str:
+    """The SSD text (the .ssv sources are bound from ``resources/``)."""
+
+    def binding(source: str) -> str:
+        return (
+            "   <ssd:ParameterBindings>\n"
+            f'    <ssd:ParameterBinding source="resources/{source}"/>\n'
+            "   </ssd:ParameterBindings>"
+        )
+
+    connections = "\n".join(
+        f'  <ssd:Connection startElement="{a}" startConnector="{b}" '
+        f'endElement="{c}" endConnector="{d}"/>'
+        for a, b, c, d in CONNECTIONS
+    )
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription name="ehss" version="1.0"
+  {NS}>
+ <ssd:System name="Root">
+  <ssd:Elements>
+   <ssd:Component name="controller" type="application/x-fmu-sharedlibrary" source="resources/controller.fmu">
+   <ssd:Connectors>
+{_connectors(controller_table())}
+   </ssd:Connectors>
+{binding(controller_set)}
+   </ssd:Component>
+   <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="resources/plant.fmu">
+   <ssd:Connectors>
+{_connectors(plant_table())}
+   </ssd:Connectors>
+{binding(plant_set)}
+   </ssd:Component>
+  </ssd:Elements>
+  <ssd:Connections>
+{connections}
+  </ssd:Connections>
+ </ssd:System>
+ <ssd:DefaultExperiment startTime="0" stopTime="{STOP:g}">
+  <ssd:Annotations>
+   <ssc:Annotation type="com.opensimulationplatform">
+    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP:g}"/></osp:Algorithm>
+   </ssc:Annotation>
+  </ssd:Annotations>
+ </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+
+
+def sources() -> dict[str, str]:
+    """File name -> text of everything in ``ssp/``."""
+    out = {SSD_NAME: system_description()}
+    out.update(parameter_sets())
+    return out
+
+
+def write_sources(folder: Path) -> list[Path]:
+    """Write the SSD and the parameter sets into ``folder``; returns the paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, text in sources().items():
+        path = folder / name
+        path.write_text(text, encoding="utf-8")
+        paths.append(path)
+    return paths
