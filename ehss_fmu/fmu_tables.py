@@ -188,3 +188,29 @@ def build_group(cls: type, values: dict[str, Any], prefix: str) -> Any:
             value = float(value)
         kwargs[f.name] = value
     return cls(**kwargs)
+
+
+def markdown(table: list[Variable]) -> str:
+    """A Markdown table of ``table`` (name, causality, type, start, unit, range, meaning)."""
+
+    def fmt(value: Any) -> str:
+        if isinstance(value, float):
+            return f"{value:.6g}"
+        return f"`{value}`" if isinstance(value, str) else str(value)
+
+    def rng(v: Variable) -> str:
+        if v.lo is None and v.hi is None:
+            return ""
+        lo = "-inf" if v.lo is None else f"{v.lo:g}"
+        hi = "inf" if v.hi is None else f"{v.hi:g}"
+        return f"[{lo}, {hi}]"
+
+    rows = ["| name | causality | type | start | unit | range | description |",
+            "|---|---|---|---|---|---|---|"]
+    for v in table:
+        start = fmt(v.start) if v.causality == "parameter" else ""
+        rows.append(
+            f"| `{v.name}` | {v.causality} | {v.type} | {start} | {v.unit} | {rng(v)} | "
+            f"{v.description.replace('|', '/')} |"
+        )
+    return "\n".join(rows)

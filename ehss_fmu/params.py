@@ -357,8 +357,8 @@ class NDOANCGains(ANCGains):
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
-    kappa_2: float = nonnegative(200.0, "1/s", "kappa_2", "NDO gain of step 2")
-    kappa_3: float = nonnegative(300.0, "1/s", "kappa_3", "NDO gain of step 3")
+    kappa_2: float = nonnegative(800.0, "1/s", "kappa_2", "NDO gain of step 2")
+    kappa_3: float = nonnegative(1200.0, "1/s", "kappa_3", "NDO gain of step 3")
     lam: float = param(
         0.95, "1", "lambda", "virtual controls saturate at lam times the next bound",
         lo=0.0, hi=1.0, lo_open=True, hi_open=True,

@@ -1,8 +1,9 @@
 """Tune each controller's gains for its best tracking (how the defaults were found).
 
 Coordinate descent in log-space on the gains named in ``SEARCH``: each gain is scaled by
-1/f and f (f = 4, 1.6, 1.25, then 1.1) while that lowers the cost. Cost = mean over
-the four paper references of log(mu_e) over t >= 0.5 s of a 2 s run at h = 1 ms,
+1/f and f (f = 4, 1.6, 1.25, then 1.1) while that lowers the cost. Cost = log of the
+mean over the four paper references of mu_e / amplitude (mu_e over t >= 0.5 s of a 2 s
+run at h = 1 ms; an arithmetic mean, so no reference can be given up for the others),
 Jacobi order, on the nominal plant parameters with the paper's disturbances
 (``PAPER_DISTURBANCE``). A candidate is rejected (infinite cost) if the run diverges,
 any state reaches its bound, or it is unstable on two +-10 % perturbed plants (seeds
@@ -40,7 +41,7 @@ SEARCH = {
 
 
 def run_cost(args: tuple[str, object, str, int | None]) -> float:
-    """log(mu_e) of one run, inf if it diverges or violates a bound."""
+    """mu_e / amplitude of one run, inf if it diverges or violates a bound."""
     algorithm, gains, reference, seed = args
     params = PlantParams() if seed is None else perturb(PlantParams(), 0.1, seed)
     plant = PlantModel(params, PAPER_DISTURBANCE)
@@ -52,17 +53,17 @@ def run_cost(args: tuple[str, object, str, int | None]) -> float:
     if r.error or r.violated():
         return math.inf
     mu = r.indices(0.5).mu_e
-    return math.log(mu) if seed is None else 0.0
+    return mu / float(abs(r.y_d).max()) if seed is None else 0.0
 
 
 def cost(algorithm: str, gains: object, pool: ProcessPoolExecutor) -> float:
-    """Mean log(mu_e) over the references; inf if any check fails."""
+    """log of the mean normalised mu_e over the references; inf if any check fails."""
     jobs = [(algorithm, gains, ref, None) for ref in SIGNALS]
     jobs += [(algorithm, gains, ref, seed) for ref in SIGNALS for seed in (1001, 1002)]
     values = list(pool.map(run_cost, jobs))
     if any(math.isinf(v) for v in values):
         return math.inf
-    return sum(values[: len(SIGNALS)]) / len(SIGNALS)
+    return math.log(sum(values[: len(SIGNALS)]) / len(SIGNALS))
 
 
 def tune(algorithm: str, pool: ProcessPoolExecutor) -> object:
@@ -82,7 +83,7 @@ def tune(algorithm: str, pool: ProcessPoolExecutor) -> object:
                         best, best_cost, improved = trial, c, True
                         print(f"  {name} -> {getattr(best, name):.4g}  cost {c:.4f}", flush=True)
                         break
-    print(f"{algorithm}: final cost {best_cost:.4f}  mean mu_e {math.exp(best_cost) * 1e3:.4f} mm")
+    print(f"{algorithm}: final cost {best_cost:.4f}  mean mu_e/amplitude {math.exp(best_cost):.3e}")
     print("  " + repr(best))
     return best
 

@@ -1,0 +1,139 @@
+"""Closed loop in-process: stability, the paper's ranking, constraints, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import uncertain_plant
+from ehss_fmu.controllers import make_controller
+from ehss_fmu.params import ALGORITHMS, PAPER_DISTURBANCE, Bounds, InitialState, PlantParams
+from ehss_fmu.plant import PlantModel
+from ehss_fmu.references import SIGNALS, make_reference
+from ehss_fmu.simulate import simulate
+
+SEEDS = range(10)
+STEADY = 0.5
+
+
+@pytest.mark.parametrize("reference", list(SIGNALS))
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_nominal_closed_loop_is_stable_and_tracks(algorithm: str, reference: str) -> None:
+    r = simulate(algorithm, reference, 2.0)
+    assert r.error is None
+    for x in (r.y, r.v, r.p_L, r.u):
+        assert np.all(np.isfinite(x))
+    amplitude = np.max(np.abs(r.y_d))
+    # Bounded and tracking: the steady error stays well below the signal's amplitude.
+    assert r.indices(STEADY).Me < 0.6 * amplitude
+    assert np.max(np.abs(r.u)) <= PlantParams().u_max + 1e-12
+
+
+@pytest.fixture(scope="module")
+def uncertain_runs() -> dict[tuple[str, str, int], object]:
+    """All five controllers x four references x ten +-10 % plants with disturbances."""
+    runs = {}
+    for reference in SIGNALS:
+        for seed in SEEDS:
+            plant = uncertain_plant(seed)
+            for algorithm in ALGORITHMS:
+                runs[algorithm, reference, seed] = simulate(algorithm, reference, 2.0, plant=plant)
+    return runs
+
+
+@pytest.mark.parametrize("reference", list(SIGNALS))
+def test_ndo_anc_is_best_on_every_reference(uncertain_runs, reference: str) -> None:
+    for seed in SEEDS:
+        idx = {a: uncertain_runs[a, reference, seed].indices(STEADY) for a in ALGORITHMS}
+        best_mu = min(idx, key=lambda a: idx[a].mu_e)
+        best_me = min(idx, key=lambda a: idx[a].Me)
+        assert best_mu == "ndo_anc", (seed, {a: i.mu_e for a, i in idx.items()})
+        assert best_me == "ndo_anc", (seed, {a: i.Me for a, i in idx.items()})
+
+
+@pytest.mark.parametrize("reference", list(SIGNALS))
+def test_ndo_anc_cuts_pid_error_by_at_least_53_percent(uncertain_runs, reference: str) -> None:
+    ratios = [
+        uncertain_runs["ndo_anc", reference, s].indices(STEADY).mu_e
+        / uncertain_runs["pid", reference, s].indices(STEADY).mu_e
+        for s in SEEDS
+    ]
+    assert max(ratios) <= 0.47, ratios
+
+
+@pytest.mark.parametrize("reference", list(SIGNALS))
+def test_ndo_anc_never_leaves_the_state_bounds(uncertain_runs, reference: str) -> None:
+    for seed in SEEDS:
+        r = uncertain_runs["ndo_anc", reference, seed]
+        assert r.error is None
+        margins = r.margins()
+        assert max(margins.values()) < 1.0, (seed, margins)
+
+
+def stress_run(algorithm: str):
+    """Start 60 mm away from the reference with a tight velocity bound of 0.5 m/s."""
+    bounds = Bounds(c_v=0.5)
+    ref = make_reference("quasi_sine")
+    return simulate(
+        make_controller(algorithm, bounds=bounds),
+        ref,
+        1.0,
+        plant=PlantModel(disturbance=PAPER_DISTURBANCE),
+        initial=InitialState(y_0=ref(0.0)[0] - 0.06),
+        bounds=bounds,
+    )
+
+
+def test_constraint_stress_bc_violates_ndo_anc_does_not() -> None:
+    bc = stress_run("bc")
+    ndo = stress_run("ndo_anc")
+    assert bc.margins()["v"] > 1.0, bc.margins()
+    assert max(ndo.margins().values()) < 1.0, ndo.margins()
+    # ... and NDO-ANC still converges to the reference.
+    assert ndo.indices(0.6).Me < 1e-3
+
+
+def test_same_inputs_give_bit_identical_results() -> None:
+    a = simulate("ndo_anc", "multisine", 0.5, plant=uncertain_plant(3))
+    b = simulate("ndo_anc", "multisine", 0.5, plant=uncertain_plant(3))
+    for name in ("y", "v", "p_L", "u"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    for key in a.internals:
+        assert np.array_equal(a.internals[key], b.internals[key], equal_nan=True)
+
+
+def test_nn_adaptive_parameters_stay_bounded_over_60_s() -> None:
+    r = simulate("ndo_anc", "multisine", 60.0, plant=uncertain_plant(1))
+    assert r.error is None
+    t = r.t
+    for i in (1, 2, 3):
+        theta = r.internals[f"theta_{i}"]
+        assert np.all(np.isfinite(theta)) and np.all(theta >= 0.0)
+        middle = theta[(t >= 20) & (t < 40)].max()
+        late = theta[t >= 40].max()
+        assert late <= 1.1 * middle + 1e-12, (i, middle, late)
+
+
+def test_ndo_tracks_injected_load_disturbance() -> None:
+    """Nominal model = truth, load f_d = 150 + 100 sin(2 pi 0.5 t) N: Dhat_2 -> -f_d/m."""
+    from ehss_fmu.params import DisturbanceParams
+
+    dist = DisturbanceParams(F_d0=150.0, F_da=100.0, f_F=0.5)
+    r = simulate("ndo_anc", "sine", 2.0, plant=PlantModel(disturbance=dist))
+    kappa_2 = make_controller("ndo_anc").gains.kappa_2
+    m = PlantParams().m
+    t = r.t
+    # The estimate at t_k is the disturbance's mean over the last sample.
+    truth = -(150.0 + 100.0 * np.sin(2 * math.pi * 0.5 * (t - 5e-4))) / m
+    late = t >= 5.0 / kappa_2 + 0.05
+    err = np.abs(r.internals["Dhat_2"][late] - truth[late])
+    assert err.max() < 0.02 * np.max(np.abs(truth)), err.max()
+
+
+def test_gauss_seidel_order_runs_and_differs_from_jacobi() -> None:
+    j = simulate("ndo_anc", "sine", 0.3)
+    g = simulate("ndo_anc", "sine", 0.3, order="gauss_seidel")
+    assert g.error is None and not np.array_equal(j.u, g.u)
+    assert g.indices().mu_e < 1e-3

@@ -1,0 +1,181 @@
+"""FMU layer: built into a temporary folder, validated, simulated, fed bad input."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from ehss_fmu import ssp
+from ehss_fmu.fmu_tables import controller_table, plant_table
+from ehss_fmu.master import MasterError, simulate_ssp
+from ehss_fmu.params import ALGORITHMS
+from ehss_fmu.references import make_reference
+from ehss_fmu.simulate import simulate
+
+pytestmark = pytest.mark.fmu
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", ["plant", "controller"])
+def test_validate_fmu_reports_nothing(fmu_dir: Path, name: str) -> None:
+    assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
+
+
+@pytest.mark.parametrize(("name", "table"), [("plant", plant_table), ("controller", controller_table)])
+def test_model_description_matches_the_table(fmu_dir: Path, name: str, table) -> None:
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    variables = {v.name: v for v in md.modelVariables}
+    expected = table()
+    assert set(variables) == {v.name for v in expected}
+    for var in expected:
+        got = variables[var.name]
+        assert got.causality == var.causality
+        if var.causality == "parameter":
+            start = got.start if var.type == "String" else float(got.start)
+            assert start == var.start, var.name
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_fmu_system_equals_core_loop(fmu_dir: Path, algorithm: str) -> None:
+    reference = "multisine"
+    result = simulate_ssp(
+        fmu_dir / "ehss.ssp",
+        [("controller", ROOT / "ssp" / f"controller_{algorithm}.ssv"),
+         ("plant", ROOT / "ssp" / "plant_uncertain.ssv")],
+        {"controller.reference": reference},
+        stop_time=0.3,
+    )
+    assert result.error is None
+    from conftest import uncertain_plant
+
+    core = simulate(algorithm, reference, 0.3, plant=uncertain_plant(ssp.UNCERTAIN_SEED),
+                    initial=None)
+    for fmu_name, core_name in (("plant.y", "y"), ("plant.v", "v"), ("plant.p_L", "p_L"),
+                                ("plant.u", "u"), ("controller.y_d", "y_d")):
+        a, b = result[fmu_name], getattr(core, core_name)
+        scale = np.max(np.abs(b))
+        assert np.max(np.abs(a - b)) <= 1e-9 * scale, fmu_name
+
+
+def test_gauss_seidel_master_equals_core_gauss_seidel(fmu_dir: Path) -> None:
+    result = simulate_ssp(
+        fmu_dir / "ehss.ssp", overrides={"controller.reference": "sine",
+                                         "controller.sample_delay": 0},
+        stop_time=0.2, order="gauss_seidel", sequence=["controller", "plant"],
+    )
+    core = simulate("ndo_anc", "sine", 0.2, order="gauss_seidel")
+    assert result.error is None
+    assert np.max(np.abs(result["plant.y"] - core.y)) <= 1e-9 * np.max(np.abs(core.y))
+
+
+def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
+    exe = Path(sys.executable).with_name("fmpy")
+    fmpy_cli = str(exe) if exe.exists() else shutil.which("fmpy")
+    assert fmpy_cli, "the fmpy command is not installed"
+    out = subprocess.run(
+        [fmpy_cli, "simulate", str(fmu_dir / "plant.fmu"),
+         "--stop-time", "0.05", "--start-values", "u", "1.0",
+         "--output-file", str(fmu_dir / "cli.csv")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = (fmu_dir / "cli.csv").read_text().splitlines()
+    assert rows[0].startswith('"time"') and len(rows) > 10
+    y_end = float(rows[-1].split(",")[1])
+    assert y_end > 0.001  # 1 V opens the valve: the piston moves
+
+
+def test_unknown_override_is_named(fmu_dir: Path) -> None:
+    with pytest.raises(MasterError, match=r"component 'plant' has no variable 'mass'"):
+        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"plant.mass": 20.0}, stop_time=0.01)
+    with pytest.raises(MasterError, match=r"'pump\.m' does not name a component"):
+        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"pump.m": 20.0}, stop_time=0.01)
+
+
+def test_ssv_naming_a_missing_variable_is_named(fmu_dir: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.ssv"
+    bad.write_text(ssp.ssv("bad", {"not_a_parameter": 1.0}))
+    with pytest.raises(MasterError, match=r"no variable 'not_a_parameter'.*bad.ssv"):
+        simulate_ssp(fmu_dir / "ehss.ssp", [("plant", bad)], stop_time=0.01)
+
+
+def test_type_mismatch_is_named(fmu_dir: Path) -> None:
+    with pytest.raises(MasterError, match=r"controller.algorithm is String; got 3.0"):
+        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": 3.0}, stop_time=0.01)
+
+
+def test_negative_mass_is_rejected_with_the_fmus_message(fmu_dir: Path) -> None:
+    with pytest.raises(MasterError, match=r"m = -1.0 kg is outside the allowed range \(0, inf\)"):
+        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"plant.m": -1.0}, stop_time=0.01)
+    with pytest.raises(MasterError, match=r"algorithm = 'lqr' is not allowed"):
+        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": "lqr"},
+                     stop_time=0.01)
+
+
+def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, tmp_path) -> None:
+    # A system whose controller emits NaN after 20 ms: an external reference fed NaN.
+    # The plant alone in an SSP, its input u held at NaN from the start.
+    ssd = ssp.system_description().replace(
+        '<ssd:Connection startElement="controller" startConnector="u" endElement="plant" '
+        'endConnector="u"/>', "")
+    pkg = tmp_path / "open_loop.ssp"
+    with zipfile.ZipFile(fmu_dir / "ehss.ssp") as src, zipfile.ZipFile(pkg, "w") as dst:
+        for item in src.namelist():
+            data = ssd.encode() if item == ssp.SSD_NAME else src.read(item)
+            dst.writestr(item, data)
+    result = simulate_ssp(pkg, overrides={"plant.u": math.nan}, stop_time=0.01)
+    assert result.error is not None
+    assert "component 'plant' at t = 0 s" in result.error
+    assert "input u = nan" in result.error
+    assert len(result.data) == 1 and result.data["time"][0] == 0.0  # the t = 0 sample kept
+
+
+def test_failure_mid_run_keeps_samples_up_to_it(fmu_dir: Path) -> None:
+    """External reference with a velocity bound the start violates -> controller clips;
+    instead force a NaN reference input mid-run through the controller's own check."""
+    result = simulate_ssp(
+        fmu_dir / "ehss.ssp",
+        overrides={"controller.reference": "external", "controller.y_ref": math.nan},
+        stop_time=0.05,
+    )
+    assert result.error is not None and "input y_ref = nan" in result.error
+    assert "component 'controller'" in result.error
+
+
+def test_committed_generated_files_are_current() -> None:
+    """ssp/ and the README's variable tables equal what the core generates."""
+    from ehss_fmu.cli import generated_files
+
+    for path, text in generated_files(ROOT).items():
+        assert path.read_text() == text, f"{path} is stale: run 'ehss generate'"
+
+
+def test_ssv_defaults_equal_dataclass_defaults() -> None:
+    """Parse the committed .ssv with fmpy and compare with the dataclasses (no drift)."""
+    from ehss_fmu.master import read_parameter_file
+    from ehss_fmu.params import GAINS
+
+    plant = read_parameter_file(ROOT / "ssp" / "plant_nominal.ssv")
+    assert plant == {v.name: v.start for v in plant_table() if v.causality == "parameter"}
+    for algorithm, cls in GAINS.items():
+        values = read_parameter_file(ROOT / "ssp" / f"controller_{algorithm}.ssv")
+        assert values.pop("algorithm") == algorithm
+        defaults = cls()
+        assert values == {f"{algorithm}.{k}": v for k, v in defaults.__dict__.items()}
+
+
+def test_reference_generated_inside_controller_fmu(fmu_dir: Path) -> None:
+    result = simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.reference": "quasi_sine",
+                                                           "plant.y_0": 0.025}, stop_time=0.1)
+    ref = make_reference("quasi_sine")
+    expected = np.array([ref(t)[0] for t in result["time"]])
+    assert np.max(np.abs(result["controller.y_d"] - expected)) < 1e-15

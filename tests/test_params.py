@@ -1,0 +1,74 @@
+"""Parameter dataclasses: validation messages and the uncertainty helper."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from ehss_fmu.controllers import make_controller
+from ehss_fmu.params import (
+    GAINS,
+    UNCERTAIN_FIELDS,
+    Bounds,
+    DisturbanceParams,
+    InitialState,
+    PlantParams,
+    check_initial_state,
+    perturb,
+)
+from ehss_fmu.plant import Plant, PlantModel
+
+
+@pytest.mark.parametrize(
+    ("obj", "match"),
+    [
+        (PlantParams(m=0.0), r"m = 0.0 kg is outside the allowed range \(0, inf\)"),
+        (PlantParams(m=-1.0), r"m = -1.0"),
+        (PlantParams(p_s=1e5, p_r=2e5), r"p_s = 100000.0 Pa must exceed p_r"),
+        (PlantParams(beta_e=float("nan")), r"beta_e = nan is not finite"),
+        (Bounds(c_v=0.0), r"c_v = 0.0 m/s is outside"),
+        (DisturbanceParams(v_s=-0.01), r"v_s = -0.01"),
+    ],
+)
+def test_bad_parameters_name_field_value_and_range(obj, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        obj.validate()
+
+
+def test_initial_state_outside_bounds_is_named() -> None:
+    with pytest.raises(ValueError, match=r"y_0 = 0.2 lies outside the state bound.*\(-0.1, 0.1\)"):
+        check_initial_state(InitialState(y_0=0.2), Bounds())
+
+
+def test_bad_gains_are_named_with_prefix() -> None:
+    gains = dataclasses.replace(GAINS["ndo_anc"](), kappa_2=-5.0)
+    with pytest.raises(ValueError, match=r"ndo_anc.kappa_2 = -5.0"):
+        make_controller("ndo_anc", gains)
+    with pytest.raises(ValueError, match=r"algorithm = 'lqr' is not allowed"):
+        make_controller("lqr")
+    with pytest.raises(ValueError, match="must be PIDGains"):
+        make_controller("pid", GAINS["bc"]())
+
+
+def test_plant_rejects_bad_model() -> None:
+    with pytest.raises(ValueError, match="rho"):
+        Plant(PlantModel(params=PlantParams(rho=0.0)))
+
+
+def test_perturb_is_bounded_seeded_and_touches_only_uncertain_fields() -> None:
+    nominal = PlantParams()
+    draws = [perturb(nominal, 0.1, seed) for seed in range(50)]
+    for p in draws:
+        for f in dataclasses.fields(PlantParams):
+            ratio = getattr(p, f.name) / getattr(nominal, f.name) if getattr(nominal, f.name) else 1
+            if f.name in UNCERTAIN_FIELDS:
+                assert 0.9 <= ratio <= 1.1
+            else:
+                assert ratio == 1.0
+    assert perturb(nominal, 0.1, 3) == perturb(nominal, 0.1, 3)
+    assert perturb(nominal, 0.1, 3) != perturb(nominal, 0.1, 4)
+    spread = max(d.beta_e for d in draws) / min(d.beta_e for d in draws)
+    assert spread > 1.15  # the draws really use the +-10 % range
+    with pytest.raises(ValueError, match="fraction"):
+        perturb(nominal, 1.5, 0)

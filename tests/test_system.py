@@ -1,0 +1,74 @@
+"""System layer: the packed SSP through our master, through libcosim, and `ehss`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehss_fmu.cli import main, validate
+from ehss_fmu.master import simulate_ssp
+
+pytestmark = pytest.mark.system
+
+
+def libcosim_run(ssp: Path, stop: float, variables: dict[str, list[str]]):
+    """Run an SSP in libcosim and return {component.variable: samples}."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)
+    ex = CosimExecution.from_ssp_file(ssp_path=str(ssp))
+    obs = CosimObserver.create_time_series()
+    ex.add_observer(obs)
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = {}
+    for comp, names in variables.items():
+        by_name = {v.name.decode(): v.reference for v in ex.slave_variables(index[comp])}
+        for name in names:
+            refs[f"{comp}.{name}"] = (index[comp], by_name[name])
+            obs.start_time_series(index[comp], by_name[name], CosimVariableType.REAL)
+    assert ex.simulate_until(target_time=int(round(stop * 1e9)))
+    n = int(round(stop / 1e-3)) + 1
+    out = {}
+    for key, (slave, vr) in refs.items():
+        times, _, values = obs.time_series_real_samples(slave, vr, from_step=0, sample_count=n)
+        out[key] = np.array(values)
+        out["time"] = np.array(times) * 1e-9
+    return out
+
+
+def test_libcosim_runs_the_ssp_unmodified_and_agrees(fmu_dir: Path) -> None:
+    stop = 0.5
+    theirs = libcosim_run(fmu_dir / "ehss.ssp", stop, {"plant": ["y"], "controller": ["y_d", "u"]})
+    ours = simulate_ssp(fmu_dir / "ehss.ssp", stop_time=stop)
+    n = len(theirs["plant.y"])
+    assert n >= 0.99 * stop / 1e-3
+    assert np.allclose(theirs["time"], ours["time"][:n])
+    amplitude = np.max(np.abs(ours["controller.y_d"]))
+    assert np.max(np.abs(theirs["plant.y"] - ours["plant.y"][:n])) <= 1e-6 * amplitude
+    # libcosim applied the controller's .ssv (the String 'algorithm' included): same u.
+    # (Compared on the controller's output: libcosim samples an input at t_k before the
+    # master updates it for the step from t_k, one sample behind our recording.)
+    assert np.max(np.abs(theirs["controller.u"] - ours["controller.u"][:n])) <= 1e-6 * 10.0
+
+
+def test_ehss_validate_passes_and_fails_honestly(fmu_dir: Path, tmp_path: Path) -> None:
+    assert validate(fmu_dir) == 0
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "plant.fmu").write_bytes(b"not a zip")
+    assert validate(broken) == 1
+
+
+def test_ehss_run_main_job_writes_csv_and_png(fmu_dir: Path, capsys) -> None:
+    code = main(["run", "--out", str(fmu_dir), "--stop-time", "0.6", "--reference", "sine"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "mu_e" in printed and "constraint margins" in printed
+    assert (fmu_dir / "results" / "ndo_anc_sine.csv").stat().st_size > 1000
+    png = fmu_dir / "results" / "ndo_anc_sine.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
