@@ -49,14 +49,19 @@ def run_fmpy(ssp: Path, stop: float) -> None:
 
     params = ParameterSet(name="explicit")
     with zipfile.ZipFile(ssp) as zf:
-        for comp, name in (("plant", "plant_nominal.ssv"), ("controller", "controller_ndo_anc.ssv")):
+        for comp, name in (
+            ("plant", "plant_nominal.ssv"),
+            ("controller", "controller_ndo_anc.ssv"),
+        ):
             zf.extract(f"resources/{name}", ssp.parent / "bench_ssv")
             pset = read_ssv(str(ssp.parent / "bench_ssv" / "resources" / name))
             for p in pset.parameters:
                 if p.type == "String":
                     continue  # fmpy's set_value has no String branch; the defaults match
                 value = {"Real": float, "Integer": int}.get(p.type, str)(p.value)
-                params.parameters.append(Parameter(name=f"{comp}.{p.name}", type=p.type, value=value))
+                params.parameters.append(
+                    Parameter(name=f"{comp}.{p.name}", type=p.type, value=value)
+                )
     simulate_ssp(str(ssp), stop_time=stop, step_size=1e-3, parameter_set=params)
 
 
@@ -66,7 +71,7 @@ def run_libcosim(ssp: Path, stop: float) -> None:
 
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_ssp_file(ssp_path=str(ssp))
-    assert ex.simulate_until(target_time=int(round(stop * 1e9)))
+    assert ex.simulate_until(target_time=round(stop * 1e9))
 
 
 def main() -> None:
@@ -93,10 +98,15 @@ def main() -> None:
             print(f"{label:28s} failed: {exc}")
             continue
         rates[label] = args.stop / wall
-        print(f"{label:28s} {wall:8.3f} s wall for {args.stop:g} s  ->  {rates[label]:7.2f} x real time")
+        print(
+            f"{label:28s} {wall:8.3f} s wall for {args.stop:g} s"
+            f"  ->  {rates[label]:7.2f} x real time"
+        )
     base = rates.get("(a) FMUs via our master")
     if base:
-        print("ratios to (a):", ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items()))
+        print(
+            "ratios to (a):", ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items())
+        )
 
 
 if __name__ == "__main__":

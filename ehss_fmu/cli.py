@@ -106,7 +106,11 @@ def run_main_job(
     )
     try:
         result = simulate_ssp(
-            paths["ssp"], sets, settings, stop_time=stop_time, order=order,
+            paths["ssp"],
+            sets,
+            settings,
+            stop_time=stop_time,
+            order=order,
             progress=Progress("simulating"),
         )
     except MasterError as exc:
@@ -126,7 +130,10 @@ def run_main_job(
     whole = tracking_indices(t, e)
     steady = tracking_indices(t, e, 0.5) if t[-1] > 0.5 else whole
     margins = constraint_margins(
-        result["plant.y"], result["plant.v"], result["plant.p_L"], result["plant.u"],
+        result["plant.y"],
+        result["plant.v"],
+        result["plant.p_L"],
+        result["plant.u"],
         bounds.as_tuple(),
     )
     effort = control_effort(t, result["plant.u"])
@@ -136,8 +143,14 @@ def run_main_job(
     print("constraint margins max|x|/c: " + ", ".join(f"{k} {v:.3f}" for k, v in margins.items()))
     print(f"control effort: RMS u {effort['u_rms']:.3f} V, RMS du/dt {effort['du_rms']:.1f} V/s")
     png = tracking_figure(
-        {algorithm: {"t": t, "y": result["plant.y"], "y_d": result["controller.y_d"],
-                     "u": result["plant.u"]}},
+        {
+            algorithm: {
+                "t": t,
+                "y": result["plant.y"],
+                "y_d": result["controller.y_d"],
+                "u": result["plant.u"],
+            }
+        },
         out / "results" / f"{algorithm}_{reference}.png",
         title=f"{algorithm} on {reference} ({scenario} plant)",
     )
@@ -267,7 +280,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "run":
         overrides = dict(parse_assignment(s) for s in args.set)
         return run_main_job(
-            args.out, args.algorithm, args.reference, args.stop_time, args.scenario, overrides,
+            args.out,
+            args.algorithm,
+            args.reference,
+            args.stop_time,
+            args.scenario,
+            overrides,
             args.order,
         )
     if args.command == "validate":

@@ -37,7 +37,7 @@ def expm(a: np.ndarray) -> np.ndarray:
     """
     a = np.asarray(a, dtype=float)
     norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
+    squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
     scaled = a / (2.0**squarings)
     result = np.eye(a.shape[0])
     term = np.eye(a.shape[0])
@@ -60,7 +60,7 @@ class ConstraintMap:
         Magnitude of the lower bound (x > -c_a); defaults to ``c_b`` (symmetric).
     """
 
-    __slots__ = ("c_a", "c_b", "symmetric", "_hi", "_lo")
+    __slots__ = ("_hi", "_lo", "c_a", "c_b", "symmetric")
 
     def __init__(self, c_b: float, c_a: float | None = None):
         c_a = c_b if c_a is None else c_a
@@ -141,7 +141,7 @@ class ConstraintMap:
 class IdentityMap:
     """No constraint: s = x, mu = 1, no saturation of virtual controls."""
 
-    __slots__ = ("c_b", "c_a")
+    __slots__ = ("c_a", "c_b")
 
     def __init__(self, c_b: float = math.inf):
         self.c_b = c_b
@@ -183,7 +183,7 @@ class RBFNetwork:
     evenly spaced in [-1, 1]; inputs are the states divided by their bounds.
     """
 
-    __slots__ = ("centres", "width", "_k")
+    __slots__ = ("_k", "centres", "width")
 
     def __init__(self, n_centres: int, width: float):
         if n_centres < 1:
@@ -216,7 +216,7 @@ class RBFNetwork:
 class MLPAdaptiveLaw:
     """theta_hat' = gamma (mu^2 z^2 Phi'Phi / (2 a^2) - sigma theta_hat), theta_hat >= 0."""
 
-    __slots__ = ("gamma", "sigma", "a", "h", "theta", "_decay", "_gain")
+    __slots__ = ("_decay", "_gain", "a", "gamma", "h", "sigma", "theta")
 
     def __init__(self, gamma: float, sigma: float, a: float, h: float, theta_0: float = 0.0):
         self.gamma, self.sigma, self.a, self.h = gamma, sigma, a, h
@@ -253,7 +253,7 @@ class DisturbanceObserver:
         Sample period [s].
     """
 
-    __slots__ = ("kappa", "h", "estimate", "x_prev", "_decay")
+    __slots__ = ("_decay", "estimate", "h", "kappa", "x_prev")
 
     def __init__(self, kappa: float, h: float):
         self.kappa, self.h = kappa, h
@@ -298,7 +298,7 @@ class SecondOrderFilter:
         Sample period [s].
     """
 
-    __slots__ = ("omega", "zeta", "h", "q1", "r2", "started", "_phi", "_gamma", "ramp_gain")
+    __slots__ = ("_gamma", "_phi", "h", "omega", "q1", "r2", "ramp_gain", "started", "zeta")
 
     def __init__(self, omega: float, zeta: float, h: float):
         if not omega > 0.0 or not zeta > 0.0 or not h > 0.0:

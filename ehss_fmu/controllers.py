@@ -13,7 +13,8 @@ with s_i = T_i^-1(x_i), mu_i = ds_i/dx_i, z1 = s1 - s_d, z_{i+1} = s_{i+1} - q1_
 h_{i+1} = (T(q1_i + z_{i+1}) - T(q1_i)) / z_{i+1}::
 
     alpha_i = (1/g_i) [ -f_i - Dhat_i + (q2_{i-1} - k_i z_i)/mu_i
-                        - mu_i z_i thhat_i Phi_i'Phi_i/(2 a_i^2) - mu_{i-1} g_{i-1} h_i z_{i-1}/mu_i ]
+                        - mu_i z_i thhat_i Phi_i'Phi_i/(2 a_i^2)
+                        - mu_{i-1} g_{i-1} h_i z_{i-1}/mu_i ]
     abar_i  = lam c_{i+1} tanh(alpha_i / (lam c_{i+1}))        (smooth saturation)
 
 (q2_0 = ds_d/dt, g1 = g2 = 1, f1 = 0). Step 4 is *collapsed*: the augmented state
@@ -73,7 +74,7 @@ Jet = tuple[float, float, float, float]
 class NominalModel:
     """The controller's own copy of the plant in controller coordinates."""
 
-    __slots__ = ("p", "th1", "th2", "b", "dp_reg", "p_to_x3", "x3_to_p", "dp_supply")
+    __slots__ = ("b", "dp_reg", "dp_supply", "p", "p_to_x3", "th1", "th2", "x3_to_p")
 
     def __init__(self, p: PlantParams, dp_reg: float = SolverParams().dp_reg):
         self.p = p
@@ -109,7 +110,11 @@ class NominalModel:
         )
 
     def predict(
-        self, x: tuple[float, float, float], u: float, D: tuple[float, float, float], h: float,
+        self,
+        x: tuple[float, float, float],
+        u: float,
+        D: tuple[float, float, float],
+        h: float,
         substeps: int = 4,
     ) -> tuple[float, float, float]:
         """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay)."""
@@ -133,7 +138,9 @@ class Controller:
         """Return to the initial state."""
         raise NotImplementedError
 
-    def step(self, t: float, measurements: Measurements, reference: Jet) -> float:  # pragma: no cover
+    def step(
+        self, t: float, measurements: Measurements, reference: Jet
+    ) -> float:  # pragma: no cover
         """Sample the measurements at ``t`` [s] and return the command u [V]."""
         raise NotImplementedError
 
@@ -207,7 +214,10 @@ class Backstepping(Controller):
         """Zero the observers, adaptive parameters and filters."""
         g = self.gains
         h = self.h
-        self.filters = (SecondOrderFilter(g.omega, g.zeta, h), SecondOrderFilter(g.omega, g.zeta, h))
+        self.filters = (
+            SecondOrderFilter(g.omega, g.zeta, h),
+            SecondOrderFilter(g.omega, g.zeta, h),
+        )
         if self.use_nn:
             assert isinstance(g, ANCGains)
             self.rbf = RBFNetwork(g.rbf_centres, g.rbf_width)
@@ -227,7 +237,9 @@ class Backstepping(Controller):
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
 
-    def _observe(self, x1: float, x2: float, x3: float, f2: float, f3: float) -> tuple[float, float, float]:
+    def _observe(
+        self, x1: float, x2: float, x3: float, f2: float, f3: float
+    ) -> tuple[float, float, float]:
         """Update the three NDOs with this sample; returns (Dhat_1, Dhat_2, Dhat_3)."""
         m = self.model
         prev = self._prev

@@ -87,7 +87,7 @@ def _io(name: str, causality: str, unit: str, description: str) -> Variable:
         name=name,
         type="Real",
         causality=causality,
-        variability="continuous" if causality == "output" else "continuous",
+        variability="continuous",
         start=0.0,
         unit=unit,
         description=description,
@@ -160,7 +160,9 @@ _INTERNAL_DOC = {
 def _internal(name: str) -> Variable:
     stem, index = name.rsplit("_", 1)
     unit, doc = _INTERNAL_DOC[stem]
-    return _io(name, "output", unit, doc.replace("{i}", index).replace("{i+1}", str(int(index) + 1)))
+    return _io(
+        name, "output", unit, doc.replace("{i}", index).replace("{i+1}", str(int(index) + 1))
+    )
 
 
 CONTROLLER_OUTPUTS = [
@@ -205,8 +207,10 @@ def markdown(table: list[Variable]) -> str:
         hi = "inf" if v.hi is None else f"{v.hi:g}"
         return f"[{lo}, {hi}]"
 
-    rows = ["| name | causality | type | start | unit | range | description |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| name | causality | type | start | unit | range | description |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for v in table:
         start = fmt(v.start) if v.causality == "parameter" else ""
         rows.append(

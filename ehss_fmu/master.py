@@ -87,9 +87,13 @@ def _callbacks(sink: list[tuple[str, int, str]]):
         fmi2CallbackLoggerTYPE,
     )
 
-    def logger(env, instance, status, category, message):  # noqa: ARG001
+    def logger(env, instance, status, category, message):
         sink.append(
-            ((instance or b"").decode("utf-8", "replace"), int(status), (message or b"").decode("utf-8", "replace"))
+            (
+                (instance or b"").decode("utf-8", "replace"),
+                int(status),
+                (message or b"").decode("utf-8", "replace"),
+            )
         )
 
     callbacks = fmi2CallbackFunctions()
@@ -202,7 +206,9 @@ def _coerce(component: str, name: str, kind: str, value: Any, source: str) -> An
     where = f"{component}.{name}"
     if kind == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise MasterError(f"{where} is Real; got {value!r} ({type(value).__name__}) from {source}")
+            raise MasterError(
+                f"{where} is Real; got {value!r} ({type(value).__name__}) from {source}"
+            )
         return float(value)
     if kind == "Integer":
         if isinstance(value, bool) or not (
@@ -212,7 +218,9 @@ def _coerce(component: str, name: str, kind: str, value: Any, source: str) -> An
         return int(value)
     if kind == "String":
         if not isinstance(value, str):
-            raise MasterError(f"{where} is String; got {value!r} ({type(value).__name__}) from {source}")
+            raise MasterError(
+                f"{where} is String; got {value!r} ({type(value).__name__}) from {source}"
+            )
         return value
     if kind == "Boolean":
         return bool(value)
@@ -276,8 +284,9 @@ def simulate_ssp(
     t_end = experiment.get("stopTime", 1.0) if stop_time is None else stop_time
     h = experiment.get("stepSize") if step_size is None else step_size
     if h is None:
-        raise MasterError("no step size: the SSD has no osp:FixedStepAlgorithm baseStepSize "
-                          "and none was given")
+        raise MasterError(
+            "no step size: the SSD has no osp:FixedStepAlgorithm baseStepSize and none was given"
+        )
     for label, value in (("start_time", t0), ("stop_time", t_end), ("step_size", h)):
         if not math.isfinite(value):
             raise MasterError(f"{label} = {value!r} is not finite")
@@ -285,7 +294,7 @@ def simulate_ssp(
         raise MasterError(f"step_size = {h!r} s must be > 0")
     if not t_end > t0:
         raise MasterError(f"stop_time = {t_end!r} s must exceed start_time = {t0!r} s")
-    n_steps = int(round((t_end - t0) / h))
+    n_steps = round((t_end - t0) / h)
 
     sink: list[tuple[str, int, str]] = []
     callbacks = _callbacks(sink)
@@ -307,14 +316,20 @@ def simulate_ssp(
                 prefix = binding.prefix or ""
                 for pset in binding.parameterValues:
                     for p in pset.parameters:
-                        name = p.name[len(prefix) :] if prefix and p.name.startswith(prefix) else p.name
+                        name = (
+                            p.name[len(prefix) :]
+                            if prefix and p.name.startswith(prefix)
+                            else p.name
+                        )
                         values[element.name][name] = (_parse_value(p.type, p.value), "SSD binding")
         for item in parameter_files:
             if isinstance(item, tuple):
                 comp, path = item
                 if comp not in components:
-                    raise MasterError(f"parameter file {path}: no component {comp!r} in the SSP "
-                                      f"(components: {', '.join(components)})")
+                    raise MasterError(
+                        f"parameter file {path}: no component {comp!r} in the SSP "
+                        f"(components: {', '.join(components)})"
+                    )
                 for key, value in read_parameter_file(path).items():
                     values[comp][key] = (value, str(path))
             else:
@@ -338,7 +353,7 @@ def simulate_ssp(
         # Connections, checked before anything is instantiated.
         links = []
         for c in ssd.system.connections:
-            for comp_name, conn in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
+            for comp_name in (c.startElement, c.endElement):
                 if comp_name not in components:
                     raise MasterError(f"connection names unknown component {comp_name!r}")
             src = components[c.startElement].variable(c.startConnector, "connection source")
@@ -380,7 +395,9 @@ def simulate_ssp(
             _call(comp, "exitInitializationMode", t0, sink)
             errors = [m for (_, status, m) in sink[before:] if status >= 3]
             if errors:
-                raise MasterError(f"component {name!r} rejected its parameters: " + "; ".join(errors))
+                raise MasterError(
+                    f"component {name!r} rejected its parameters: " + "; ".join(errors)
+                )
 
         return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
     finally:
@@ -409,7 +426,9 @@ def _call(comp: _Component, method: str, t: float, sink: list, *args: Any) -> No
         if "fatal" in str(exc):
             comp.alive = False  # after fmi2Fatal the instance must not be touched again
         detail = "; ".join(msgs) if msgs else "no log message"
-        raise MasterError(f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}") from exc
+        raise MasterError(
+            f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}"
+        ) from exc
 
 
 def _run(
@@ -444,7 +463,9 @@ def _run(
 
     def read(name: str) -> None:
         vrs = outputs[name]
-        current[name] = dict(zip(vrs, components[name].fmu.getReal(vrs), strict=True)) if vrs else {}
+        current[name] = (
+            dict(zip(vrs, components[name].fmu.getReal(vrs), strict=True)) if vrs else {}
+        )
 
     def feed(name: str, row: np.ndarray) -> None:
         links_in = inputs_of[name]
@@ -464,8 +485,11 @@ def _run(
                 row[i + 1] = current[c][vr]
 
     def record_unfed_inputs(row: np.ndarray) -> None:
-        pending = [(i, c, vr) for i, (c, _, vr, caus) in enumerate(columns)
-                   if caus == "input" and math.isnan(row[i + 1])]
+        pending = [
+            (i, c, vr)
+            for i, (c, _, vr, caus) in enumerate(columns)
+            if caus == "input" and math.isnan(row[i + 1])
+        ]
         by_comp: dict[str, list[tuple[int, int]]] = {}
         for i, c, vr in pending:
             by_comp.setdefault(c, []).append((i, vr))

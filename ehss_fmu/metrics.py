@@ -30,7 +30,9 @@ def tracking_indices(t: np.ndarray, e: np.ndarray, t_from: float = 0.0) -> Indic
     t = np.asarray(t, dtype=float)
     a = np.abs(np.asarray(e, dtype=float))[t >= t_from - 1e-12]
     if a.size == 0:
-        raise ValueError(f"no samples with t >= {t_from} s (run ends at {t[-1] if t.size else 0} s)")
+        raise ValueError(
+            f"no samples with t >= {t_from} s (run ends at {t[-1] if t.size else 0} s)"
+        )
     if not np.all(np.isfinite(a)):
         raise ValueError("tracking error contains non-finite values")
     mu = float(a.mean())

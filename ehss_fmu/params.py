@@ -279,9 +279,7 @@ REFERENCES = ("external", "arctan_sine", "sine", "multisine", "quasi_sine")
 class ControllerConfig(ParamSet):
     """Which controller runs, what it tracks, and the loop's sampling order."""
 
-    algorithm: str = param(
-        "ndo_anc", "", "", "control algorithm", choices=ALGORITHMS
-    )
+    algorithm: str = param("ndo_anc", "", "", "control algorithm", choices=ALGORITHMS)
     reference: str = param(
         "arctan_sine",
         "",
@@ -360,12 +358,23 @@ class NDOANCGains(ANCGains):
     kappa_2: float = nonnegative(800.0, "1/s", "kappa_2", "NDO gain of step 2")
     kappa_3: float = nonnegative(1200.0, "1/s", "kappa_3", "NDO gain of step 3")
     lam: float = param(
-        0.95, "1", "lambda", "virtual controls saturate at lam times the next bound",
-        lo=0.0, hi=1.0, lo_open=True, hi_open=True,
+        0.95,
+        "1",
+        "lambda",
+        "virtual controls saturate at lam times the next bound",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
+        hi_open=True,
     )
     knee: float = param(
-        0.7, "1", "", "virtual controls pass unchanged up to knee * lam * bound",
-        lo=0.0, hi=1.0, hi_open=True,
+        0.7,
+        "1",
+        "",
+        "virtual controls pass unchanged up to knee * lam * bound",
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
     )
 
 

@@ -18,7 +18,9 @@ where the orifice or the friction law makes the step stiff (:func:`substeps`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from .params import DisturbanceParams, InitialState, PlantParams, SolverParams
 
@@ -49,9 +51,9 @@ def load_flow(x_v: float, p_L: float, p: PlantParams, dp_reg: float) -> float:
 class PlantModel:
     """Parameters bundled for the right-hand side (truth plant)."""
 
-    params: PlantParams = PlantParams()
-    disturbance: DisturbanceParams = DisturbanceParams()
-    solver: SolverParams = SolverParams()
+    params: PlantParams = field(default_factory=PlantParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    solver: SolverParams = field(default_factory=SolverParams)
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field."""
@@ -91,7 +93,11 @@ MAX_SUBSTEPS = 2000
 
 
 def substeps(
-    t: float, state: tuple[float, float, float], h: float, x_v: float, F_ext: float,
+    t: float,
+    state: tuple[float, float, float],
+    h: float,
+    x_v: float,
+    F_ext: float,
     model: PlantModel,
 ) -> int:
     """Number of RK4 substeps for one communication step of ``h`` [s].
@@ -111,9 +117,12 @@ def substeps(
     dp = p.p_s - p.p_r - (p_L if x_v >= 0.0 else -p_L)
     dp_near = max(abs(dp) - abs(dp_dt) * h, 0.0)
     gain = 4.0 * p.beta_e / p.V_t
-    lam = gain * (p.C_d * p.w * abs(x_v) / math.sqrt(p.rho)) * sroot_slope(
-        dp_near, model.solver.dp_reg
-    ) + gain * p.C_t
+    lam = (
+        gain
+        * (p.C_d * p.w * abs(x_v) / math.sqrt(p.rho))
+        * sroot_slope(dp_near, model.solver.dp_reg)
+        + gain * p.C_t
+    )
     n = max(n, math.ceil(h * lam / STIFF_STEP))
     d = model.disturbance
     if d.F_c:
@@ -215,8 +224,8 @@ class Plant:
 
 
 def inverse_dynamics(
-    reference: object, params: PlantParams, t: "np.ndarray", dp_reg: float = SolverParams().dp_reg
-) -> dict[str, "np.ndarray"]:
+    reference: object, params: PlantParams, t: np.ndarray, dp_reg: float = SolverParams().dp_reg
+) -> dict[str, np.ndarray]:
     """Open-loop command that makes the nominal plant follow ``reference`` exactly.
 
     From the jet (y_d, v_d, a_d, j_d): p_L = (m a + K y + B v)/A,
@@ -224,8 +233,6 @@ def inverse_dynamics(
     orifice law solved for x_v and u = x_v / k_v. Returns arrays ``u`` [V], ``p_L`` [Pa],
     ``Q_L`` [m3/s] over the times ``t`` [s] (a feasibility check of a reference).
     """
-    import numpy as np
-
     p = params
     jets = np.array([reference(float(ti)) for ti in t])  # type: ignore[operator]
     y, v, a, j = jets.T

@@ -113,7 +113,7 @@ def simulate(
         initial = InitialState(y_0=ref(0.0)[0]) if start_on_reference else InitialState()
     plant_block = Plant(plant or PlantModel(), initial)
     controller.reset()
-    n = int(round(t_end / h))
+    n = round(t_end / h)
     names = controller.INTERNALS
     t_arr = np.arange(n + 1) * h
     out = np.full((n + 1, 6), np.nan)

@@ -32,6 +32,7 @@ from .params import (
 )
 
 SSD_NAME = "SystemStructure.ssd"
+FMU_TYPE = "application/x-fmu-sharedlibrary"
 STEP = 1e-3
 STOP = 2.0
 UNCERTAIN_SEED = 0
@@ -100,7 +101,8 @@ def _connectors(table: list[Variable]) -> str:
     for v in table:
         if v.causality in ("input", "output"):
             rows.append(
-                f'    <ssd:Connector name="{v.name}" kind="{v.causality}"><ssc:Real/></ssd:Connector>'
+                f'    <ssd:Connector name="{v.name}" kind="{v.causality}">'
+                "<ssc:Real/></ssd:Connector>"
             )
     return "\n".join(rows)
 
@@ -136,13 +138,13 @@ def system_description(
   {NS}>
  <ssd:System name="Root">
   <ssd:Elements>
-   <ssd:Component name="controller" type="application/x-fmu-sharedlibrary" source="resources/controller.fmu">
+   <ssd:Component name="controller" type="{FMU_TYPE}" source="resources/controller.fmu">
    <ssd:Connectors>
 {_connectors(controller_table())}
    </ssd:Connectors>
 {binding(controller_set)}
    </ssd:Component>
-   <ssd:Component name="plant" type="application/x-fmu-sharedlibrary" source="resources/plant.fmu">
+   <ssd:Component name="plant" type="{FMU_TYPE}" source="resources/plant.fmu">
    <ssd:Connectors>
 {_connectors(plant_table())}
    </ssd:Connectors>

@@ -120,7 +120,7 @@ def test_ndo_estimate_converges_within_five_time_constants() -> None:
     ndo = DisturbanceObserver(kappa, h)
     x_prev = None
     amplitude = 0.5  # max |D|
-    for k in range(int(round(t_end / h)) + 1):
+    for k in range(round(t_end / h) + 1):
         t = k * h
         x = float(sol.sol(t)[0])
         F_mean = 0.0 if x_prev is None else 0.5 * ((-2 * x_prev + u(t - h)) + (-2 * x + u(t)))
@@ -147,7 +147,7 @@ def test_second_order_filter_estimates_derivative() -> None:
     errors = []
     for k in range(2000):
         t = k * h
-        q1, q2 = filt.q1, filt.q2
+        _q1, q2 = filt.q1, filt.q2
         if t > 0.05:
             errors.append(abs(q2 - w_in * math.cos(w_in * t)))
         filt.update(math.sin(w_in * t))
@@ -160,7 +160,7 @@ def test_second_order_filter_discretisation_is_exact() -> None:
     filt = SecondOrderFilter(omega, zeta, h)
     filt.start(0.3)
     filt.update(0.3)  # at rest on 0.3
-    x_prev, x_now = 0.3, 0.8
+    _x_prev, x_now = 0.3, 0.8
     filt.update(x_now)  # the step from x_prev = 0.3 (slope 0) ...
     q_start = (filt.q1, filt.q2)
     filt.update(1.0)  # ... and this one with the input ramping 0.8 -> 0.8 + (0.8 - 0.3)

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import uncertain_plant
+
 from ehss_fmu.controllers import make_controller
 from ehss_fmu.params import ALGORITHMS, PAPER_DISTURBANCE, Bounds, InitialState, PlantParams
 from ehss_fmu.plant import PlantModel

@@ -30,7 +30,9 @@ def test_validate_fmu_reports_nothing(fmu_dir: Path, name: str) -> None:
     assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
 
 
-@pytest.mark.parametrize(("name", "table"), [("plant", plant_table), ("controller", controller_table)])
+@pytest.mark.parametrize(
+    ("name", "table"), [("plant", plant_table), ("controller", controller_table)]
+)
 def test_model_description_matches_the_table(fmu_dir: Path, name: str, table) -> None:
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
     variables = {v.name: v for v in md.modelVariables}
@@ -49,18 +51,26 @@ def test_fmu_system_equals_core_loop(fmu_dir: Path, algorithm: str) -> None:
     reference = "multisine"
     result = simulate_ssp(
         fmu_dir / "ehss.ssp",
-        [("controller", ROOT / "ssp" / f"controller_{algorithm}.ssv"),
-         ("plant", ROOT / "ssp" / "plant_uncertain.ssv")],
+        [
+            ("controller", ROOT / "ssp" / f"controller_{algorithm}.ssv"),
+            ("plant", ROOT / "ssp" / "plant_uncertain.ssv"),
+        ],
         {"controller.reference": reference},
         stop_time=0.3,
     )
     assert result.error is None
     from conftest import uncertain_plant
 
-    core = simulate(algorithm, reference, 0.3, plant=uncertain_plant(ssp.UNCERTAIN_SEED),
-                    initial=None)
-    for fmu_name, core_name in (("plant.y", "y"), ("plant.v", "v"), ("plant.p_L", "p_L"),
-                                ("plant.u", "u"), ("controller.y_d", "y_d")):
+    core = simulate(
+        algorithm, reference, 0.3, plant=uncertain_plant(ssp.UNCERTAIN_SEED), initial=None
+    )
+    for fmu_name, core_name in (
+        ("plant.y", "y"),
+        ("plant.v", "v"),
+        ("plant.p_L", "p_L"),
+        ("plant.u", "u"),
+        ("controller.y_d", "y_d"),
+    ):
         a, b = result[fmu_name], getattr(core, core_name)
         scale = np.max(np.abs(b))
         assert np.max(np.abs(a - b)) <= 1e-9 * scale, fmu_name
@@ -68,9 +78,11 @@ def test_fmu_system_equals_core_loop(fmu_dir: Path, algorithm: str) -> None:
 
 def test_gauss_seidel_master_equals_core_gauss_seidel(fmu_dir: Path) -> None:
     result = simulate_ssp(
-        fmu_dir / "ehss.ssp", overrides={"controller.reference": "sine",
-                                         "controller.sample_delay": 0},
-        stop_time=0.2, order="gauss_seidel", sequence=["controller", "plant"],
+        fmu_dir / "ehss.ssp",
+        overrides={"controller.reference": "sine", "controller.sample_delay": 0},
+        stop_time=0.2,
+        order="gauss_seidel",
+        sequence=["controller", "plant"],
     )
     core = simulate("ndo_anc", "sine", 0.2, order="gauss_seidel")
     assert result.error is None
@@ -82,10 +94,21 @@ def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
     fmpy_cli = str(exe) if exe.exists() else shutil.which("fmpy")
     assert fmpy_cli, "the fmpy command is not installed"
     out = subprocess.run(
-        [fmpy_cli, "simulate", str(fmu_dir / "plant.fmu"),
-         "--stop-time", "0.05", "--start-values", "u", "1.0",
-         "--output-file", str(fmu_dir / "cli.csv")],
-        capture_output=True, text=True, timeout=120,
+        [
+            fmpy_cli,
+            "simulate",
+            str(fmu_dir / "plant.fmu"),
+            "--stop-time",
+            "0.05",
+            "--start-values",
+            "u",
+            "1.0",
+            "--output-file",
+            str(fmu_dir / "cli.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 0, out.stderr
     rows = (fmu_dir / "cli.csv").read_text().splitlines()
@@ -117,8 +140,9 @@ def test_negative_mass_is_rejected_with_the_fmus_message(fmu_dir: Path) -> None:
     with pytest.raises(MasterError, match=r"m = -1.0 kg is outside the allowed range \(0, inf\)"):
         simulate_ssp(fmu_dir / "ehss.ssp", overrides={"plant.m": -1.0}, stop_time=0.01)
     with pytest.raises(MasterError, match=r"algorithm = 'lqr' is not allowed"):
-        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": "lqr"},
-                     stop_time=0.01)
+        simulate_ssp(
+            fmu_dir / "ehss.ssp", overrides={"controller.algorithm": "lqr"}, stop_time=0.01
+        )
 
 
 def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, tmp_path) -> None:
@@ -126,7 +150,9 @@ def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, 
     # The plant alone in an SSP, its input u held at NaN from the start.
     ssd = ssp.system_description().replace(
         '<ssd:Connection startElement="controller" startConnector="u" endElement="plant" '
-        'endConnector="u"/>', "")
+        'endConnector="u"/>',
+        "",
+    )
     pkg = tmp_path / "open_loop.ssp"
     with zipfile.ZipFile(fmu_dir / "ehss.ssp") as src, zipfile.ZipFile(pkg, "w") as dst:
         for item in src.namelist():
@@ -174,8 +200,11 @@ def test_ssv_defaults_equal_dataclass_defaults() -> None:
 
 
 def test_reference_generated_inside_controller_fmu(fmu_dir: Path) -> None:
-    result = simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.reference": "quasi_sine",
-                                                           "plant.y_0": 0.025}, stop_time=0.1)
+    result = simulate_ssp(
+        fmu_dir / "ehss.ssp",
+        overrides={"controller.reference": "quasi_sine", "plant.y_0": 0.025},
+        stop_time=0.1,
+    )
     ref = make_reference("quasi_sine")
     expected = np.array([ref(t)[0] for t in result["time"]])
     assert np.max(np.abs(result["controller.y_d"] - expected)) < 1e-15

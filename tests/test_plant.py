@@ -28,7 +28,7 @@ def rich_input(t: float) -> float:
 def test_plant_matches_radau_reference(h: float, disturbed: bool) -> None:
     model = PlantModel(disturbance=PAPER_DISTURBANCE if disturbed else PlantModel().disturbance)
     t_end = 0.5 if h == 1e-3 else 2.0
-    n = int(round(t_end / h))
+    n = round(t_end / h)
     plant = Plant(model, InitialState(y_0=0.01))
     ours = [plant.state]
     ref_state = np.array(plant.state)
@@ -73,8 +73,7 @@ def test_orifice_is_regularised_near_zero_drop() -> None:
     p = model.params
     # p_L = p_s with a fully open valve: the classic sqrt has infinite slope here.
     dps = [
-        rhs(0.0, 0.0, 0.0, p.p_s - p.p_r + dp, p.k_v * 10, 0.0, model)[2]
-        for dp in (-1.0, 0.0, 1.0)
+        rhs(0.0, 0.0, 0.0, p.p_s - p.p_r + dp, p.k_v * 10, 0.0, model)[2] for dp in (-1.0, 0.0, 1.0)
     ]
     assert all(math.isfinite(x) for x in dps)
     slope = (dps[2] - dps[0]) / 2.0

@@ -41,5 +41,5 @@ def test_unknown_reference_and_parameter_are_named() -> None:
         make_reference("square")
     with pytest.raises(ValueError, match="'amp'"):
         make_reference("sine", amp=1.0)
-    with pytest.raises(ValueError, match="sine.frequency"):
+    with pytest.raises(ValueError, match=r"sine\.frequency"):
         make_reference("sine", frequency=-1.0)

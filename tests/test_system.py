@@ -31,8 +31,8 @@ def libcosim_run(ssp: Path, stop: float, variables: dict[str, list[str]]):
         for name in names:
             refs[f"{comp}.{name}"] = (index[comp], by_name[name])
             obs.start_time_series(index[comp], by_name[name], CosimVariableType.REAL)
-    assert ex.simulate_until(target_time=int(round(stop * 1e9)))
-    n = int(round(stop / 1e-3)) + 1
+    assert ex.simulate_until(target_time=round(stop * 1e9))
+    n = round(stop / 1e-3) + 1
     out = {}
     for key, (slave, vr) in refs.items():
         times, _, values = obs.time_series_real_samples(slave, vr, from_step=0, sample_count=n)
