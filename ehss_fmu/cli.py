@@ -209,6 +209,29 @@ def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
     return 0 if not problems else 1
 
 
+def compare_command(args: argparse.Namespace) -> int:
+    """Run the comparison and print its tables."""
+    from .compare import compare, format_markdown
+
+    try:
+        result = compare(
+            args.out, args.references.split(","), args.controllers.split(","), args.duration,
+            args.uncertainty, args.seed, args.runs, args.via, args.workers,
+            progress=Progress(f"{args.runs} x comparison"), build_dir=args.build,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for ref, rows in result["tables"].items():
+        print(f"\n## {ref}\n")
+        print(format_markdown(rows))
+    for ref, rows in result["montecarlo"].items():
+        print(f"\n## Monte Carlo: {ref}\n")
+        print(format_markdown(rows))
+    print(f"\nwrote {args.out / 'report.md'} ({result['elapsed']:.1f} s)")
+    return 0
+
+
 def build_command(out: Path) -> int:
     """Build plant.fmu, controller.fmu and ehss.ssp into ``out``."""
     from .build import build_all
@@ -269,6 +292,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", default="nominal", help="nominal or uncertain plant")
     p.add_argument("--order", default="jacobi", choices=("jacobi", "gauss_seidel"))
     p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE")
+    p = sub.add_parser("compare", help="the paper's comparison: tables, figures, report.md")
+    p.add_argument("--out", type=Path, default=Path("results"))
+    p.add_argument("--build", type=Path, default=DEFAULT_OUT, help="where the FMUs are built")
+    p.add_argument("--references", default=",".join(["arctan_sine", "sine", "multisine",
+                                                      "quasi_sine"]))
+    p.add_argument("--controllers", default="ndo_anc,anc,bc,smc,pid")
+    p.add_argument("--duration", type=float, default=2.0)
+    p.add_argument("--uncertainty", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--runs", type=int, default=1, help="Monte Carlo plants per pair")
+    p.add_argument("--workers", type=int, default=None, help="default: all cores")
+    p.add_argument("--via", default="fmu", choices=("fmu", "core"))
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
     p.add_argument("folder", nargs="?", type=Path, default=DEFAULT_OUT)
     p = sub.add_parser("generate", help="regenerate ssp/ and the README tables from the core")
@@ -290,6 +325,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.command == "validate":
         return validate(args.folder)
+    if args.command == "compare":
+        return compare_command(args)
     if args.command == "generate":
         return generate_command(args.root, args.check)
     return 2  # pragma: no cover

@@ -58,19 +58,28 @@ class ConstraintMap:
         Upper bound (x < c_b), same unit as x.
     c_a : float, optional
         Magnitude of the lower bound (x > -c_a); defaults to ``c_b`` (symmetric).
+    margin : float, optional
+        States are read no closer to a bound than this fraction of it before they are
+        mapped (``to_s``, ``mu``): a sampled loop can overshoot a bound between samples,
+        and at the bound itself mu and s are unbounded. ``to_x`` always stays strictly
+        inside the true bounds.
     """
 
-    __slots__ = ("_hi", "_lo", "c_a", "c_b", "symmetric")
+    __slots__ = ("_hi", "_lo", "_x_hi", "_x_lo", "c_a", "c_b", "symmetric")
 
-    def __init__(self, c_b: float, c_a: float | None = None):
+    def __init__(self, c_b: float, c_a: float | None = None, margin: float = 0.0):
         c_a = c_b if c_a is None else c_a
         if not (c_a > 0.0 and c_b > 0.0) or not (math.isfinite(c_a) and math.isfinite(c_b)):
             raise ValueError(f"constraint bounds must be positive and finite, got ({-c_a}, {c_b})")
         self.c_a = float(c_a)
         self.c_b = float(c_b)
         self.symmetric = self.c_a == self.c_b
-        self._hi = math.nextafter(self.c_b, 0.0)
-        self._lo = -math.nextafter(self.c_a, 0.0)
+        if not 0.0 <= margin < 1.0:
+            raise ValueError(f"constraint margin = {margin!r} is outside [0, 1)")
+        self._x_hi = math.nextafter(self.c_b, 0.0)
+        self._x_lo = -math.nextafter(self.c_a, 0.0)
+        self._hi = self.c_b * (1.0 - margin) if margin else self._x_hi
+        self._lo = -self.c_a * (1.0 - margin) if margin else self._x_lo
 
     def to_x(self, s: float) -> float:
         """x = T(s), strictly inside the bounds for every finite s."""
@@ -85,14 +94,14 @@ class ConstraintMap:
                 e = math.exp(2.0 * s)
                 x = ca * cb * (e - 1.0) / (ca * e + cb)
         # Floating point rounds c tanh(s) onto the bound for |s| > ~19: keep it inside.
-        if x >= self._hi:
-            return self._hi
-        if x <= self._lo:
-            return self._lo
+        if x >= self._x_hi:
+            return self._x_hi
+        if x <= self._x_lo:
+            return self._x_lo
         return x
 
     def clip(self, x: float) -> float:
-        """``x`` moved strictly inside the bounds (measurements can overshoot them)."""
+        """``x`` moved inside the bounds less the margin (measurements can overshoot)."""
         if x >= self._hi:
             return self._hi
         if x <= self._lo:

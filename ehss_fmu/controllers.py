@@ -200,7 +200,10 @@ class Backstepping(Controller):
         self.name = "ndo_anc" if self.use_ndo else ("anc" if self.use_nn else "bc")
         c3 = self.model.p_to_x3 * bounds.c_p
         if self.constrained:
-            self.maps = tuple(ConstraintMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
+            self.maps = tuple(
+                ConstraintMap(c, margin=gains.margin)  # type: ignore[attr-defined]
+                for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u)
+            )
             self.lam = gains.lam  # type: ignore[attr-defined]
             self.knee = gains.knee  # type: ignore[attr-defined]
         else:
@@ -282,7 +285,8 @@ class Backstepping(Controller):
         s_d = M1.to_s(reference[0])
         ds_d = M1.mu(reference[0]) * reference[1]
         z1 = s1 - s_d
-        alpha1 = -D1 + (ds_d - g.k_1 * z1) / mu1
+        h1 = M1.divided_difference(s_d, z1)
+        alpha1 = -D1 + ds_d / mu1 - g.k_1 * h1 * z1
         if self.use_nn:
             c_y, c_v, c3 = self.scales
             phi1 = self.rbf.phi_sq((x1 / c_y,))
@@ -296,7 +300,7 @@ class Backstepping(Controller):
         s2, mu2 = M2.to_s(x2), M2.mu(x2)
         z2 = s2 - beta1
         h2 = M2.divided_difference(beta1, z2)
-        alpha2 = -f2 - D2 + (q2_1 - g.k_2 * z2) / mu2 - mu1 * h2 * z1 / mu2
+        alpha2 = -f2 - D2 + q2_1 / mu2 - g.k_2 * h2 * z2 - g.coupling * mu1 * h2 * z1 / mu2
         if self.use_nn:
             phi2 = self.rbf.phi_sq((x1 / c_y, x2 / c_v))
             alpha2 -= self.laws[1].term(mu2, z2, phi2)
@@ -309,7 +313,7 @@ class Backstepping(Controller):
         s3, mu3 = M3.to_s(x3), M3.mu(x3)
         z3 = s3 - beta2
         h3 = M3.divided_difference(beta2, z3)
-        num = -f3 - D3 + (q2_2 - g.k_3 * z3) / mu3 - mu2 * h3 * z2 / mu3
+        num = -f3 - D3 + q2_2 / mu3 - g.k_3 * h3 * z3 - g.coupling * mu2 * h3 * z2 / mu3
         if self.use_nn:
             phi3 = self.rbf.phi_sq((x1 / c_y, x2 / c_v, x3 / c3))
             num -= self.laws[2].term(mu3, z3, phi3)

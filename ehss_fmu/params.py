@@ -303,8 +303,8 @@ class PIDGains(ParamSet):
     """PID on the position error e = y_d - y, filtered derivative, back-calculation."""
 
     k_p: float = nonnegative(125.0, "V/m", "k_p", "proportional gain")
-    k_i: float = nonnegative(6400.0, "V/(m.s)", "k_i", "integral gain")
-    k_d: float = nonnegative(0.16, "V.s/m", "k_d", "derivative gain")
+    k_i: float = nonnegative(1375.0, "V/(m.s)", "k_i", "integral gain")
+    k_d: float = nonnegative(0.2, "V.s/m", "k_d", "derivative gain")
     T_f: float = positive(2.0e-3, "s", "T_f", "time constant of the derivative filter")
     k_aw: float = nonnegative(100.0, "1/s", "k_aw", "anti-windup back-calculation gain")
 
@@ -314,9 +314,9 @@ class SMCGains(ParamSet):
     """Sliding mode on S = e'' + 2 lam e' + lam^2 e, equivalent control + boundary layer."""
 
     lam: float = positive(320.0, "rad/s", "lambda", "bandwidth of the sliding surface")
-    k_s: float = nonnegative(330.0, "1/s", "k_s", "linear reaching gain")
+    k_s: float = nonnegative(1320.0, "1/s", "k_s", "linear reaching gain")
     eta: float = nonnegative(350.0, "m/s3", "eta", "switching gain")
-    phi: float = positive(1.6, "m/s2", "phi", "boundary layer width on S")
+    phi: float = positive(2.56, "m/s2", "phi", "boundary layer width on S")
 
 
 @dataclass(frozen=True)
@@ -324,10 +324,14 @@ class BCGains(ParamSet):
     """Backstepping with second-order integral filters (no NDO, NN or constraint map)."""
 
     k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
-    k_2: float = positive(375.0, "1/s", "k_2", "gain of step 2 (velocity)")
+    k_2: float = positive(750.0, "1/s", "k_2", "gain of step 2 (velocity)")
     k_3: float = positive(1126.0, "1/s", "k_3", "gain of step 3 (pressure)")
     omega: float = positive(1000.0, "rad/s", "omega", "natural frequency of the filters")
     zeta: float = positive(0.9, "1", "zeta", "damping ratio of the filters")
+    coupling: float = param(
+        1.0, "1", "", "weight of the term cancelling the coupling from the previous step "
+        "(1 = the continuous-time design)", lo=0.0, hi=1.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -351,9 +355,17 @@ class ANCGains(BCGains):
 class NDOANCGains(ANCGains):
     """NDO-ANC: ANC + nonlinear disturbance observers + constraint mapping."""
 
+    k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
+    k_2: float = positive(375.0, "1/s", "k_2", "gain of step 2 (velocity)")
+    k_3: float = positive(1126.0, "1/s", "k_3", "gain of step 3 (pressure)")
     a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
+    coupling: float = param(
+        0.0, "1", "", "weight of the term cancelling the coupling from the previous step "
+        "(1 = the continuous-time design; unstable when sampled, see controllers)",
+        lo=0.0, hi=1.0,
+    )
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
     kappa_2: float = nonnegative(800.0, "1/s", "kappa_2", "NDO gain of step 2")
     kappa_3: float = nonnegative(1200.0, "1/s", "kappa_3", "NDO gain of step 3")
@@ -366,6 +378,10 @@ class NDOANCGains(ANCGains):
         hi=1.0,
         lo_open=True,
         hi_open=True,
+    )
+    margin: float = param(
+        0.02, "1", "", "states are mapped no closer to a bound than this fraction of it",
+        lo=0.0, hi=0.5,
     )
     knee: float = param(
         0.7,

@@ -153,3 +153,26 @@ def simulate(
         bounds=bounds.as_tuple(),
         error=error,
     )
+
+
+#: The constraint stress scenario: tight velocity bound, plant started off the reference.
+STRESS_BOUNDS = Bounds(c_v=0.5)
+STRESS_REFERENCE = "quasi_sine"
+STRESS_OFFSET = 0.005
+
+
+def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> SimulationResult:
+    """``quasi_sine`` with c_v = 0.5 m/s (its peak demand is 0.31 m/s), the plant started
+    5 mm below y_d(0), disturbances on: the start-up pushes every state towards its bound.
+    """
+    from .params import PAPER_DISTURBANCE
+
+    ref = make_reference(STRESS_REFERENCE)
+    return simulate(
+        make_controller(algorithm, gains, bounds=STRESS_BOUNDS),
+        ref,
+        t_end,
+        plant=PlantModel(disturbance=PAPER_DISTURBANCE),
+        initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
+        bounds=STRESS_BOUNDS,
+    )

@@ -155,25 +155,32 @@ def test_second_order_filter_estimates_derivative() -> None:
 
 
 def test_second_order_filter_discretisation_is_exact() -> None:
-    """One step equals scipy's tight solution of the filter ODE under the ramp input."""
+    """One step equals scipy's tight solution of the filter ODE with the input held."""
     omega, zeta, h = 2000.0, 0.7, 1e-3
     filt = SecondOrderFilter(omega, zeta, h)
     filt.start(0.3)
-    filt.update(0.3)  # at rest on 0.3
-    _x_prev, x_now = 0.3, 0.8
-    filt.update(x_now)  # the step from x_prev = 0.3 (slope 0) ...
-    q_start = (filt.q1, filt.q2)
-    filt.update(1.0)  # ... and this one with the input ramping 0.8 -> 0.8 + (0.8 - 0.3)
-    slope = (1.0 - x_now) / h
+    filt.update(0.8)  # from rest at 0.3 with 0.8 held
+    q_start = (filt.q1, filt.r2)
+    filt.update(1.0)
 
     def ode(t: float, q: np.ndarray) -> list[float]:
-        x = 1.0 + slope * t
-        return [q[1], -2 * zeta * omega * q[1] - omega**2 * (q[0] - x)]
+        return [q[1], -2 * zeta * omega * q[1] - omega**2 * (q[0] - 1.0)]
 
     sol = solve_ivp(ode, (0, h), q_start, method="DOP853", rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose([filt.q1, filt.q2], sol.y[:, -1], rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose([filt.q1, filt.r2], sol.y[:, -1], rtol=1e-8, atol=1e-9)
     a = np.array([[0, 1, 0], [-(omega**2), -2 * zeta * omega, omega**2], [0, 0, 0]]) * h
     np.testing.assert_allclose(expm(a), scipy.linalg.expm(a), rtol=1e-10, atol=1e-12)
+
+
+def test_second_order_filter_is_unbiased_on_a_ramp() -> None:
+    """The staircase correction: along a sampled ramp q2 equals the slope."""
+    for omega in (300.0, 1000.0, 2000.0):
+        filt = SecondOrderFilter(omega, 0.9, 1e-3)
+        filt.start(0.0)
+        for k in range(400):
+            filt.update(2.5 * k * 1e-3)
+        assert filt.q2 == pytest.approx(2.5, rel=1e-9)
+        assert filt.ramp_gain < 1.0  # the raw sampled state reads low
 
 
 def test_component_bad_parameters_are_named() -> None:

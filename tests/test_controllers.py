@@ -9,10 +9,10 @@ import pytest
 from conftest import uncertain_plant
 
 from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import ALGORITHMS, PAPER_DISTURBANCE, Bounds, InitialState, PlantParams
+from ehss_fmu.params import ALGORITHMS, PlantParams
 from ehss_fmu.plant import PlantModel
-from ehss_fmu.references import SIGNALS, make_reference
-from ehss_fmu.simulate import simulate
+from ehss_fmu.references import SIGNALS
+from ehss_fmu.simulate import constraint_stress, simulate
 
 SEEDS = range(10)
 STEADY = 0.5
@@ -72,23 +72,9 @@ def test_ndo_anc_never_leaves_the_state_bounds(uncertain_runs, reference: str) -
         assert max(margins.values()) < 1.0, (seed, margins)
 
 
-def stress_run(algorithm: str):
-    """Start 60 mm away from the reference with a tight velocity bound of 0.5 m/s."""
-    bounds = Bounds(c_v=0.5)
-    ref = make_reference("quasi_sine")
-    return simulate(
-        make_controller(algorithm, bounds=bounds),
-        ref,
-        1.0,
-        plant=PlantModel(disturbance=PAPER_DISTURBANCE),
-        initial=InitialState(y_0=ref(0.0)[0] - 0.06),
-        bounds=bounds,
-    )
-
-
 def test_constraint_stress_bc_violates_ndo_anc_does_not() -> None:
-    bc = stress_run("bc")
-    ndo = stress_run("ndo_anc")
+    bc = constraint_stress("bc")
+    ndo = constraint_stress("ndo_anc")
     assert bc.margins()["v"] > 1.0, bc.margins()
     assert max(ndo.margins().values()) < 1.0, ndo.margins()
     # ... and NDO-ANC still converges to the reference.

@@ -7,7 +7,8 @@ run at h = 1 ms; an arithmetic mean, so no reference can be given up for the oth
 Jacobi order, on the nominal plant parameters with the paper's disturbances
 (``PAPER_DISTURBANCE``). A candidate is rejected (infinite cost) if the run diverges,
 any state reaches its bound, or it is unstable on two +-10 % perturbed plants (seeds
-1001, 1002). Shared filters keep omega = 1000 rad/s, zeta = 0.9 for all backstepping
+1001, 1002); for ``ndo_anc`` also if it leaves a bound in the constraint stress scenario
+(:func:`ehss_fmu.simulate.constraint_stress`), which is its reason to exist. Shared filters keep omega = 1000 rad/s, zeta = 0.9 for all backstepping
 controllers.
 
 Usage::
@@ -26,7 +27,7 @@ from ehss_fmu.controllers import make_controller
 from ehss_fmu.params import GAINS, PAPER_DISTURBANCE, PlantParams, perturb
 from ehss_fmu.plant import PlantModel
 from ehss_fmu.references import SIGNALS
-from ehss_fmu.simulate import simulate
+from ehss_fmu.simulate import constraint_stress, simulate
 
 SEARCH = {
     "pid": ("k_p", "k_i", "k_d"),
@@ -56,11 +57,24 @@ def run_cost(args: tuple[str, object, str, int | None]) -> float:
     return mu / float(abs(r.y_d).max()) if seed is None else 0.0
 
 
+def stress_cost(args: tuple[str, object]) -> float:
+    """0 if the constraint stress run stays inside every bound, else inf."""
+    algorithm, gains = args
+    try:
+        r = constraint_stress(algorithm, gains=gains)
+    except (OverflowError, ValueError, ZeroDivisionError):
+        return math.inf
+    return math.inf if (r.error or r.violated()) else 0.0
+
+
 def cost(algorithm: str, gains: object, pool: ProcessPoolExecutor) -> float:
     """log of the mean normalised mu_e over the references; inf if any check fails."""
     jobs = [(algorithm, gains, ref, None) for ref in SIGNALS]
     jobs += [(algorithm, gains, ref, seed) for ref in SIGNALS for seed in (1001, 1002)]
-    values = list(pool.map(run_cost, jobs))
+    futures = [pool.submit(run_cost, job) for job in jobs]
+    if algorithm == "ndo_anc":
+        futures.append(pool.submit(stress_cost, (algorithm, gains)))
+    values = [f.result() for f in futures]
     if any(math.isinf(v) for v in values):
         return math.inf
     return math.log(sum(values[: len(SIGNALS)]) / len(SIGNALS))

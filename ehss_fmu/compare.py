@@ -1,0 +1,325 @@
+"""The paper's comparison (``ehss compare``): five controllers on four references.
+
+Conditions (the paper's "model uncertainty at most 10 %", disturbances on): each run's
+plant has its uncertain parameters scaled by U(1 - f, 1 + f) from a seed
+(:func:`ehss_fmu.params.perturb`) and friction, load and flow disturbances
+(``PAPER_DISTURBANCE``); the plant starts at rest at y_d(0). A run goes through the FMU
+system and our master (``via='fmu'``, default) or the in-process loop (``via='core'``);
+both have the same sampling semantics and agree to 1e-9.
+
+Indices per run (:mod:`ehss_fmu.metrics`): Me, mu_e, sigma_e over the whole run and over
+the steady part (t >= ``t_steady``), max|x|/c for y, v, p_L, u, and RMS of u and du/dt.
+Monte Carlo (``runs > 1``) repeats every (controller, reference) pair on ``runs`` plants
+(seeds ``seed .. seed + runs - 1``) in parallel processes; results do not depend on how
+runs are split over workers (each run depends on its seed only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import constraint_margins, control_effort, tracking_indices
+from .params import ALGORITHMS, PAPER_DISTURBANCE, Bounds, PlantParams, perturb
+from .references import SIGNALS, make_reference
+
+#: The paper's reported reduction of mean error relative to PID [%].
+PAPER_REDUCTION = {"ndo_anc": 53.0, "bc": 40.0, "smc": 30.0, "anc": 15.0}
+LABELS = {"ndo_anc": "NDO-ANC", "anc": "ANC", "bc": "BC", "smc": "SMC", "pid": "PID"}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One closed-loop run."""
+
+    algorithm: str
+    reference: str
+    seed: int
+    duration: float
+    uncertainty: float
+    via: str
+    ssp: str | None = None
+    keep_series: bool = False
+    t_steady: float = 0.5
+
+
+@dataclass
+class RunSummary:
+    """Figures of one run (SI units) and, optionally, its time series."""
+
+    job: Job
+    whole: dict[str, float]
+    steady: dict[str, float]
+    margins: dict[str, float]
+    effort: dict[str, float]
+    error: str | None = None
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def violated(self) -> bool:
+        """Any constrained state reached its bound (or the run failed)."""
+        return self.error is not None or max(self.margins.values()) >= 1.0
+
+
+def plant_overrides(seed: int, uncertainty: float) -> dict[str, float]:
+    """The perturbed, disturbed plant of ``seed`` as FMU parameter values."""
+    params = perturb(PlantParams(), uncertainty, seed)
+    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(PlantParams)}
+    values.update(dataclasses.asdict(PAPER_DISTURBANCE))
+    return values
+
+
+def run_job(job: Job) -> RunSummary:
+    """Run one job and summarise it (module-level so worker processes can call it)."""
+    ref = make_reference(job.reference)
+    bounds = Bounds()
+    if job.via == "core":
+        from .plant import PlantModel
+        from .simulate import simulate
+
+        plant = PlantModel(perturb(PlantParams(), job.uncertainty, job.seed), PAPER_DISTURBANCE)
+        r = simulate(job.algorithm, ref, job.duration, plant=plant)
+        t, y, v, p_L, u, y_d = r.t, r.y, r.v, r.p_L, r.u, r.y_d
+        beta = r.internals.get("beta_1")
+        q2 = r.internals.get("q2_1")
+        error = r.error
+    else:
+        from .master import simulate_ssp
+
+        overrides: dict[str, Any] = {f"plant.{k}": v for k, v in
+                                     plant_overrides(job.seed, job.uncertainty).items()}
+        overrides.update({
+            "plant.y_0": ref(0.0)[0],
+            "controller.algorithm": job.algorithm,
+            "controller.reference": job.reference,
+        })  # fmt: skip
+        res = simulate_ssp(job.ssp, overrides=overrides, stop_time=job.duration)
+        t, y, v, p_L = res["time"], res["plant.y"], res["plant.v"], res["plant.p_L"]
+        u, y_d = res["plant.u"], res["controller.y_d"]
+        beta, q2 = res["controller.beta_1"], res["controller.q2_1"]
+        error = res.error
+    e = y - y_d
+    summary = RunSummary(
+        job=job,
+        whole=tracking_indices(t, e).as_dict() if len(t) else {},
+        steady=tracking_indices(t, e, job.t_steady).as_dict() if t[-1] >= job.t_steady else {},
+        margins=constraint_margins(y, v, p_L, u, bounds.as_tuple()),
+        effort=control_effort(t, u),
+        error=error,
+    )
+    if job.keep_series:
+        summary.series = {"t": t, "y": y, "v": v, "p_L": p_L, "u": u, "y_d": y_d}
+        if beta is not None and job.algorithm in ("ndo_anc", "anc", "bc"):
+            summary.series.update(beta_1=beta, q2_1=q2)
+    return summary
+
+
+def run_jobs(
+    jobs: list[Job], workers: int | None = None, progress: Callable[[float], None] | None = None
+) -> list[RunSummary]:
+    """Run ``jobs`` over ``workers`` processes (default: all cores), in job order."""
+    workers = workers or os.cpu_count() or 1
+    results: list[RunSummary | None] = [None] * len(jobs)
+    if workers == 1:
+        for i, job in enumerate(jobs):
+            results[i] = run_job(job)
+            if progress:
+                progress((i + 1) / len(jobs))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
+            from concurrent.futures import as_completed
+
+            for done, fut in enumerate(as_completed(futures), 1):
+                results[futures[fut]] = fut.result()
+                if progress:
+                    progress(done / len(jobs))
+    return [r for r in results if r is not None]
+
+
+def table_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
+    """One row per controller for ``reference`` (single-seed runs), with reduction vs PID."""
+    by_alg = {s.job.algorithm: s for s in summaries if s.job.reference == reference}
+    pid = by_alg.get("pid")
+    rows = []
+    for alg in ALGORITHMS:
+        if alg not in by_alg:
+            continue
+        s = by_alg[alg]
+        row: dict[str, Any] = {"controller": LABELS[alg]}
+        for part, idx in (("", s.steady), ("whole ", s.whole)):
+            for key in ("Me", "mu_e", "sigma_e"):
+                row[f"{part}{key} [mm]"] = idx.get(key, math.nan) * 1e3
+        if pid is not None and pid.steady:
+            row["mu_e vs PID [%]"] = 100.0 * (1.0 - s.steady["mu_e"] / pid.steady["mu_e"])
+        row["paper [%]"] = PAPER_REDUCTION.get(alg, math.nan)
+        for key, value in s.margins.items():
+            row[f"max|{key}|/c"] = value
+        row["RMS u [V]"] = s.effort["u_rms"]
+        row["RMS du/dt [V/s]"] = s.effort["du_rms"]
+        row["error"] = s.error or ""
+        rows.append(row)
+    return rows
+
+
+def monte_carlo_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
+    """Median and 95th percentile of the steady indices, and the violation count."""
+    groups: dict[str, list[RunSummary]] = {}
+    for s in summaries:
+        if s.job.reference == reference:
+            groups.setdefault(s.job.algorithm, []).append(s)
+    rows = []
+    for alg in ALGORITHMS:
+        runs = groups.get(alg)
+        if not runs:
+            continue
+        row: dict[str, Any] = {"controller": LABELS[alg], "runs": len(runs)}
+        for key in ("Me", "mu_e", "sigma_e"):
+            vals = np.array([r.steady.get(key, math.nan) for r in runs]) * 1e3
+            row[f"{key} median [mm]"] = float(np.median(vals))
+            row[f"{key} p95 [mm]"] = float(np.percentile(vals, 95))
+        row["runs leaving a bound"] = sum(r.violated for r in runs)
+        row["failed runs"] = sum(r.error is not None for r in runs)
+        rows.append(row)
+    return rows
+
+
+def format_markdown(rows: list[dict[str, Any]], digits: int = 4) -> str:
+    """Rows as a Markdown table."""
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for row in rows:
+        cells = []
+        for k in keys:
+            v = row[k]
+            if isinstance(v, float):
+                cells.append("" if math.isnan(v) else f"{v:.{digits}g}")
+            else:
+                cells.append(str(v))
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Rows as CSV (floats with 17 digits, so reruns compare exactly)."""
+    import csv
+
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+    return path
+
+
+def tool_versions() -> dict[str, str]:
+    """Versions of what produced the results."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("ehss-fmu", "numpy", "scipy", "fmpy", "pythonfmu", "matplotlib"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def stress_scenario() -> dict[str, RunSummary]:
+    """BC vs NDO-ANC in :func:`ehss_fmu.simulate.constraint_stress` (in-process)."""
+    from .simulate import STRESS_BOUNDS, STRESS_REFERENCE, constraint_stress
+
+    out = {}
+    for alg in ("bc", "ndo_anc"):
+        r = constraint_stress(alg)
+        job = Job(alg, STRESS_REFERENCE, -1, float(r.t[-1]), 0.0, "core", keep_series=True)
+        out[alg] = RunSummary(
+            job, r.indices().as_dict(), r.indices(0.5).as_dict(),
+            constraint_margins(r.y, r.v, r.p_L, r.u, STRESS_BOUNDS.as_tuple()),
+            control_effort(r.t, r.u), r.error,
+            {"t": r.t, "y": r.y, "v": r.v, "p_L": r.p_L, "u": r.u, "y_d": r.y_d},
+        )  # fmt: skip
+    return out
+
+
+def compare(
+    out: Path,
+    references: list[str] | None = None,
+    controllers: list[str] | None = None,
+    duration: float = 2.0,
+    uncertainty: float = 0.1,
+    seed: int = 0,
+    runs: int = 1,
+    via: str = "fmu",
+    workers: int | None = None,
+    t_steady: float = 0.5,
+    progress: Callable[[float], None] | None = None,
+    build_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Run the comparison and write tables, figures and ``report.md`` into ``out``."""
+    references = references or list(SIGNALS)
+    controllers = controllers or list(ALGORITHMS)
+    for r in references:
+        if r not in SIGNALS:
+            raise ValueError(f"reference {r!r} is unknown; allowed: {', '.join(SIGNALS)}")
+    for c in controllers:
+        if c not in ALGORITHMS:
+            raise ValueError(f"controller {c!r} is unknown; allowed: {', '.join(ALGORITHMS)}")
+    if via not in ("fmu", "core"):
+        raise ValueError(f"via = {via!r} is unknown; allowed: fmu, core")
+    if runs < 1:
+        raise ValueError(f"runs = {runs} must be >= 1")
+    ssp = None
+    if via == "fmu":
+        from .cli import ensure_built
+
+        ssp = str(ensure_built(build_dir or Path("build"))["ssp"])
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [
+        Job(c, r, seed + i, duration, uncertainty, via, ssp, keep_series=(i == 0), t_steady=t_steady)
+        for i in range(runs) for r in references for c in controllers
+    ]  # fmt: skip
+    t0 = time.perf_counter()
+    summaries = run_jobs(jobs, workers, progress)
+    elapsed = time.perf_counter() - t0
+    first = [s for s in summaries if s.job.seed == seed]
+    tables = {}
+    for ref in references:
+        rows = table_rows(first, ref)
+        tables[ref] = rows
+        write_csv(rows, out / f"table_{ref}.csv")
+        (out / f"table_{ref}.md").write_text(format_markdown(rows) + "\n")
+    mc = {}
+    if runs > 1:
+        for ref in references:
+            rows = monte_carlo_rows(summaries, ref)
+            mc[ref] = rows
+            write_csv(rows, out / f"montecarlo_{ref}.csv")
+            (out / f"montecarlo_{ref}.md").write_text(format_markdown(rows) + "\n")
+    from . import report
+
+    figures = report.figures(first, references, out)
+    stress = stress_scenario()
+    figures["stress"] = report.stress_figure(stress, out / "stress.png")
+    conditions = {
+        "duration [s]": duration, "step [s]": 1e-3, "order": "jacobi", "via": via,
+        "uncertainty": uncertainty, "seed": seed, "runs": runs, "steady part from [s]": t_steady,
+        "workers": workers or os.cpu_count(), "wall time [s]": round(elapsed, 1),
+        "command": " ".join(["ehss", *sys.argv[1:]]) if sys.argv else "",
+    }  # fmt: skip
+    report.write_report(out / "report.md", tables, mc, figures, conditions, stress, tool_versions())
+    return {"tables": tables, "montecarlo": mc, "figures": figures, "elapsed": elapsed,
+            "summaries": summaries, "stress": stress}
