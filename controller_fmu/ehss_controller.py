@@ -9,6 +9,7 @@ from pythonfmu import DefaultExperiment, Fmi2Slave
 from ehss_fmu.controllers import BACKSTEPPING_INTERNALS, make_controller
 from ehss_fmu.fmu_tables import build_group, controller_groups, controller_table
 from ehss_fmu.references import make_reference
+from ehss_fmu import slave_support
 from ehss_fmu.slave_support import AUTHOR, LICENSE, VERSION, check_inputs, register_table, report
 
 MEASURED = ("y", "v", "p_L")
@@ -24,6 +25,13 @@ class EhssController(Fmi2Slave):
     description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
 
+    # Complete FMU state: variables plus core objects (see slave_support).
+    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups")
+    _get_fmu_state = slave_support.get_state
+    _set_fmu_state = slave_support.set_state
+    _fmu_state_to_bytes = staticmethod(slave_support.state_to_bytes)
+    _fmu_state_from_bytes = staticmethod(slave_support.state_from_bytes)
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.values: dict = {}
@@ -33,6 +41,7 @@ class EhssController(Fmi2Slave):
         self.h: float | None = None
         self.ddy_prev: float | None = None
         self.start_time = 0.0
+        self.groups: dict = {}
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time

@@ -29,9 +29,30 @@ def _core_copy(tmp: Path) -> Path:
     return dest
 
 
+def _documentation(name: str, tmp: Path) -> Path:
+    """A folder with ``index.html`` for the FMU ``name``."""
+    from . import controllers, plant
+    from .fmu_metadata import documentation_html
+    from .fmu_tables import controller_table, plant_table
+
+    folder = tmp / "documentation"
+    folder.mkdir()
+    if name == "plant":
+        text = documentation_html("EHSS plant FMU", plant.__doc__ or "", plant_table())
+    else:
+        text = documentation_html(
+            "EHSS controller FMU", controllers.__doc__ or "", controller_table()
+        )
+    (folder / "index.html").write_text(text, encoding="utf-8")
+    return folder
+
+
 def build_fmu(name: str, out: Path) -> Path:
     """Build ``out/<name>.fmu`` for ``name`` in ('plant', 'controller')."""
     from pythonfmu.builder import FmuBuilder
+
+    from .fmu_metadata import postprocess_fmu
+    from .fmu_tables import controller_table, plant_table
 
     script = SCRIPTS[name]
     if not script.exists():
@@ -40,7 +61,15 @@ def build_fmu(name: str, out: Path) -> Path:
     with tempfile.TemporaryDirectory(prefix="ehss_build_") as tmp:
         core = _core_copy(Path(tmp))
         dest = out / f"{name}.fmu"
-        FmuBuilder.build_FMU(script, dest=dest, project_files=[core])
+        FmuBuilder.build_FMU(
+            script,
+            dest=dest,
+            project_files=[core],
+            documentation_folder=_documentation(name, Path(tmp)),
+            canGetAndSetFMUstate=True,
+            canSerializeFMUstate=True,
+        )
+    postprocess_fmu(dest, plant_table() if name == "plant" else controller_table())
     return dest
 
 

@@ -215,9 +215,17 @@ def compare_command(args: argparse.Namespace) -> int:
 
     try:
         result = compare(
-            args.out, args.references.split(","), args.controllers.split(","), args.duration,
-            args.uncertainty, args.seed, args.runs, args.via, args.workers,
-            progress=Progress(f"{args.runs} x comparison"), build_dir=args.build,
+            args.out,
+            args.references.split(","),
+            args.controllers.split(","),
+            args.duration,
+            args.uncertainty,
+            args.seed,
+            args.runs,
+            args.via,
+            args.workers,
+            progress=Progress(f"{args.runs} x comparison"),
+            build_dir=args.build,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -295,8 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("compare", help="the paper's comparison: tables, figures, report.md")
     p.add_argument("--out", type=Path, default=Path("results"))
     p.add_argument("--build", type=Path, default=DEFAULT_OUT, help="where the FMUs are built")
-    p.add_argument("--references", default=",".join(["arctan_sine", "sine", "multisine",
-                                                      "quasi_sine"]))
+    p.add_argument(
+        "--references", default=",".join(["arctan_sine", "sine", "multisine", "quasi_sine"])
+    )
     p.add_argument("--controllers", default="ndo_anc,anc,bc,smc,pid")
     p.add_argument("--duration", type=float, default=2.0)
     p.add_argument("--uncertainty", type=float, default=0.1)

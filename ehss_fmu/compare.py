@@ -97,8 +97,9 @@ def run_job(job: Job) -> RunSummary:
     else:
         from .master import simulate_ssp
 
-        overrides: dict[str, Any] = {f"plant.{k}": v for k, v in
-                                     plant_overrides(job.seed, job.uncertainty).items()}
+        overrides: dict[str, Any] = {
+            f"plant.{k}": v for k, v in plant_overrides(job.seed, job.uncertainty).items()
+        }
         overrides.update({
             "plant.y_0": ref(0.0)[0],
             "controller.algorithm": job.algorithm,
@@ -321,5 +322,11 @@ def compare(
         "command": " ".join(["ehss", *sys.argv[1:]]) if sys.argv else "",
     }  # fmt: skip
     report.write_report(out / "report.md", tables, mc, figures, conditions, stress, tool_versions())
-    return {"tables": tables, "montecarlo": mc, "figures": figures, "elapsed": elapsed,
-            "summaries": summaries, "stress": stress}
+    return {
+        "tables": tables,
+        "montecarlo": mc,
+        "figures": figures,
+        "elapsed": elapsed,
+        "summaries": summaries,
+        "stress": stress,
+    }

@@ -329,8 +329,13 @@ class BCGains(ParamSet):
     omega: float = positive(1000.0, "rad/s", "omega", "natural frequency of the filters")
     zeta: float = positive(0.9, "1", "zeta", "damping ratio of the filters")
     coupling: float = param(
-        1.0, "1", "", "weight of the term cancelling the coupling from the previous step "
-        "(1 = the continuous-time design)", lo=0.0, hi=1.0,
+        1.0,
+        "1",
+        "",
+        "weight of the term cancelling the coupling from the previous step "
+        "(1 = the continuous-time design)",
+        lo=0.0,
+        hi=1.0,
     )
 
 
@@ -362,9 +367,13 @@ class NDOANCGains(ANCGains):
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
     coupling: float = param(
-        0.0, "1", "", "weight of the term cancelling the coupling from the previous step "
+        0.0,
+        "1",
+        "",
+        "weight of the term cancelling the coupling from the previous step "
         "(1 = the continuous-time design; unstable when sampled, see controllers)",
-        lo=0.0, hi=1.0,
+        lo=0.0,
+        hi=1.0,
     )
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
     kappa_2: float = nonnegative(800.0, "1/s", "kappa_2", "NDO gain of step 2")
@@ -380,8 +389,12 @@ class NDOANCGains(ANCGains):
         hi_open=True,
     )
     margin: float = param(
-        0.02, "1", "", "states are mapped no closer to a bound than this fraction of it",
-        lo=0.0, hi=0.5,
+        0.02,
+        "1",
+        "",
+        "states are mapped no closer to a bound than this fraction of it",
+        lo=0.0,
+        hi=0.5,
     )
     knee: float = param(
         0.7,

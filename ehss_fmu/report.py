@@ -21,10 +21,19 @@ def figures(summaries: list, references: list[str], out: Path) -> dict[str, Path
     """Figure 2 layout per reference and the Figure 7 bar chart; returns their paths."""
     paths: dict[str, Path] = {}
     for ref in references:
-        runs = {_label(s.job.algorithm): s.series for s in summaries
-                if s.job.reference == ref and s.series}
-        ndo = next((s for s in summaries if s.job.reference == ref
-                    and s.job.algorithm == "ndo_anc" and "beta_1" in s.series), None)
+        runs = {
+            _label(s.job.algorithm): s.series
+            for s in summaries
+            if s.job.reference == ref and s.series
+        }
+        ndo = next(
+            (
+                s
+                for s in summaries
+                if s.job.reference == ref and s.job.algorithm == "ndo_anc" and "beta_1" in s.series
+            ),
+            None,
+        )
         filt = None
         if ndo is not None:
             t = ndo.series["t"]
@@ -32,9 +41,12 @@ def figures(summaries: list, references: list[str], out: Path) -> dict[str, Path
             # differentiated virtual control it filters (central differences).
             filt = {"t": t, "q2": ndo.series["q2_1"], "dbeta": np.gradient(ndo.series["beta_1"], t)}
         if runs:
-            paths[ref] = tracking_figure(runs, out / f"fig_{ref}.png",
-                                         title=f"{ref}: tracking of the five controllers",
-                                         filter_signals=filt)
+            paths[ref] = tracking_figure(
+                runs,
+                out / f"fig_{ref}.png",
+                title=f"{ref}: tracking of the five controllers",
+                filter_signals=filt,
+            )
     paths["indices"] = bar_chart(summaries, references, out / "fig_indices.png")
     return paths
 
@@ -52,8 +64,10 @@ def bar_chart(summaries: list, references: list[str], path: Path) -> Path:
         for j, alg in enumerate(ALGORITHMS):
             vals = []
             for ref in references:
-                s = next((s for s in summaries if s.job.reference == ref
-                          and s.job.algorithm == alg), None)
+                s = next(
+                    (s for s in summaries if s.job.reference == ref and s.job.algorithm == alg),
+                    None,
+                )
                 vals.append(s.steady.get(key, math.nan) * 1e3 if s else math.nan)
             ax.bar(x + (j - 2) * width, vals, width, label=_label(alg))
         ax.set_xticks(x, references, rotation=15)
@@ -74,8 +88,12 @@ def stress_figure(stress: dict, path: Path) -> Path:
     plt = _pyplot()
     bounds = STRESS_BOUNDS
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    specs = (("y", 1e3, "y [mm]", bounds.c_y * 1e3), ("v", 1.0, "v [m/s]", bounds.c_v),
-             ("p_L", 1e-6, "p_L [MPa]", bounds.c_p * 1e-6), ("u", 1.0, "u [V]", bounds.c_u))
+    specs = (
+        ("y", 1e3, "y [mm]", bounds.c_y * 1e3),
+        ("v", 1.0, "v [m/s]", bounds.c_v),
+        ("p_L", 1e-6, "p_L [MPa]", bounds.c_p * 1e-6),
+        ("u", 1.0, "u [V]", bounds.c_u),
+    )
     for ax, (key, scale, label, bound) in zip(axes, specs, strict=True):
         for alg, s in stress.items():
             ax.plot(s.series["t"], s.series[key] * scale, lw=0.9, label=_label(alg))
@@ -87,8 +105,10 @@ def stress_figure(stress: dict, path: Path) -> Path:
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
-    axes[0].set_title(f"constraint stress: start {STRESS_OFFSET * 1e3:g} mm off the reference, "
-                      f"c_v = {bounds.c_v:g} m/s (red: bounds)")
+    axes[0].set_title(
+        f"constraint stress: start {STRESS_OFFSET * 1e3:g} mm off the reference, "
+        f"c_v = {bounds.c_v:g} m/s (red: bounds)"
+    )
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -109,27 +129,39 @@ def write_report(
     from .compare import format_markdown
     from .params import PAPER_DISTURBANCE, UNCERTAIN_FIELDS
 
-    lines = ["# EHSS controller comparison (generated)", "",
-             "## Conditions", ""]
+    lines = ["# EHSS controller comparison (generated)", "", "## Conditions", ""]
     lines += [f"- {k}: {v}" for k, v in conditions.items()]
-    lines += [f"- uncertain plant parameters (each U(1-f, 1+f) from the seed): "
-              f"{', '.join(UNCERTAIN_FIELDS)}",
-              f"- disturbances: {PAPER_DISTURBANCE}",
-              "- plant starts at rest at y_d(0); indices in mm; 'mu_e vs PID' is the "
-              "reduction of mean |e| relative to PID on the steady part, next to the paper's",
-              "", "Tool versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()), ""]
+    lines += [
+        f"- uncertain plant parameters (each U(1-f, 1+f) from the seed): "
+        f"{', '.join(UNCERTAIN_FIELDS)}",
+        f"- disturbances: {PAPER_DISTURBANCE}",
+        "- plant starts at rest at y_d(0); indices in mm; 'mu_e vs PID' is the "
+        "reduction of mean |e| relative to PID on the steady part, next to the paper's",
+        "",
+        "Tool versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()),
+        "",
+    ]
     for ref, rows in tables.items():
         lines += [f"## {ref}", "", format_markdown(rows), ""]
         if ref in figs:
             lines += [f"![{ref}]({figs[ref].name})", ""]
-    lines += ["## Indices per controller and reference", "", f"![indices]({figs['indices'].name})", ""]
+    lines += [
+        "## Indices per controller and reference",
+        "",
+        f"![indices]({figs['indices'].name})",
+        "",
+    ]
     if montecarlo:
         lines += ["## Monte Carlo", ""]
         for ref, rows in montecarlo.items():
             lines += [f"### {ref}", "", format_markdown(rows), ""]
-    lines += ["## Constraint stress scenario", "",
-              "quasi_sine (peak velocity demand 0.31 m/s), plant started 5 mm below y_d(0), "
-              "velocity bound c_v = 0.5 m/s, disturbances on.", ""]
+    lines += [
+        "## Constraint stress scenario",
+        "",
+        "quasi_sine (peak velocity demand 0.31 m/s), plant started 5 mm below y_d(0), "
+        "velocity bound c_v = 0.5 m/s, disturbances on.",
+        "",
+    ]
     for alg, s in stress.items():
         m = ", ".join(f"{k} {v:.3f}" for k, v in s.margins.items())
         lines.append(f"- {alg}: max|x|/c = {m}")

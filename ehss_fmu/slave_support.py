@@ -61,3 +61,45 @@ def check_inputs(values: dict[str, Any], names: tuple[str, ...], t: float) -> st
         if not math.isfinite(value):
             return f"input {name} = {value!r} at t = {t:g} s is not finite"
     return None
+
+
+# ---------------------------------------------------------------- complete FMU state
+# pythonfmu saves only registered variables by default; ours also hold the core objects
+# (integrator state, observers, adaptive parameters, filters, counters). A slave lists
+# the attributes that make up its state in STATE_ATTRS and binds these functions.
+# (pythonfmu finds the slave class by the literal text "class X(Fmi2Slave):", so they
+# are bound as class attributes instead of coming from a mixin base class.)
+
+
+def get_state(slave: Any) -> dict[str, Any]:
+    """A deep copy of the slave's variables and core objects (fmi2GetFMUstate)."""
+    import copy
+
+    return copy.deepcopy(
+        {"values": slave.values, **{name: getattr(slave, name) for name in slave.STATE_ATTRS}}
+    )
+
+
+def set_state(slave: Any, state: dict[str, Any]) -> None:
+    """Restore a state from :func:`get_state` (fmi2SetFMUstate); the state stays reusable."""
+    import copy
+
+    state = copy.deepcopy(state)
+    slave.values.clear()  # in place: the variable getters/setters close over this dict
+    slave.values.update(state.pop("values"))
+    for name, value in state.items():
+        setattr(slave, name, value)
+
+
+def state_to_bytes(state: dict[str, Any]) -> bytes:
+    """Serialise a state (fmi2SerializeFMUstate). Only deserialise states you made."""
+    import pickle
+
+    return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def state_from_bytes(data: bytes) -> dict[str, Any]:
+    """The inverse of :func:`state_to_bytes`."""
+    import pickle
+
+    return pickle.loads(data)  # noqa: S301 - states come from this FMU's own serialiser

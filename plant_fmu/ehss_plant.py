@@ -7,6 +7,7 @@ from pythonfmu import DefaultExperiment, Fmi2Slave
 from ehss_fmu.fmu_tables import PLANT_GROUPS, build_group, plant_table
 from ehss_fmu.params import Bounds
 from ehss_fmu.plant import Plant, PlantModel
+from ehss_fmu import slave_support
 from ehss_fmu.slave_support import AUTHOR, LICENSE, VERSION, check_inputs, register_table, report
 
 
@@ -18,6 +19,13 @@ class EhssPlant(Fmi2Slave):
     version = VERSION
     description = "EHSS plant: valve-controlled cylinder with load, friction and disturbances"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+
+    # Complete FMU state: variables plus core objects (see slave_support).
+    STATE_ATTRS = ("plant",)
+    _get_fmu_state = slave_support.get_state
+    _set_fmu_state = slave_support.set_state
+    _fmu_state_to_bytes = staticmethod(slave_support.state_to_bytes)
+    _fmu_state_from_bytes = staticmethod(slave_support.state_from_bytes)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
