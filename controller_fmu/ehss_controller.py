@@ -6,10 +6,10 @@ import math
 
 from pythonfmu import DefaultExperiment, Fmi2Slave
 
+from ehss_fmu import slave_support
 from ehss_fmu.controllers import BACKSTEPPING_INTERNALS, make_controller
 from ehss_fmu.fmu_tables import build_group, controller_groups, controller_table
 from ehss_fmu.references import make_reference
-from ehss_fmu import slave_support
 from ehss_fmu.slave_support import AUTHOR, LICENSE, VERSION, check_inputs, register_table, report
 
 MEASURED = ("y", "v", "p_L")

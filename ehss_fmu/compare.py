@@ -290,7 +290,7 @@ def compare(
         ssp = str(ensure_built(build_dir or Path("build"))["ssp"])
     out.mkdir(parents=True, exist_ok=True)
     jobs = [
-        Job(c, r, seed + i, duration, uncertainty, via, ssp, keep_series=(i == 0), t_steady=t_steady)
+        Job(c, r, seed + i, duration, uncertainty, via, ssp, i == 0, t_steady)
         for i in range(runs) for r in references for c in controllers
     ]  # fmt: skip
     t0 = time.perf_counter()

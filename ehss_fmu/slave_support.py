@@ -102,4 +102,4 @@ def state_from_bytes(data: bytes) -> dict[str, Any]:
     """The inverse of :func:`state_to_bytes`."""
     import pickle
 
-    return pickle.loads(data)  # noqa: S301 - states come from this FMU's own serialiser
+    return pickle.loads(data)

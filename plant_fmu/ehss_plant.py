@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pythonfmu import DefaultExperiment, Fmi2Slave
 
+from ehss_fmu import slave_support
 from ehss_fmu.fmu_tables import PLANT_GROUPS, build_group, plant_table
 from ehss_fmu.params import Bounds
 from ehss_fmu.plant import Plant, PlantModel
-from ehss_fmu import slave_support
 from ehss_fmu.slave_support import AUTHOR, LICENSE, VERSION, check_inputs, register_table, report
 
 

@@ -8,8 +8,8 @@ Jacobi order, on the nominal plant parameters with the paper's disturbances
 (``PAPER_DISTURBANCE``). A candidate is rejected (infinite cost) if the run diverges,
 any state reaches its bound, or it is unstable on two +-10 % perturbed plants (seeds
 1001, 1002); for ``ndo_anc`` also if it leaves a bound in the constraint stress scenario
-(:func:`ehss_fmu.simulate.constraint_stress`), which is its reason to exist. Shared filters keep omega = 1000 rad/s, zeta = 0.9 for all backstepping
-controllers.
+(:func:`ehss_fmu.simulate.constraint_stress`), which is its reason to exist. Shared
+filters keep omega = 1000 rad/s, zeta = 0.9 for all backstepping controllers.
 
 Usage::
 
