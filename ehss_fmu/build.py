@@ -86,8 +86,17 @@ def pack_ssp(out: Path, fmus: dict[str, Path] | None = None) -> Path:
     return path
 
 
-def build_all(out: Path | str = "build") -> dict[str, Path]:
-    """Build both FMUs and the SSP into ``out``; returns their paths."""
+def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[str, Path]:
+    """Build both FMUs and the SSP into ``out``; returns their paths.
+
+    ``link_libpython`` makes the FMUs loadable by non-Python hosts without LD_PRELOAD
+    (see :mod:`ehss_fmu.native_host`; ties them to this Python installation).
+    """
     out = Path(out)
     fmus = {name: build_fmu(name, out) for name in SCRIPTS}
+    if link_libpython:
+        from .native_host import link_libpython as shim
+
+        for fmu in fmus.values():
+            shim(fmu)
     return {**fmus, "ssp": pack_ssp(out, fmus)}

@@ -203,6 +203,8 @@ def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
             problems.append(f"{ssp}: {exc}")
     else:
         problems.append(f"{ssp}: missing (run 'ehss build --out {folder}')")
+    if not problems:
+        problems += native_host_check(folder)
     for p in problems:
         print(f"PROBLEM: {p}", file=sys.stderr)
     print("validation " + ("passed" if not problems else f"failed: {len(problems)} problem(s)"))
@@ -240,11 +242,45 @@ def compare_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_command(out: Path) -> int:
+def native_host_check(folder: Path) -> list[str]:
+    """Run both FMUs in the C host (if a compiler exists); returns problems found."""
+    import tempfile
+
+    from .native_host import compiler, run_c_host
+
+    if compiler() is None:
+        print("native host check skipped: no C compiler")
+        return []
+    with tempfile.TemporaryDirectory(prefix="ehss_host_") as tmp:
+        linked = _is_linked(folder / "plant.fmu")
+        try:
+            done = run_c_host(folder, Path(tmp), t_end=0.05, preload=not linked)
+        except Exception as exc:  # compiler or FMU trouble is a finding
+            return [f"native host check could not run: {exc}"]
+        how = "libpython shim" if linked else "LD_PRELOAD of libpython"
+        if done.returncode != 0:
+            return [f"C host failed ({how}): {done.stderr.strip()[-500:]}"]
+        print(f"C host ran both FMUs for 0.05 s ({how})")
+    return []
+
+
+def _is_linked(fmu: Path) -> bool:
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as zf:
+        return any(n.endswith("_pythonfmu.so") for n in zf.namelist())
+
+
+def build_command(out: Path, link_libpython: bool = False) -> int:
     """Build plant.fmu, controller.fmu and ehss.ssp into ``out``."""
     from .build import build_all
 
-    for name, path in build_all(out).items():
+    try:
+        paths = build_all(out, link_libpython=link_libpython)
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for name, path in paths.items():
         print(f"{name:10s} {path}")
     return 0
 
@@ -292,6 +328,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("build", help="build plant.fmu, controller.fmu and ehss.ssp")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    p.add_argument(
+        "--link-libpython",
+        action="store_true",
+        help="make the FMUs load in non-Python hosts without LD_PRELOAD (ties them to "
+        "this Python installation; needs gcc)",
+    )
     p = sub.add_parser("run", help="the main job: run the SSP, print indices, write CSV + PNG")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     p.add_argument("--algorithm", default="ndo_anc")
@@ -320,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="only report stale files")
     args = parser.parse_args(argv)
     if args.command == "build":
-        return build_command(args.out)
+        return build_command(args.out, args.link_libpython)
     if args.command == "run":
         overrides = dict(parse_assignment(s) for s in args.set)
         return run_main_job(

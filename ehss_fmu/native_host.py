@@ -1,0 +1,143 @@
+"""Non-Python FMI hosts: the libpython shim build step and a C host check.
+
+pythonfmu's binary needs libpython but does not declare it, so C hosts (Simulink,
+Dymola, OMSimulator, the ecos CLI, any ``dlopen`` with RTLD_LOCAL) fail with
+``undefined symbol: _Py_NoneStruct``. Two remedies, both tested:
+
+* ``LD_PRELOAD=<libpython>`` when starting the host (works with any build);
+* ``ehss build --link-libpython``: each FMU's ``binaries/linux64/<id>.so`` becomes a
+  small shim (``host/libpython_shim.c``) that loads this Python's libpython with
+  RTLD_GLOBAL and forwards every FMI call to the original binary, kept beside it as
+  ``<id>_pythonfmu.so``. Trade-off: the FMU is then tied to this Python installation
+  (its path and version); it needs gcc at build time.
+
+Either way the embedded interpreter must find numpy: it uses the libpython's own
+installation; for a virtual environment, set ``PYTHONPATH`` to its site-packages
+(:func:`python_env`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+
+HOST_DIR = Path(__file__).resolve().parent.parent / "host"
+
+
+def libpython() -> Path:
+    """The shared libpython of the running interpreter."""
+    name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
+    path = Path(sysconfig.get_config_var("LIBDIR") or "") / name
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not path.exists():
+        raise RuntimeError(
+            f"this Python ({sys.executable}) has no shared libpython ({path}); non-Python "
+            "hosts need a Python built with --enable-shared"
+        )
+    return path
+
+
+def fmi_headers() -> Path:
+    """The standard FMI 2.0 headers shipped with fmpy."""
+    import fmpy
+
+    path = Path(fmpy.__file__).parent / "c-code"
+    if not (path / "fmi2Functions.h").exists():
+        raise RuntimeError(f"fmpy's FMI headers are missing in {path}")
+    return path
+
+
+def compiler() -> str | None:
+    """The C compiler, if any."""
+    return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+
+
+def python_env() -> dict[str, str]:
+    """Environment for a non-Python host: PYTHONPATH with this interpreter's packages."""
+    env = dict(os.environ)
+    paths = [p for p in sys.path if p and ("site-packages" in p or "dist-packages" in p)]
+    env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def link_libpython(fmu: Path) -> None:
+    """Replace the linux64 binary of ``fmu`` by the libpython shim (in place)."""
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("--link-libpython needs a C compiler (gcc) on this machine")
+    lib = libpython()
+    with tempfile.TemporaryDirectory(prefix="ehss_shim_") as tmp:
+        tmp_dir = Path(tmp)
+        with zipfile.ZipFile(fmu) as zf:
+            names = zf.namelist()
+            so_names = [n for n in names if n.startswith("binaries/linux64/") and n.endswith(".so")]
+            if len(so_names) != 1 or so_names[0].endswith("_pythonfmu.so"):
+                raise RuntimeError(f"{fmu}: expected one pythonfmu linux64 binary, got {so_names}")
+            so_name = so_names[0]
+            original = zf.read(so_name)
+        shim = tmp_dir / "shim.so"
+        subprocess.run(
+            [cc, "-shared", "-fPIC", "-O2", f'-DLIBPYTHON="{lib}"', f"-I{fmi_headers()}",
+             "-o", str(shim), str(HOST_DIR / "libpython_shim.c"), "-ldl"],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+        rebuilt = tmp_dir / "rebuilt.fmu"
+        with (
+            zipfile.ZipFile(fmu) as src,
+            zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst,
+        ):
+            for item in src.infolist():
+                if item.filename == so_name:
+                    dst.writestr(so_name.replace(".so", "_pythonfmu.so"), original)
+                    dst.write(shim, so_name)
+                else:
+                    dst.writestr(item, src.read(item.filename))
+        shutil.move(str(rebuilt), fmu)
+
+
+def compile_host(out_dir: Path) -> Path:
+    """Compile ``host/fmi2_cosim_host.c``; returns the executable."""
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC)")
+    exe = out_dir / "fmi2_cosim_host"
+    subprocess.run(
+        [cc, "-O1", "-Wall", f"-I{fmi_headers()}", "-o", str(exe),
+         str(HOST_DIR / "fmi2_cosim_host.c"), "-ldl"],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    return exe
+
+
+def run_c_host(
+    folder: Path,
+    work: Path,
+    reference: str = "sine",
+    t_end: float = 0.5,
+    preload: bool = False,
+) -> subprocess.CompletedProcess:
+    """Run plant.fmu + controller.fmu of ``folder`` in the C host; CSV at work/c_host.csv."""
+    from fmpy import extract, read_model_description
+
+    exe = compile_host(work)
+    dirs, ids, vrs = {}, {}, {}
+    for name in ("plant", "controller"):
+        md = read_model_description(str(folder / f"{name}.fmu"))
+        dirs[name] = extract(str(folder / f"{name}.fmu"), unzipdir=str(work / name))
+        ids[name] = md.coSimulation.modelIdentifier
+        vrs[name] = {v.name: v.valueReference for v in md.modelVariables}
+    p, c = vrs["plant"], vrs["controller"]
+    args = [str(exe), dirs["plant"], ids["plant"], dirs["controller"], ids["controller"],
+            repr(t_end), "0.001", str(work / "c_host.csv"),
+            str(p["u"]), str(p["y"]), str(p["v"]), str(p["p_L"]),
+            str(c["y"]), str(c["v"]), str(c["p_L"]), str(c["u"]),
+            str(c["reference"]), reference]  # fmt: skip
+    env = python_env()
+    if preload:
+        env["LD_PRELOAD"] = str(libpython())
+    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
