@@ -73,16 +73,25 @@ def build_fmu(name: str, out: Path) -> Path:
     return dest
 
 
-def pack_ssp(out: Path, fmus: dict[str, Path] | None = None) -> Path:
-    """Zip the SSD, the parameter sets and the FMUs into ``out/ehss.ssp``."""
-    fmus = fmus or {name: out / f"{name}.fmu" for name in SCRIPTS}
-    path = out / "ehss.ssp"
+def pack_ssp(
+    out: Path, fmus: dict[str, Path] | None = None, name: str = "ehss.ssp",
+    ssd_text: str | None = None,
+) -> Path:
+    """Zip the SSD, the parameter sets and the FMUs into ``out/<name>``.
+
+    ``ssd_text`` replaces the default system description (e.g. other bindings from
+    :func:`ehss_fmu.ssp.system_description`).
+    """
+    fmus = fmus or {fmu: out / f"{fmu}.fmu" for fmu in SCRIPTS}
+    path = out / name
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, text in ssp.sources().items():
-            arc = name if name == ssp.SSD_NAME else f"resources/{name}"
-            zf.writestr(arc, text)
-        for name, fmu in fmus.items():
-            zf.write(fmu, f"resources/{name}.fmu")
+        for entry, text in ssp.sources().items():
+            if entry == ssp.SSD_NAME:
+                zf.writestr(entry, ssd_text if ssd_text is not None else text)
+            else:
+                zf.writestr(f"resources/{entry}", text)
+        for fmu_name, fmu in fmus.items():
+            zf.write(fmu, f"resources/{fmu_name}.fmu")
     return path
 
 

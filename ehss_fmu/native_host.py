@@ -61,7 +61,7 @@ def python_env() -> dict[str, str]:
     """Environment for a non-Python host: PYTHONPATH with this interpreter's packages."""
     env = dict(os.environ)
     paths = [p for p in sys.path if p and ("site-packages" in p or "dist-packages" in p)]
-    env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env["PYTHONPATH"] = os.pathsep.join([*paths, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return env
 
 

@@ -72,3 +72,43 @@ def test_ehss_run_main_job_writes_csv_and_png(fmu_dir: Path, capsys) -> None:
     assert (fmu_dir / "results" / "ndo_anc_sine.csv").stat().st_size > 1000
     png = fmu_dir / "results" / "ndo_anc_sine.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def ecos_run(pkg: Path, parameter_set: str, steps: int) -> np.ndarray:
+    from ecospy import EcosSimulation
+
+    sim = EcosSimulation(ssp_path=str(pkg), step_size=1e-3)
+    sim.init(parameter_set=parameter_set)  # ecos applies one bound set, chosen by name
+    ys = []
+    for _ in range(steps):
+        ys.append(sim.get_real("plant::y"))
+        sim.step()
+    sim.terminate()
+    sim.free()
+    return np.array(ys)
+
+
+def test_ecos_runs_the_ssp_with_its_bindings(fmu_dir: Path) -> None:
+    """A second, independent SSP engine (ecospy). The SSD binds the uncertain plant and
+    the PID gain set; ecos applies one named set per run, so each is checked against
+    the in-process loop with the same plant and controller."""
+    from conftest import uncertain_plant
+
+    from ehss_fmu.build import pack_ssp
+    from ehss_fmu.simulate import simulate  # before ecos puts FMU copies on sys.path
+    from ehss_fmu.ssp import UNCERTAIN_SEED, system_description
+
+    try:
+        import ecospy  # noqa: F401
+    except (ImportError, OSError) as exc:  # its native library needs Debian's libtbb12
+        pytest.skip(f"ecospy unavailable: {exc}")
+    pkg = pack_ssp(fmu_dir, name="ehss_pid_uncertain.ssp", ssd_text=system_description(
+        plant_set="plant_uncertain.ssv", controller_set="controller_pid.ssv"))
+    cases = {
+        "plant_uncertain": simulate("ndo_anc", "arctan_sine", 0.399,
+                                    plant=uncertain_plant(UNCERTAIN_SEED)),
+        "controller_pid": simulate("pid", "arctan_sine", 0.399),
+    }
+    for name, ref in cases.items():
+        ys = ecos_run(pkg, name, 400)
+        assert np.max(np.abs(ys - ref.y)) <= 1e-9 * np.max(np.abs(ref.y_d)), name
