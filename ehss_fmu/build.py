@@ -74,7 +74,9 @@ def build_fmu(name: str, out: Path) -> Path:
 
 
 def pack_ssp(
-    out: Path, fmus: dict[str, Path] | None = None, name: str = "ehss.ssp",
+    out: Path,
+    fmus: dict[str, Path] | None = None,
+    name: str = "ehss.ssp",
     ssd_text: str | None = None,
 ) -> Path:
     """Zip the SSD, the parameter sets and the FMUs into ``out/<name>``.

@@ -61,6 +61,50 @@ class PlantModel:
         self.disturbance.validate()
         self.solver.validate()
 
+    def __getstate__(self) -> dict:
+        # The compiled right-hand side is a closure: rebuilt on demand, never pickled.
+        return {k: v for k, v in self.__dict__.items() if k != "_rhs"}
+
+    @property
+    def rhs(self):
+        """The compiled right-hand side ``f(t, y, v, p_L, x_v, F_ext / m)`` (cached)."""
+        f = self.__dict__.get("_rhs")
+        if f is None:
+            f = make_rhs(self)
+            object.__setattr__(self, "_rhs", f)  # a cache on a frozen dataclass
+        return f
+
+
+def make_rhs(model: PlantModel):
+    """The right-hand side of ``model`` with its constants bound (the hot path)."""
+    p = model.params
+    d = model.disturbance
+    A_m, K_m, B_m = p.A / p.m, p.K / p.m, p.B / p.m
+    Fc_m, inv_vs = d.F_c / p.m, 1.0 / d.v_s
+    Fd0_m, Fda_m, wF = d.F_d0 / p.m, d.F_da / p.m, TWO_PI * d.f_F
+    Qd0, Qda, wQ = d.Q_d0, d.Q_da, TWO_PI * d.f_Q
+    gain = 4.0 * p.beta_e / p.V_t
+    A, C_t, dp_supply = p.A, p.C_t, p.p_s - p.p_r
+    orifice = p.C_d * p.w / math.sqrt(p.rho)
+    reg2 = model.solver.dp_reg**2
+    sin, tanh, sqrt = math.sin, math.tanh, math.sqrt
+
+    def f(
+        t: float, y: float, v: float, p_L: float, x_v: float, F_ext_m: float
+    ) -> tuple[float, float, float]:
+        acc = A_m * p_L - K_m * y - B_m * v - F_ext_m - Fd0_m
+        if Fda_m:
+            acc -= Fda_m * sin(wF * t)
+        if Fc_m:
+            acc -= Fc_m * tanh(v * inv_vs)
+        dp = dp_supply - (p_L if x_v >= 0.0 else -p_L)
+        flow = orifice * x_v * dp / sqrt(sqrt(dp * dp + reg2)) - A * v - C_t * p_L + Qd0
+        if Qda:
+            flow += Qda * sin(wQ * t)
+        return v, acc, gain * flow
+
+    return f
+
 
 def rhs(
     t: float, y: float, v: float, p_L: float, x_v: float, F_ext: float, model: PlantModel
@@ -70,15 +114,7 @@ def rhs(
     ``x_v`` is the (already saturated) spool position [m], ``F_ext`` an external force
     [N] acting against positive motion.
     """
-    p = model.params
-    d = model.disturbance
-    f_d = d.F_d0 + (d.F_da * math.sin(TWO_PI * d.f_F * t) if d.F_da else 0.0)
-    Q_d = d.Q_d0 + (d.Q_da * math.sin(TWO_PI * d.f_Q * t) if d.Q_da else 0.0)
-    friction = d.F_c * math.tanh(v / d.v_s) if d.F_c else 0.0
-    dv = (p.A * p_L - p.K * y - p.B * v - friction - F_ext - f_d) / p.m
-    Q_L = load_flow(x_v, p_L, p, model.solver.dp_reg)
-    dp = 4.0 * p.beta_e / p.V_t * (Q_L - p.A * v - p.C_t * p_L + Q_d)
-    return v, dv, dp
+    return model.rhs(t, y, v, p_L, x_v, F_ext / model.params.m)
 
 
 def sroot_slope(dp: float, dp_reg: float) -> float:
@@ -148,32 +184,20 @@ def rk4_step(
     x_v = valve_opening(u, model.params)
     n = substeps(t, state, h, x_v, F_ext, model)
     dt = h / n
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    f = model.rhs
+    F = F_ext / model.params.m
     y, v, p_L = state
     for i in range(n):
         ti = t + i * dt
-        k1 = rhs(ti, y, v, p_L, x_v, F_ext, model)
-        k2 = rhs(
-            ti + 0.5 * dt,
-            y + 0.5 * dt * k1[0],
-            v + 0.5 * dt * k1[1],
-            p_L + 0.5 * dt * k1[2],
-            x_v,
-            F_ext,
-            model,
-        )
-        k3 = rhs(
-            ti + 0.5 * dt,
-            y + 0.5 * dt * k2[0],
-            v + 0.5 * dt * k2[1],
-            p_L + 0.5 * dt * k2[2],
-            x_v,
-            F_ext,
-            model,
-        )
-        k4 = rhs(ti + dt, y + dt * k3[0], v + dt * k3[1], p_L + dt * k3[2], x_v, F_ext, model)
-        y += dt / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        v += dt / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        p_L += dt / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        a1, b1, c1 = f(ti, y, v, p_L, x_v, F)
+        a2, b2, c2 = f(ti + half, y + half * a1, v + half * b1, p_L + half * c1, x_v, F)
+        a3, b3, c3 = f(ti + half, y + half * a2, v + half * b2, p_L + half * c2, x_v, F)
+        a4, b4, c4 = f(ti + dt, y + dt * a3, v + dt * b3, p_L + dt * c3, x_v, F)
+        y += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        v += sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        p_L += sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
     return y, v, p_L
 
 

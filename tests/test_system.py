@@ -102,11 +102,17 @@ def test_ecos_runs_the_ssp_with_its_bindings(fmu_dir: Path) -> None:
         import ecospy  # noqa: F401
     except (ImportError, OSError) as exc:  # its native library needs Debian's libtbb12
         pytest.skip(f"ecospy unavailable: {exc}")
-    pkg = pack_ssp(fmu_dir, name="ehss_pid_uncertain.ssp", ssd_text=system_description(
-        plant_set="plant_uncertain.ssv", controller_set="controller_pid.ssv"))
+    pkg = pack_ssp(
+        fmu_dir,
+        name="ehss_pid_uncertain.ssp",
+        ssd_text=system_description(
+            plant_set="plant_uncertain.ssv", controller_set="controller_pid.ssv"
+        ),
+    )
     cases = {
-        "plant_uncertain": simulate("ndo_anc", "arctan_sine", 0.399,
-                                    plant=uncertain_plant(UNCERTAIN_SEED)),
+        "plant_uncertain": simulate(
+            "ndo_anc", "arctan_sine", 0.399, plant=uncertain_plant(UNCERTAIN_SEED)
+        ),
         "controller_pid": simulate("pid", "arctan_sine", 0.399),
     }
     for name, ref in cases.items():
