@@ -484,19 +484,20 @@ def _run(
             if caus == "output":
                 row[i + 1] = current[c][vr]
 
+    # Inputs no connection feeds keep the values set at initialisation: read them once.
+    fed = {(dst, dvr) for (_, _, dst, dvr) in links}
+    unfed = [(i, c, vr) for i, (c, _, vr, caus) in enumerate(columns)
+             if caus == "input" and (c, vr) not in fed]  # fmt: skip
+    unfed_index: list[int] = []
+    unfed_values: list[float] = []
+    for c in names:
+        items = [(i, vr) for (i, cc, vr) in unfed if cc == c]
+        if items:
+            unfed_index += [i + 1 for i, _ in items]
+            unfed_values += components[c].fmu.getReal([vr for _, vr in items])
+
     def record_unfed_inputs(row: np.ndarray) -> None:
-        pending = [
-            (i, c, vr)
-            for i, (c, _, vr, caus) in enumerate(columns)
-            if caus == "input" and math.isnan(row[i + 1])
-        ]
-        by_comp: dict[str, list[tuple[int, int]]] = {}
-        for i, c, vr in pending:
-            by_comp.setdefault(c, []).append((i, vr))
-        for c, items in by_comp.items():
-            vals = components[c].fmu.getReal([vr for _, vr in items])
-            for (i, _), val in zip(items, vals, strict=True):
-                row[i + 1] = val
+        row[unfed_index] = unfed_values
 
     error = None
     k_done = -1
