@@ -97,6 +97,32 @@ def pack_ssp(
     return path
 
 
+STAMP = ".ehss-build-stamp"
+
+
+def source_stamp(link_libpython: bool = False) -> str:
+    """Hash of everything that goes into the FMUs (core, slave scripts, shim)."""
+    import hashlib
+
+    digest = hashlib.sha256(f"link_libpython={link_libpython}".encode())
+    for folder in (PACKAGE_DIR, *(p.parent for p in SCRIPTS.values()), ROOT / "host"):
+        for path in sorted(folder.glob("*")):
+            if path.is_file() and path.suffix in (".py", ".c"):
+                digest.update(path.name.encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def is_current(out: Path) -> bool:
+    """True if ``out`` holds both FMUs and the SSP built from the current sources."""
+    stamp = out / STAMP
+    files = [out / "plant.fmu", out / "controller.fmu", out / "ehss.ssp"]
+    if not (stamp.exists() and all(f.exists() for f in files)):
+        return False
+    recorded = stamp.read_text().strip()
+    return recorded in (source_stamp(False), source_stamp(True))
+
+
 def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[str, Path]:
     """Build both FMUs and the SSP into ``out``; returns their paths.
 
@@ -110,4 +136,6 @@ def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[s
 
         for fmu in fmus.values():
             shim(fmu)
-    return {**fmus, "ssp": pack_ssp(out, fmus)}
+    paths = {**fmus, "ssp": pack_ssp(out, fmus)}
+    (out / STAMP).write_text(source_stamp(link_libpython) + "\n")
+    return paths

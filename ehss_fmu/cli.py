@@ -45,12 +45,12 @@ class Progress:
 
 
 def ensure_built(out: Path) -> dict[str, Path]:
-    """Build the FMUs and the SSP into ``out`` unless all three exist."""
-    from .build import build_all
+    """Build the FMUs and the SSP into ``out`` unless they are current with the sources."""
+    from .build import build_all, is_current
 
     paths = {name: out / f"{name}.fmu" for name in ("plant", "controller")}
     paths["ssp"] = out / "ehss.ssp"
-    if all(p.exists() for p in paths.values()):
+    if is_current(out):
         return paths
     print(f"building FMUs and SSP into {out}/ ...", file=sys.stderr)
     return build_all(out)
