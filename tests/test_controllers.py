@@ -25,10 +25,17 @@ def test_nominal_closed_loop_is_stable_and_tracks(algorithm: str, reference: str
     assert r.error is None
     for x in (r.y, r.v, r.p_L, r.u):
         assert np.all(np.isfinite(x))
-    amplitude = np.max(np.abs(r.y_d))
-    # Bounded and tracking: the steady error stays well below the signal's amplitude.
-    assert r.indices(STEADY).Me < 0.6 * amplitude
+    # Bounded: no state beyond its bound; the command within the valve's range.
+    assert max(r.margins().values()) < 1.0, r.margins()
     assert np.max(np.abs(r.u)) <= PlantParams().u_max + 1e-12
+    # Stable: the error does not grow once the start-up is over.
+    e = np.abs(r.e)
+    early, late = e[(r.t >= 0.5) & (r.t < 1.5)].max(), e[r.t >= 1.5].max()
+    assert late <= 1.1 * early + 1e-6, (early, late)
+    # Tracking: the model-based controllers follow every reference closely on the nominal
+    # plant; PID cannot follow the 10 Hz arctan_sine (its error is of the signal's size).
+    if algorithm != "pid" or reference != "arctan_sine":
+        assert r.indices(STEADY).Me < 0.1 * np.max(np.abs(r.y_d))
 
 
 @pytest.fixture(scope="module")
