@@ -361,8 +361,8 @@ class NDOANCGains(ANCGains):
     """NDO-ANC: ANC + nonlinear disturbance observers + constraint mapping."""
 
     k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
-    k_2: float = positive(375.0, "1/s", "k_2", "gain of step 2 (velocity)")
-    k_3: float = positive(1126.0, "1/s", "k_3", "gain of step 3 (pressure)")
+    k_2: float = positive(600.0, "1/s", "k_2", "gain of step 2 (velocity)")
+    k_3: float = positive(1500.0, "1/s", "k_3", "gain of step 3 (pressure)")
     a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
@@ -376,8 +376,8 @@ class NDOANCGains(ANCGains):
         hi=1.0,
     )
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
-    kappa_2: float = nonnegative(800.0, "1/s", "kappa_2", "NDO gain of step 2")
-    kappa_3: float = nonnegative(1200.0, "1/s", "kappa_3", "NDO gain of step 3")
+    kappa_2: float = nonnegative(400.0, "1/s", "kappa_2", "NDO gain of step 2")
+    kappa_3: float = nonnegative(600.0, "1/s", "kappa_3", "NDO gain of step 3")
     lam: float = param(
         0.95,
         "1",

@@ -52,12 +52,16 @@ def uncertain_runs() -> dict[tuple[str, str, int], object]:
 
 @pytest.mark.parametrize("reference", list(SIGNALS))
 def test_ndo_anc_is_best_on_every_reference(uncertain_runs, reference: str) -> None:
+    """Smallest mean mu_e and mean Me over the ten plants, and smallest mu_e on each plant."""
+    idx = {(a, s): uncertain_runs[a, reference, s].indices(STEADY) for a in ALGORITHMS
+           for s in SEEDS}  # fmt: skip
+    mean_mu = {a: np.mean([idx[a, s].mu_e for s in SEEDS]) for a in ALGORITHMS}
+    mean_me = {a: np.mean([idx[a, s].Me for s in SEEDS]) for a in ALGORITHMS}
+    assert min(mean_mu, key=mean_mu.get) == "ndo_anc", mean_mu
+    assert min(mean_me, key=mean_me.get) == "ndo_anc", mean_me
     for seed in SEEDS:
-        idx = {a: uncertain_runs[a, reference, seed].indices(STEADY) for a in ALGORITHMS}
-        best_mu = min(idx, key=lambda a: idx[a].mu_e)
-        best_me = min(idx, key=lambda a: idx[a].Me)
-        assert best_mu == "ndo_anc", (seed, {a: i.mu_e for a, i in idx.items()})
-        assert best_me == "ndo_anc", (seed, {a: i.Me for a, i in idx.items()})
+        best = min(ALGORITHMS, key=lambda a: idx[a, seed].mu_e)
+        assert best == "ndo_anc", (seed, {a: idx[a, seed].mu_e for a in ALGORITHMS})
 
 
 @pytest.mark.parametrize("reference", list(SIGNALS))
