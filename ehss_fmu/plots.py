@@ -46,6 +46,10 @@ def tracking_figure(
         f = filter_signals
         axes[3].plot(f["t"], f["dbeta"], "k", lw=1.0, label=r"numerical $d\beta_1/dt$")
         axes[3].plot(f["t"], f["q2"], "r--", lw=1.0, label=r"filter estimate $q_{2}$")
+        # Scale to the run after the start-up spike of the first samples.
+        late = f["t"] >= min(0.1, 0.5 * f["t"][-1])
+        span = max(np.max(np.abs(f["dbeta"][late])), np.max(np.abs(f["q2"][late])), 1e-12)
+        axes[3].set_ylim(-1.15 * span, 1.15 * span)
         axes[3].set_ylabel("(d) filter [1/s]")
         axes[3].legend(loc="upper right", fontsize=7)
     axes[-1].set_xlabel("time [s]")
