@@ -208,3 +208,26 @@ def test_reference_generated_inside_controller_fmu(fmu_dir: Path) -> None:
     ref = make_reference("quasi_sine")
     expected = np.array([ref(t)[0] for t in result["time"]])
     assert np.max(np.abs(result["controller.y_d"] - expected)) < 1e-15
+
+
+@pytest.mark.parametrize(("name", "table"), [("plant", plant_table), ("controller", controller_table)])
+def test_metadata_units_ranges_documentation(fmu_dir: Path, name: str, table) -> None:
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    assert md.author and md.license == "MIT" and md.version
+    assert md.generationTool.startswith("ehss-fmu")
+    assert md.defaultExperiment.stepSize == "0.001" or float(md.defaultExperiment.stepSize) == 1e-3
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    units = {u.name: u for u in md.unitDefinitions}
+    variables = {v.name: v for v in md.modelVariables}
+    for var in table():
+        got = variables[var.name]
+        assert got.description, var.name
+        if var.type == "Real" and var.unit:
+            assert got.unit == var.unit and var.unit in units, var.name
+        if var.causality == "parameter" and var.type == "Real" and var.lo is not None:
+            assert float(got.min) == var.lo, var.name
+    pa = units["Pa"].baseUnit
+    assert (pa.kg, pa.m, pa.s) == (1, -1, -2)
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
+        doc = zf.read("documentation/index.html").decode()
+    assert "<table>" in doc and table()[0].name in doc
