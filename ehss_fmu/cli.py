@@ -97,7 +97,10 @@ def run_main_job(
     if scenario == "uncertain":
         sets.append(("plant", _resource(paths["ssp"], "plant_uncertain.ssv", out)))
     sets.append(("controller", _resource(paths["ssp"], f"controller_{algorithm}.ssv", out)))
-    settings = {"controller.reference": reference, "plant.y_0": ref(0.0)[0]}
+    settings: dict[str, Any] = {"controller.reference": reference, "plant.y_0": ref(0.0)[0]}
+    if order == "gauss_seidel":
+        # The controller steps first and its command reaches the plant without delay.
+        settings["controller.sample_delay"] = 0
     settings.update(overrides or {})
     print(
         f"running {paths['ssp']}: {algorithm} on {reference}, {scenario} plant, "
