@@ -126,16 +126,28 @@ def is_current(out: Path) -> bool:
 def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[str, Path]:
     """Build both FMUs and the SSP into ``out``; returns their paths.
 
-    ``link_libpython`` makes the FMUs loadable by non-Python hosts without LD_PRELOAD
-    (see :mod:`ehss_fmu.native_host`; ties them to this Python installation).
+    Where a C compiler exists, each FMU's linux64 binary gets the FMI shim (fmi2Error for
+    logged errors); ``link_libpython`` makes it load libpython as well, so non-Python
+    hosts need no LD_PRELOAD (see :mod:`ehss_fmu.native_host`; ties the FMUs to this
+    Python installation).
     """
+    from .native_host import compiler, install_shim
+
     out = Path(out)
     fmus = {name: build_fmu(name, out) for name in SCRIPTS}
-    if link_libpython:
-        from .native_host import link_libpython as shim
-
+    if compiler() is not None:
         for fmu in fmus.values():
-            shim(fmu)
+            install_shim(fmu, with_libpython=link_libpython)
+    elif link_libpython:
+        raise RuntimeError("--link-libpython needs a C compiler (gcc) on this machine")
+    else:
+        import warnings
+
+        warnings.warn(
+            "no C compiler: the FMUs keep pythonfmu's plain binary, which reports a "
+            "rejected parameter or input as fmi2Discard/fmi2Fatal instead of fmi2Error",
+            stacklevel=2,
+        )
     paths = {**fmus, "ssp": pack_ssp(out, fmus)}
     (out / STAMP).write_text(source_stamp(link_libpython) + "\n")
     return paths

@@ -255,7 +255,7 @@ def native_host_check(folder: Path) -> list[str]:
         print("native host check skipped: no C compiler")
         return []
     with tempfile.TemporaryDirectory(prefix="ehss_host_") as tmp:
-        linked = _is_linked(folder / "plant.fmu")
+        linked = _links_libpython(folder / "plant.fmu")
         try:
             done = run_c_host(folder, Path(tmp), t_end=0.05, preload=not linked)
         except Exception as exc:  # compiler or FMU trouble is a finding
@@ -267,11 +267,19 @@ def native_host_check(folder: Path) -> list[str]:
     return []
 
 
-def _is_linked(fmu: Path) -> bool:
+def _links_libpython(fmu: Path) -> bool:
+    """True if the FMU's shim loads libpython itself (built with --link-libpython)."""
     import zipfile
 
     with zipfile.ZipFile(fmu) as zf:
-        return any(n.endswith("_pythonfmu.so") for n in zf.namelist())
+        sos = [
+            n
+            for n in zf.namelist()
+            if n.startswith("binaries/linux64/")
+            and n.endswith(".so")
+            and not n.endswith("_pythonfmu.so")
+        ]
+        return any(b"libpython" in zf.read(n) for n in sos)
 
 
 def build_command(out: Path, link_libpython: bool = False) -> int:

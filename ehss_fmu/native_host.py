@@ -5,11 +5,10 @@ Dymola, OMSimulator, the ecos CLI, any ``dlopen`` with RTLD_LOCAL) fail with
 ``undefined symbol: _Py_NoneStruct``. Two remedies, both tested:
 
 * ``LD_PRELOAD=<libpython>`` when starting the host (works with any build);
-* ``ehss build --link-libpython``: each FMU's ``binaries/linux64/<id>.so`` becomes a
-  small shim (``host/libpython_shim.c``) that loads this Python's libpython with
-  RTLD_GLOBAL and forwards every FMI call to the original binary, kept beside it as
-  ``<id>_pythonfmu.so``. Trade-off: the FMU is then tied to this Python installation
-  (its path and version); it needs gcc at build time.
+* ``ehss build --link-libpython``: the FMI shim that every build puts in front of the
+  pythonfmu binary (``host/fmi_shim.c``; it also turns logged errors into fmi2Error)
+  additionally loads this Python's libpython with RTLD_GLOBAL. Trade-off: the FMU is
+  then tied to this Python installation (its path and version).
 
 Either way the embedded interpreter must find numpy: it uses the libpython's own
 installation; for a virtual environment, set ``PYTHONPATH`` to its site-packages
@@ -65,12 +64,17 @@ def python_env() -> dict[str, str]:
     return env
 
 
-def link_libpython(fmu: Path) -> None:
-    """Replace the linux64 binary of ``fmu`` by the libpython shim (in place)."""
+def install_shim(fmu: Path, with_libpython: bool = False) -> None:
+    """Put ``host/fmi_shim.c`` in front of the linux64 binary of ``fmu`` (in place).
+
+    The shim reports fmi2Error when the FMU logged an error during a call (pythonfmu
+    alone can only answer fmi2Discard or fmi2Fatal) and, ``with_libpython``, loads this
+    Python's libpython with RTLD_GLOBAL so non-Python hosts need no LD_PRELOAD.
+    """
     cc = compiler()
     if cc is None:
-        raise RuntimeError("--link-libpython needs a C compiler (gcc) on this machine")
-    lib = libpython()
+        raise RuntimeError("the FMI shim needs a C compiler (gcc) on this machine")
+    defines = [f'-DLIBPYTHON="{libpython()}"'] if with_libpython else []
     with tempfile.TemporaryDirectory(prefix="ehss_shim_") as tmp:
         tmp_dir = Path(tmp)
         with zipfile.ZipFile(fmu) as zf:
@@ -82,8 +86,8 @@ def link_libpython(fmu: Path) -> None:
             original = zf.read(so_name)
         shim = tmp_dir / "shim.so"
         subprocess.run(
-            [cc, "-shared", "-fPIC", "-O2", f'-DLIBPYTHON="{lib}"', f"-I{fmi_headers()}",
-             "-o", str(shim), str(HOST_DIR / "libpython_shim.c"), "-ldl"],
+            [cc, "-shared", "-fPIC", "-O2", *defines, f"-I{fmi_headers()}",
+             "-o", str(shim), str(HOST_DIR / "fmi_shim.c"), "-ldl"],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
         rebuilt = tmp_dir / "rebuilt.fmu"
@@ -98,6 +102,12 @@ def link_libpython(fmu: Path) -> None:
                 else:
                     dst.writestr(item, src.read(item.filename))
         shutil.move(str(rebuilt), fmu)
+
+
+def has_shim(fmu: Path) -> bool:
+    """True if ``fmu`` carries the FMI shim."""
+    with zipfile.ZipFile(fmu) as zf:
+        return any(n.endswith("_pythonfmu.so") for n in zf.namelist())
 
 
 def compile_host(out_dir: Path) -> Path:

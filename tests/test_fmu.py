@@ -210,7 +210,9 @@ def test_reference_generated_inside_controller_fmu(fmu_dir: Path) -> None:
     assert np.max(np.abs(result["controller.y_d"] - expected)) < 1e-15
 
 
-@pytest.mark.parametrize(("name", "table"), [("plant", plant_table), ("controller", controller_table)])
+@pytest.mark.parametrize(
+    ("name", "table"), [("plant", plant_table), ("controller", controller_table)]
+)
 def test_metadata_units_ranges_documentation(fmu_dir: Path, name: str, table) -> None:
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
     assert md.author and md.license == "MIT" and md.version
@@ -231,3 +233,40 @@ def test_metadata_units_ranges_documentation(fmu_dir: Path, name: str, table) ->
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
         doc = zf.read("documentation/index.html").decode()
     assert "<table>" in doc and table()[0].name in doc
+
+
+def test_bad_parameter_and_input_return_fmi2error(fmu_dir: Path) -> None:
+    """The standard's status: fmi2Error with the FMU's message, and no crash after it."""
+    from fmpy import extract
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    from ehss_fmu.master import _callbacks
+
+    log: list = []
+    md = read_model_description(str(fmu_dir / "plant.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped = extract(str(fmu_dir / "plant.fmu"))
+    for case in ("negative mass", "nan input"):
+        fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzipped,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="p",
+        )
+        fmu.instantiate(callbacks=_callbacks(log), loggingOn=True)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        if case == "negative mass":
+            fmu.setReal([vr["m"]], [-1.0])
+            with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+                fmu.exitInitializationMode()
+            assert any(s == 3 and "m = -1.0 kg" in m for (_, s, m) in log)
+        else:
+            fmu.exitInitializationMode()
+            fmu.setReal([vr["u"]], [math.nan])
+            with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+                fmu.doStep(0.0, 1e-3)
+            assert any(s == 3 and "input u = nan" in m for (_, s, m) in log)
+        fmu.terminate()
+        fmu.freeInstance()
