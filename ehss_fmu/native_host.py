@@ -1,4 +1,4 @@
-"""Non-Python FMI hosts: the libpython shim build step and a C host check.
+"""Non-Python FMI hosts: the FMI shim build step and a C host check.
 
 pythonfmu's binary needs libpython but does not declare it, so C hosts (Simulink,
 Dymola, OMSimulator, the ecos CLI, any ``dlopen`` with RTLD_LOCAL) fail with
