@@ -74,6 +74,28 @@ def run_libcosim(ssp: Path, stop: float) -> None:
     assert ex.simulate_until(target_time=round(stop * 1e9))
 
 
+def per_step_costs(n: int = 20000) -> None:
+    """Print the cost of one controller step per algorithm and of one plant step."""
+    from ehss_fmu.controllers import make_controller
+    from ehss_fmu.params import ALGORITHMS
+    from ehss_fmu.plant import Plant
+    from ehss_fmu.references import make_reference
+
+    ref = make_reference("arctan_sine")
+    jets = [ref(k * 1e-3) for k in range(n)]
+    for algorithm in ALGORITHMS:
+        ctrl = make_controller(algorithm)
+        t0 = time.perf_counter()
+        for k in range(n):
+            ctrl.step(k * 1e-3, (0.01, 0.1, 1e6), jets[k])
+        print(f"controller step {algorithm:8s} {(time.perf_counter() - t0) / n * 1e6:7.1f} us")
+    plant = Plant()
+    t0 = time.perf_counter()
+    for k in range(n):
+        plant.step(k * 1e-3, 1e-3, 0.5)
+    print(f"plant step (1 ms)        {(time.perf_counter() - t0) / n * 1e6:7.1f} us")
+
+
 def main() -> None:
     """Measure and print."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
