@@ -32,7 +32,10 @@ class Progress:
                 return
             self.last = fraction
             elapsed = time.perf_counter() - self.start
-            self.stream.write(f"{self.label}: {100 * fraction:5.1f} % after {elapsed:.1f} s\n")
+            eta = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
+            self.stream.write(
+                f"{self.label}: {100 * fraction:5.1f} % after {elapsed:.1f} s, ETA {eta:.1f} s\n"
+            )
             self.stream.flush()
             return
         elapsed = time.perf_counter() - self.start
