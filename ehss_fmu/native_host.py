@@ -104,12 +104,6 @@ def install_shim(fmu: Path, with_libpython: bool = False) -> None:
         shutil.move(str(rebuilt), fmu)
 
 
-def has_shim(fmu: Path) -> bool:
-    """True if ``fmu`` carries the FMI shim."""
-    with zipfile.ZipFile(fmu) as zf:
-        return any(n.endswith("_pythonfmu.so") for n in zf.namelist())
-
-
 def compile_host(out_dir: Path) -> Path:
     """Compile ``host/fmi2_cosim_host.c``; returns the executable."""
     cc = compiler()

@@ -1,7 +1,8 @@
 """SSP sources: the system description and the ``.ssv`` parameter sets, generated.
 
-The committed files in ``ssp/`` are the output of :func:`write_sources`; a test checks
-that they equal what the tables and dataclasses generate, so they cannot drift.
+The committed files in ``ssp/`` are the output of :func:`sources` (``ehss generate``); a
+test checks that they equal what the tables and dataclasses generate, so they cannot
+drift.
 
 * ``SystemStructure.ssd`` - ``controller`` and ``plant`` wired in a loop (Jacobi, 1 ms,
   2 s), every FMU input/output a connector, ``plant_nominal.ssv`` bound to the plant and
@@ -17,7 +18,6 @@ that they equal what the tables and dataclasses generate, so they cannot drift.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
@@ -171,14 +171,3 @@ def sources() -> dict[str, str]:
     out = {SSD_NAME: system_description()}
     out.update(parameter_sets())
     return out
-
-
-def write_sources(folder: Path) -> list[Path]:
-    """Write the SSD and the parameter sets into ``folder``; returns the paths."""
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, text in sources().items():
-        path = folder / name
-        path.write_text(text, encoding="utf-8")
-        paths.append(path)
-    return paths
