@@ -17,6 +17,7 @@ from xml.etree import ElementTree as ET
 
 from . import __version__
 from .fmu_tables import Variable
+from .params import range_text
 
 #: Symbol -> exponents of (kg, m, s, A) and factor; derived SI units spelled as used here.
 _SYMBOLS: dict[str, tuple[dict[str, int], float]] = {
@@ -90,9 +91,8 @@ def documentation_html(title: str, equations: str, table: list[Variable]) -> str
         start = html.escape(repr(v.start)) if v.causality == "parameter" else ""
         rng = ""
         if v.lo is not None or v.hi is not None:
-            lo = "-inf" if v.lo is None else f"{v.lo:g}"
-            hi = "inf" if v.hi is None else f"{v.hi:g}"
-            rng = f"[{lo}, {hi}]"
+            meta = {"lo": v.lo, "hi": v.hi, "lo_open": v.lo_open, "hi_open": v.hi_open}
+            rng = range_text(meta)
         rows.append(
             f"<tr><td><code>{html.escape(v.name)}</code></td><td>{v.causality}</td>"
             f"<td>{v.type}</td><td>{start}</td><td>{html.escape(v.unit)}</td><td>{rng}</td>"

@@ -22,6 +22,7 @@ from .params import (
     InitialState,
     PlantParams,
     SolverParams,
+    range_text,
 )
 from .references import SIGNALS
 
@@ -43,6 +44,8 @@ class Variable:
     description: str = ""
     lo: float | None = None
     hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
     group: str | None = None
     field: str | None = None
 
@@ -75,6 +78,8 @@ def parameters_of(cls: type, prefix: str, group: str) -> list[Variable]:
                 description=desc,
                 lo=meta.get("lo"),
                 hi=meta.get("hi"),
+                lo_open=bool(meta.get("lo_open")),
+                hi_open=bool(meta.get("hi_open")),
                 group=group,
                 field=f.name,
             )
@@ -203,9 +208,7 @@ def markdown(table: list[Variable]) -> str:
     def rng(v: Variable) -> str:
         if v.lo is None and v.hi is None:
             return ""
-        lo = "-inf" if v.lo is None else f"{v.lo:g}"
-        hi = "inf" if v.hi is None else f"{v.hi:g}"
-        return f"[{lo}, {hi}]"
+        return range_text({"lo": v.lo, "hi": v.hi, "lo_open": v.lo_open, "hi_open": v.hi_open})
 
     rows = [
         "| name | causality | type | start | unit | range | description |",
