@@ -345,10 +345,10 @@ class ANCGains(BCGains):
 
     a_1: float = positive(0.01, "m/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.1, "m/s2", "a_2", "NN design constant of step 2")
-    a_3: float = positive(10.0, "m/s3", "a_3", "NN design constant of step 3")
-    gamma_1: float = nonnegative(1.0, "1", "gamma_1", "adaptation rate of step 1")
-    gamma_2: float = nonnegative(1.0, "1", "gamma_2", "adaptation rate of step 2")
-    gamma_3: float = nonnegative(1.0, "1", "gamma_3", "adaptation rate of step 3")
+    a_3: float = positive(2.5, "m/s3", "a_3", "NN design constant of step 3")
+    gamma_1: float = nonnegative(4096.0, "1", "gamma_1", "adaptation rate of step 1")
+    gamma_2: float = nonnegative(16.0, "1", "gamma_2", "adaptation rate of step 2")
+    gamma_3: float = nonnegative(16.0, "1", "gamma_3", "adaptation rate of step 3")
     sigma_1: float = nonnegative(1.0, "1/s", "sigma_1", "sigma-modification of step 1")
     sigma_2: float = nonnegative(1.0, "1/s", "sigma_2", "sigma-modification of step 2")
     sigma_3: float = nonnegative(1.0, "1/s", "sigma_3", "sigma-modification of step 3")
@@ -366,6 +366,9 @@ class NDOANCGains(ANCGains):
     a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
+    gamma_1: float = nonnegative(1.0, "1", "gamma_1", "adaptation rate of step 1")
+    gamma_2: float = nonnegative(1.0, "1", "gamma_2", "adaptation rate of step 2")
+    gamma_3: float = nonnegative(1.0, "1", "gamma_3", "adaptation rate of step 3")
     coupling: float = param(
         0.0,
         "1",
