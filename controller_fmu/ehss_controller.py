@@ -4,33 +4,23 @@ from __future__ import annotations
 
 import math
 
-from pythonfmu import DefaultExperiment, Fmi2Slave
+from pythonfmu import Fmi2Slave
 
-from ehss_fmu import slave_support
 from ehss_fmu.controllers import BACKSTEPPING_INTERNALS, make_controller
 from ehss_fmu.fmu_tables import build_group, controller_groups, controller_table
 from ehss_fmu.references import make_reference
-from ehss_fmu.slave_support import AUTHOR, LICENSE, VERSION, check_inputs, register_table, report
+from ehss_fmu.slave_support import check_inputs, ehss_slave, register_table, report
 
 MEASURED = ("y", "v", "p_L")
 EXTERNAL = ("y_ref", "dy_ref", "ddy_ref")
 
 
+@ehss_slave(
+    "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines",
+    state=("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready"),
+)
 class EhssController(Fmi2Slave):
     """NDO-ANC (or a baseline: anc, bc, smc, pid) position controller of the EHSS."""
-
-    author = AUTHOR
-    license = LICENSE
-    version = VERSION
-    description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
-
-    # Complete FMU state: variables plus core objects (see slave_support).
-    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups")
-    _get_fmu_state = slave_support.get_state
-    _set_fmu_state = slave_support.set_state
-    _fmu_state_to_bytes = staticmethod(slave_support.state_to_bytes)
-    _fmu_state_from_bytes = staticmethod(slave_support.state_from_bytes)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -42,28 +32,31 @@ class EhssController(Fmi2Slave):
         self.ddy_prev: float | None = None
         self.start_time = 0.0
         self.groups: dict = {}
+        self.ready = False  # parameters accepted in exit_initialization_mode
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
 
     def exit_initialization_mode(self):
         v = self.values
+        self.ready = False
         try:
-            groups = {g: build_group(cls, v, p) for g, (cls, p) in controller_groups().items()}
-            for name, group in groups.items():
-                prefix = controller_groups()[name][1]
-                group.validate(prefix=prefix)
-            self.groups = groups
+            groups = {}
+            for name, (cls, prefix) in controller_groups().items():
+                groups[name] = build_group(cls, v, prefix)
+                groups[name].validate(prefix=prefix)
             config = groups["config"]
             if config.reference != "external":
                 ref_params = groups["ref:" + config.reference]
                 self.reference = make_reference(config.reference, **ref_params.__dict__)
-            # Build once with the default step to surface any inconsistency now.
-            self._build(1e-3)
         except ValueError as exc:
+            # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
+            # log the error and refuse to step instead.
             report(self, f"controller: {exc}")
-            raise
-        self.controller = None  # rebuilt at the first do_step with its step size
+            return
+        self.groups = groups
+        self.ready = True
+        self.controller = None  # built at the first do_step, with its step size
         self.values["u"] = 0.0
         jet = self._reference_jet(self.start_time, None)
         self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
@@ -90,6 +83,9 @@ class EhssController(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         v = self.values
+        if not self.ready:
+            report(self, "controller: do_step without accepted parameters")
+            return False
         if self.controller is None:
             self.h = step_size
             self.controller = self._build(step_size)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from .metrics import constraint_margins, control_effort, tracking_indices
-from .params import ALGORITHMS, PAPER_DISTURBANCE, Bounds, PlantParams, perturb
+from .params import ALGORITHMS, Bounds
 from .references import SIGNALS, make_reference
 
 #: The paper's reported reduction of mean error relative to PID [%].
@@ -74,10 +74,10 @@ class RunSummary:
 
 def plant_overrides(seed: int, uncertainty: float) -> dict[str, float]:
     """The perturbed, disturbed plant of ``seed`` as FMU parameter values."""
-    params = perturb(PlantParams(), uncertainty, seed)
-    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(PlantParams)}
-    values.update(dataclasses.asdict(PAPER_DISTURBANCE))
-    return values
+    from .plant import paper_plant
+
+    model = paper_plant(seed, uncertainty)
+    return {**dataclasses.asdict(model.params), **dataclasses.asdict(model.disturbance)}
 
 
 def run_job(job: Job) -> RunSummary:
@@ -85,11 +85,10 @@ def run_job(job: Job) -> RunSummary:
     ref = make_reference(job.reference)
     bounds = Bounds()
     if job.via == "core":
-        from .plant import PlantModel
+        from .plant import paper_plant
         from .simulate import simulate
 
-        plant = PlantModel(perturb(PlantParams(), job.uncertainty, job.seed), PAPER_DISTURBANCE)
-        r = simulate(job.algorithm, ref, job.duration, plant=plant)
+        r = simulate(job.algorithm, ref, job.duration, plant=paper_plant(job.seed, job.uncertainty))
         t, y, v, p_L, u, y_d = r.t, r.y, r.v, r.p_L, r.u, r.y_d
         beta = r.internals.get("beta_1")
         q2 = r.internals.get("q2_1")
@@ -241,7 +240,7 @@ def tool_versions() -> dict[str, str]:
 
 def stress_scenario() -> dict[str, RunSummary]:
     """BC vs NDO-ANC in :func:`ehss_fmu.simulate.constraint_stress` (in-process)."""
-    from .simulate import STRESS_BOUNDS, STRESS_REFERENCE, constraint_stress
+    from .simulate import STRESS_REFERENCE, constraint_stress
 
     out = {}
     for alg in ("bc", "ndo_anc"):
@@ -249,8 +248,7 @@ def stress_scenario() -> dict[str, RunSummary]:
         job = Job(alg, STRESS_REFERENCE, -1, float(r.t[-1]), 0.0, "core", keep_series=True)
         out[alg] = RunSummary(
             job, r.indices().as_dict(), r.indices(0.5).as_dict(),
-            constraint_margins(r.y, r.v, r.p_L, r.u, STRESS_BOUNDS.as_tuple()),
-            control_effort(r.t, r.u), r.error,
+            r.margins(), r.effort(), r.error,
             {"t": r.t, "y": r.y, "v": r.v, "p_L": r.p_L, "u": r.u, "y_d": r.y_d},
         )  # fmt: skip
     return out

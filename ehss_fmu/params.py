@@ -52,6 +52,12 @@ def param(
     return field(default=default, metadata=meta)
 
 
+def redefault(parent: type, name: str, default: Any) -> Any:
+    """The field ``name`` of the dataclass ``parent`` (unit, symbol, range) with another
+    default: a subclass's tuned value without a second copy of the metadata."""
+    return field(default=default, metadata=parent.__dataclass_fields__[name].metadata)
+
+
 def positive(default: float, unit: str, symbol: str, description: str) -> Any:
     """A strictly positive real parameter."""
     return param(default, unit, symbol, description, lo=0.0, lo_open=True)
@@ -360,24 +366,17 @@ class ANCGains(BCGains):
 class NDOANCGains(ANCGains):
     """NDO-ANC: ANC + nonlinear disturbance observers + constraint mapping."""
 
-    k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
-    k_2: float = positive(600.0, "1/s", "k_2", "gain of step 2 (velocity)")
-    k_3: float = positive(1500.0, "1/s", "k_3", "gain of step 3 (pressure)")
+    k_1: float = redefault(BCGains, "k_1", 264.0)
+    k_2: float = redefault(BCGains, "k_2", 600.0)
+    k_3: float = redefault(BCGains, "k_3", 1500.0)
+    # The NN constants live in mapped (dimensionless) coordinates here: other units.
     a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
-    gamma_1: float = nonnegative(1.0, "1", "gamma_1", "adaptation rate of step 1")
-    gamma_2: float = nonnegative(1.0, "1", "gamma_2", "adaptation rate of step 2")
-    gamma_3: float = nonnegative(1.0, "1", "gamma_3", "adaptation rate of step 3")
-    coupling: float = param(
-        0.0,
-        "1",
-        "",
-        "weight of the term cancelling the coupling from the previous step "
-        "(1 = the continuous-time design; unstable when sampled, see controllers)",
-        lo=0.0,
-        hi=1.0,
-    )
+    gamma_1: float = redefault(ANCGains, "gamma_1", 1.0)
+    gamma_2: float = redefault(ANCGains, "gamma_2", 1.0)
+    gamma_3: float = redefault(ANCGains, "gamma_3", 1.0)
+    coupling: float = redefault(BCGains, "coupling", 0.0)  # 1 is unstable when sampled
     kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
     kappa_2: float = nonnegative(400.0, "1/s", "kappa_2", "NDO gain of step 2")
     kappa_3: float = nonnegative(600.0, "1/s", "kappa_3", "NDO gain of step 3")

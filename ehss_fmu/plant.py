@@ -217,6 +217,13 @@ class Plant:
         self.initial = initial or InitialState()
         self.model.validate()
         self.initial.validate()
+        span = self.model.params.p_s - self.model.params.p_r
+        if abs(self.initial.p_L0) >= 2.0 * span:
+            # Beyond twice the supply drop no flow law or seal is meaningful.
+            raise ValueError(
+                f"p_L0 = {self.initial.p_L0!r} Pa is outside the allowed range "
+                f"(-{2 * span:g}, {2 * span:g})"
+            )
         self.reset()
 
     def reset(self) -> None:
@@ -230,9 +237,9 @@ class Plant:
         state stops being finite (an unstable loop), so no NaN is ever returned.
         """
         if not math.isfinite(u):
-            raise ValueError(f"plant input u = {u!r} V is not finite")
+            raise ValueError(f"plant input u = {u!r} V at t = {t:g} s is not finite")
         if not math.isfinite(F_ext):
-            raise ValueError(f"plant input F_ext = {F_ext!r} N is not finite")
+            raise ValueError(f"plant input F_ext = {F_ext!r} N at t = {t:g} s is not finite")
         new = rk4_step(t, self.state, h, u, F_ext, self.model)
         if not all(math.isfinite(x) for x in new):
             raise FloatingPointError(
@@ -267,3 +274,11 @@ def inverse_dynamics(
     root = dp / np.sqrt(np.sqrt(dp * dp + dp_reg * dp_reg))
     x_v = Q_L * math.sqrt(p.rho) / (p.C_d * p.w * root)
     return {"u": x_v / p.k_v, "p_L": p_L, "Q_L": Q_L}
+
+
+def paper_plant(seed: int, fraction: float = 0.1) -> PlantModel:
+    """The paper's test condition: parameters within +-``fraction`` (drawn from ``seed``)
+    and friction, load and flow disturbances on (``PAPER_DISTURBANCE``)."""
+    from .params import PAPER_DISTURBANCE, perturb
+
+    return PlantModel(perturb(PlantParams(), fraction, seed), PAPER_DISTURBANCE)

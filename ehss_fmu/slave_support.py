@@ -66,9 +66,7 @@ def check_inputs(values: dict[str, Any], names: tuple[str, ...], t: float) -> st
 # ---------------------------------------------------------------- complete FMU state
 # pythonfmu saves only registered variables by default; ours also hold the core objects
 # (integrator state, observers, adaptive parameters, filters, counters). A slave lists
-# the attributes that make up its state in STATE_ATTRS and binds these functions.
-# (pythonfmu finds the slave class by the literal text "class X(Fmi2Slave):", so they
-# are bound as class attributes instead of coming from a mixin base class.)
+# the attributes that make up its state (see ehss_slave below).
 
 
 def get_state(slave: Any) -> dict[str, Any]:
@@ -103,3 +101,27 @@ def state_from_bytes(data: bytes) -> dict[str, Any]:
     import pickle
 
     return pickle.loads(data)
+
+
+def ehss_slave(description: str, state: tuple[str, ...]):
+    """Class decorator: the metadata and complete-state hooks both slaves share.
+
+    (A decorator, not a base class: pythonfmu finds the slave by the literal text
+    ``class X(Fmi2Slave):``.) ``state`` names the attributes that hold core objects.
+    """
+    from pythonfmu import DefaultExperiment
+
+    def apply(cls: type) -> type:
+        cls.author = AUTHOR
+        cls.license = LICENSE
+        cls.version = VERSION
+        cls.description = description
+        cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+        cls.STATE_ATTRS = state
+        cls._get_fmu_state = get_state
+        cls._set_fmu_state = set_state
+        cls._fmu_state_to_bytes = staticmethod(state_to_bytes)
+        cls._fmu_state_from_bytes = staticmethod(state_from_bytes)
+        return cls
+
+    return apply

@@ -4,13 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ehss_fmu.params import PAPER_DISTURBANCE, PlantParams, perturb
-from ehss_fmu.plant import PlantModel
-
-
-def uncertain_plant(seed: int, fraction: float = 0.1) -> PlantModel:
-    """The paper's test condition: +-10 % parameters, friction and disturbances on."""
-    return PlantModel(perturb(PlantParams(), fraction, seed), PAPER_DISTURBANCE)
+from ehss_fmu.plant import paper_plant as uncertain_plant  # noqa: F401 - used by tests
 
 
 @pytest.fixture(scope="session")

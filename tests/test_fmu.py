@@ -270,3 +270,29 @@ def test_bad_parameter_and_input_return_fmi2error(fmu_dir: Path) -> None:
             assert any(s == 3 and "input u = nan" in m for (_, s, m) in log)
         fmu.terminate()
         fmu.freeInstance()
+
+
+def test_bad_controller_parameter_returns_fmi2error_not_fatal(fmu_dir: Path) -> None:
+    """The controller logs and refuses too (an exception would be fmi2Fatal)."""
+    from fmpy import extract
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    from ehss_fmu.master import _callbacks
+
+    log: list = []
+    md = read_model_description(str(fmu_dir / "controller.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_dir / "controller.fmu")),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+    fmu.instantiate(callbacks=_callbacks(log), loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["ndo_anc.kappa_2"]], [-5.0])
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        fmu.exitInitializationMode()
+    assert any(s == 3 and "ndo_anc.kappa_2 = -5.0" in m for (_, s, m) in log)
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        fmu.doStep(0.0, 1e-3)
+    fmu.terminate()
+    fmu.freeInstance()

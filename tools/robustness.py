@@ -26,8 +26,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import ALGORITHMS, PAPER_DISTURBANCE, NDOANCGains, PlantParams, perturb
-from ehss_fmu.plant import PlantModel
+from ehss_fmu.params import ALGORITHMS, NDOANCGains
+from ehss_fmu.plant import paper_plant
 from ehss_fmu.references import SIGNALS
 from ehss_fmu.simulate import constraint_stress, simulate
 
@@ -36,8 +36,7 @@ def run(args: tuple[str, dict, str, int]) -> tuple[float, float, bool]:
     """(mu_e, Me, violated) of one steady-part run."""
     algorithm, overrides, reference, seed = args
     gains = dataclasses.replace(NDOANCGains(), **overrides) if algorithm == "ndo_anc" else None
-    plant = PlantModel(perturb(PlantParams(), 0.1, seed), PAPER_DISTURBANCE)
-    r = simulate(make_controller(algorithm, gains), reference, 2.0, plant=plant)
+    r = simulate(make_controller(algorithm, gains), reference, 2.0, plant=paper_plant(seed))
     idx = r.indices(0.5)
     return idx.mu_e, idx.Me, r.violated()
 

@@ -24,8 +24,8 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 
 from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import GAINS, PAPER_DISTURBANCE, PlantParams, perturb
-from ehss_fmu.plant import PlantModel
+from ehss_fmu.params import GAINS
+from ehss_fmu.plant import paper_plant
 from ehss_fmu.references import SIGNALS
 from ehss_fmu.simulate import constraint_stress, simulate
 
@@ -44,8 +44,8 @@ SEARCH = {
 def run_cost(args: tuple[str, object, str, int | None]) -> float:
     """mu_e / amplitude of one run, inf if it diverges or violates a bound."""
     algorithm, gains, reference, seed = args
-    params = PlantParams() if seed is None else perturb(PlantParams(), 0.1, seed)
-    plant = PlantModel(params, PAPER_DISTURBANCE)
+    # seed None: the nominal parameters (no perturbation), the disturbances still on.
+    plant = paper_plant(0, 0.0) if seed is None else paper_plant(seed)
     ctrl = make_controller(algorithm, gains)
     try:
         r = simulate(ctrl, reference, 2.0, plant=plant)
