@@ -31,14 +31,14 @@ def best_of(fn, repeat: int) -> float:
 
 
 def run_master(ssp: Path, stop: float) -> None:
-    from ehss_fmu.master import simulate_ssp
+    from ehss_fmu.cosim.master import run_ssp
 
     result = simulate_ssp(ssp, stop_time=stop)
     assert result.error is None, result.error
 
 
 def run_core(stop: float) -> None:
-    from ehss_fmu.simulate import simulate
+    from ehss_fmu.loop import simulate
 
     assert simulate("ndo_anc", "arctan_sine", stop).error is None
 
@@ -76,10 +76,10 @@ def run_libcosim(ssp: Path, stop: float) -> None:
 
 def per_step_costs(n: int = 20000) -> None:
     """Print the cost of one controller step per algorithm and of one plant step."""
-    from ehss_fmu.controllers import make_controller
-    from ehss_fmu.params import ALGORITHMS
-    from ehss_fmu.plant import Plant
-    from ehss_fmu.references import make_reference
+    from ehss_fmu.control import make_controller
+    from ehss_fmu.control.gains import ALGORITHMS
+    from ehss_fmu.model.plant import Plant
+    from ehss_fmu.signals import make_reference
 
     ref = make_reference("arctan_sine")
     jets = [ref(k * 1e-3) for k in range(n)]
@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("build"))
     args = parser.parse_args()
-    from ehss_fmu.cli import ensure_built
+    from ehss_fmu.fmi.build import ensure_built
 
     ssp = ensure_built(args.out)["ssp"]
     cases = {

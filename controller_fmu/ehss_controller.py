@@ -1,31 +1,28 @@
-"""pythonfmu slave of the EHSS controller: registers the table, delegates to ehss_fmu."""
+"""pythonfmu slave of the EHSS controller: registers the table, delegates to ehss_fmu.control."""
 
 from __future__ import annotations
 
 import math
 
-from pythonfmu import Fmi2Slave
-
-from ehss_fmu.controllers import BACKSTEPPING_INTERNALS, make_controller
-from ehss_fmu.fmu_tables import build_group, controller_groups, controller_table
-from ehss_fmu.references import make_reference
-from ehss_fmu.slave_support import check_inputs, ehss_slave, register_table, report
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.backstepping import BACKSTEPPING_INTERNALS
+from ehss_fmu.fmi.controller_variables import controller_groups, controller_table
+from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
+from ehss_fmu.fmi.variables import build_group
+from ehss_fmu.signals import make_reference
 
 MEASURED = ("y", "v", "p_L")
 EXTERNAL = ("y_ref", "dy_ref", "ddy_ref")
 
 
-@ehss_slave(
-    "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines",
-    state=("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready"),
-)
-class EhssController(Fmi2Slave):
+class EhssController(EhssSlave):
     """NDO-ANC (or a baseline: anc, bc, smc, pid) position controller of the EHSS."""
 
+    description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
+    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready")
+
     def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.values: dict = {}
-        register_table(self, controller_table(), self.values)
+        super().__init__(controller_table(), **kwargs)
         self.controller = None
         self.reference = None
         self.h: float | None = None
@@ -38,12 +35,12 @@ class EhssController(Fmi2Slave):
         self.start_time = start_time
 
     def exit_initialization_mode(self):
-        v = self.values
+        values = self.values
         self.ready = False
         try:
             groups = {}
             for name, (cls, prefix) in controller_groups().items():
-                groups[name] = build_group(cls, v, prefix)
+                groups[name] = build_group(cls, values, prefix)
                 groups[name].validate(prefix=prefix)
             config = groups["config"]
             if config.reference != "external":
@@ -52,7 +49,7 @@ class EhssController(Fmi2Slave):
         except ValueError as exc:
             # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
             # log the error and refuse to step instead.
-            report(self, f"controller: {exc}")
+            self.log_error(f"controller: {exc}")
             return
         self.groups = groups
         self.ready = True
@@ -76,43 +73,42 @@ class EhssController(Fmi2Slave):
     def _reference_jet(self, t: float, h: float | None):
         if self.reference is not None:
             return self.reference(t)
-        v = self.values
+        values = self.values
         # External reference: the third derivative from successive ddy_ref samples.
-        dddy = 0.0 if (self.ddy_prev is None or not h) else (v["ddy_ref"] - self.ddy_prev) / h
-        return (v["y_ref"], v["dy_ref"], v["ddy_ref"], dddy)
+        dddy = 0.0 if (self.ddy_prev is None or not h) else (values["ddy_ref"] - self.ddy_prev) / h
+        return (values["y_ref"], values["dy_ref"], values["ddy_ref"], dddy)
 
     def do_step(self, current_time, step_size):
-        v = self.values
+        values = self.values
         if not self.ready:
-            report(self, "controller: do_step without accepted parameters")
+            self.log_error("controller: do_step without accepted parameters")
             return False
         if self.controller is None:
             self.h = step_size
             self.controller = self._build(step_size)
         elif not math.isclose(step_size, self.h, rel_tol=1e-9):
-            report(
-                self,
+            self.log_error(
                 f"controller: communication step {step_size!r} s differs from the first step "
                 f"{self.h!r} s; the sampled design needs a fixed step",
             )
             return False
         inputs = MEASURED + (EXTERNAL if self.reference is None else ())
-        problem = check_inputs(v, inputs, current_time)
+        problem = first_non_finite(values, inputs, current_time)
         if problem:
-            report(self, f"controller: {problem}")
+            self.log_error(f"controller: {problem}")
             return False
         jet = self._reference_jet(current_time, step_size)
-        self.ddy_prev = v["ddy_ref"]
-        meas = (v["y"], v["v"], v["p_L"])
+        self.ddy_prev = values["ddy_ref"]
+        meas = (values["y"], values["v"], values["p_L"])
         u = self.controller.step(current_time, meas, jet)
         if not math.isfinite(u):
-            report(self, f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
+            self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
-        v["u"] = u
-        v["e"] = meas[0] - jet[0]
+        values["u"] = u
+        values["e"] = meas[0] - jet[0]
         internals = self.controller.internals()
         for name in BACKSTEPPING_INTERNALS:
-            v[name] = internals.get(name, 0.0)
+            values[name] = internals.get(name, 0.0)
         nxt = self._reference_jet(current_time + step_size, step_size)
-        v["y_d"], v["dy_d"] = nxt[0], nxt[1]
+        values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

@@ -1,37 +1,35 @@
-"""pythonfmu slave of the EHSS plant: registers the table, delegates to ehss_fmu.plant."""
+"""pythonfmu slave of the EHSS plant: registers the table, delegates to ehss_fmu.model."""
 
 from __future__ import annotations
 
-from pythonfmu import Fmi2Slave
+from ehss_fmu.fmi.plant_variables import PLANT_GROUPS, plant_table
+from ehss_fmu.fmi.slave import EhssSlave
+from ehss_fmu.fmi.variables import build_group
+from ehss_fmu.model.plant import Plant, PlantModel
 
-from ehss_fmu.fmu_tables import PLANT_GROUPS, build_group, plant_table
-from ehss_fmu.plant import Plant, PlantModel
-from ehss_fmu.slave_support import ehss_slave, register_table, report
 
-
-@ehss_slave(
-    "EHSS plant: valve-controlled cylinder with load, friction and disturbances",
-    state=("plant",),
-)
-class EhssPlant(Fmi2Slave):
+class EhssPlant(EhssSlave):
     """Valve-controlled hydraulic cylinder (y, v, p_L) driven by the valve command u."""
 
+    description = "EHSS plant: valve-controlled cylinder with load, friction and disturbances"
+    STATE_ATTRS = ("plant",)
+
     def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.values: dict = {}
-        register_table(self, plant_table(), self.values)
+        super().__init__(plant_table(), **kwargs)
         self.plant: Plant | None = None
 
     def exit_initialization_mode(self):
-        v = self.values
+        values = self.values
         try:
-            groups = {g: build_group(cls, v, prefix) for g, (cls, prefix) in PLANT_GROUPS.items()}
+            groups = {
+                g: build_group(cls, values, prefix) for g, (cls, prefix) in PLANT_GROUPS.items()
+            }
             model = PlantModel(groups["params"], groups["disturbance"], groups["solver"])
             self.plant = Plant(model, groups["initial"])  # validates everything
         except ValueError as exc:
             # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
             # log the error and refuse to step instead.
-            report(self, f"plant: {exc}")
+            self.log_error(f"plant: {exc}")
             self.plant = None
             return
         self._publish()
@@ -44,12 +42,12 @@ class EhssPlant(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         if self.plant is None:
-            report(self, "plant: do_step without accepted parameters")
+            self.log_error("plant: do_step without accepted parameters")
             return False
         try:  # the core checks the inputs (a non-finite one is a ValueError)
             self.plant.step(current_time, step_size, self.values["u"], self.values["F_ext"])
         except (ValueError, FloatingPointError, OverflowError) as exc:
-            report(self, f"plant: {exc}")
+            self.log_error(f"plant: {exc}")
             return False
         self._publish()
         return True

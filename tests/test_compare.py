@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from ehss_fmu.compare import Job, compare, run_job, run_jobs
+from ehss_fmu.study.compare import Job, compare, run_job, run_jobs
 
 
 def test_same_seed_same_tables_to_the_last_digit(tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from ehss_fmu.components import (
+from ehss_fmu.control.blocks import (
     ConstraintMap,
     DisturbanceObserver,
     MLPAdaptiveLaw,

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from conftest import uncertain_plant
 
-from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import ALGORITHMS, PlantParams
-from ehss_fmu.plant import PlantModel
-from ehss_fmu.references import SIGNALS
-from ehss_fmu.simulate import constraint_stress, simulate
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import ALGORITHMS
+from ehss_fmu.loop import constraint_stress, simulate
+from ehss_fmu.model.params import PlantParams
+from ehss_fmu.model.plant import PlantModel
+from ehss_fmu.signals import SIGNALS
 
 SEEDS = range(10)
 STEADY = 0.5
@@ -115,7 +116,7 @@ def test_nn_adaptive_parameters_stay_bounded_over_60_s() -> None:
 
 def test_ndo_tracks_injected_load_disturbance() -> None:
     """Nominal model = truth, load f_d = 150 + 100 sin(2 pi 0.5 t) N: Dhat_2 -> -f_d/m."""
-    from ehss_fmu.params import DisturbanceParams
+    from ehss_fmu.model.params import DisturbanceParams
 
     dist = DisturbanceParams(F_d0=150.0, F_da=100.0, f_F=0.5)
     r = simulate("ndo_anc", "sine", 2.0, plant=PlantModel(disturbance=dist))

@@ -14,12 +14,13 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from ehss_fmu import ssp
-from ehss_fmu.fmu_tables import controller_table, plant_table
-from ehss_fmu.master import MasterError, simulate_ssp
-from ehss_fmu.params import ALGORITHMS
-from ehss_fmu.references import make_reference
-from ehss_fmu.simulate import simulate
+from ehss_fmu.control.gains import ALGORITHMS
+from ehss_fmu.cosim.master import MasterError, run_ssp
+from ehss_fmu.fmi import ssp
+from ehss_fmu.fmi.controller_variables import controller_table
+from ehss_fmu.fmi.plant_variables import plant_table
+from ehss_fmu.loop import simulate
+from ehss_fmu.signals import make_reference
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +50,7 @@ def test_model_description_matches_the_table(fmu_dir: Path, name: str, table) ->
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_fmu_system_equals_core_loop(fmu_dir: Path, algorithm: str) -> None:
     reference = "multisine"
-    result = simulate_ssp(
+    result = run_ssp(
         fmu_dir / "ehss.ssp",
         [
             ("controller", ROOT / "ssp" / f"controller_{algorithm}.ssv"),
@@ -77,7 +78,7 @@ def test_fmu_system_equals_core_loop(fmu_dir: Path, algorithm: str) -> None:
 
 
 def test_gauss_seidel_master_equals_core_gauss_seidel(fmu_dir: Path) -> None:
-    result = simulate_ssp(
+    result = run_ssp(
         fmu_dir / "ehss.ssp",
         overrides={"controller.reference": "sine", "controller.sample_delay": 0},
         stop_time=0.2,
@@ -119,30 +120,28 @@ def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
 
 def test_unknown_override_is_named(fmu_dir: Path) -> None:
     with pytest.raises(MasterError, match=r"component 'plant' has no variable 'mass'"):
-        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"plant.mass": 20.0}, stop_time=0.01)
+        run_ssp(fmu_dir / "ehss.ssp", overrides={"plant.mass": 20.0}, stop_time=0.01)
     with pytest.raises(MasterError, match=r"'pump\.m' does not name a component"):
-        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"pump.m": 20.0}, stop_time=0.01)
+        run_ssp(fmu_dir / "ehss.ssp", overrides={"pump.m": 20.0}, stop_time=0.01)
 
 
 def test_ssv_naming_a_missing_variable_is_named(fmu_dir: Path, tmp_path: Path) -> None:
     bad = tmp_path / "bad.ssv"
     bad.write_text(ssp.ssv("bad", {"not_a_parameter": 1.0}))
     with pytest.raises(MasterError, match=r"no variable 'not_a_parameter'.*bad.ssv"):
-        simulate_ssp(fmu_dir / "ehss.ssp", [("plant", bad)], stop_time=0.01)
+        run_ssp(fmu_dir / "ehss.ssp", [("plant", bad)], stop_time=0.01)
 
 
 def test_type_mismatch_is_named(fmu_dir: Path) -> None:
     with pytest.raises(MasterError, match=r"controller.algorithm is String; got 3.0"):
-        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": 3.0}, stop_time=0.01)
+        run_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": 3.0}, stop_time=0.01)
 
 
 def test_negative_mass_is_rejected_with_the_fmus_message(fmu_dir: Path) -> None:
     with pytest.raises(MasterError, match=r"m = -1.0 kg is outside the allowed range \(0, inf\)"):
-        simulate_ssp(fmu_dir / "ehss.ssp", overrides={"plant.m": -1.0}, stop_time=0.01)
+        run_ssp(fmu_dir / "ehss.ssp", overrides={"plant.m": -1.0}, stop_time=0.01)
     with pytest.raises(MasterError, match=r"algorithm = 'lqr' is not allowed"):
-        simulate_ssp(
-            fmu_dir / "ehss.ssp", overrides={"controller.algorithm": "lqr"}, stop_time=0.01
-        )
+        run_ssp(fmu_dir / "ehss.ssp", overrides={"controller.algorithm": "lqr"}, stop_time=0.01)
 
 
 def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, tmp_path) -> None:
@@ -158,7 +157,7 @@ def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, 
         for item in src.namelist():
             data = ssd.encode() if item == ssp.SSD_NAME else src.read(item)
             dst.writestr(item, data)
-    result = simulate_ssp(pkg, overrides={"plant.u": math.nan}, stop_time=0.01)
+    result = run_ssp(pkg, overrides={"plant.u": math.nan}, stop_time=0.01)
     assert result.error is not None
     assert "component 'plant' at t = 0 s" in result.error
     assert "input u = nan" in result.error
@@ -168,7 +167,7 @@ def test_nan_on_plant_input_stops_with_message_and_keeps_results(fmu_dir: Path, 
 def test_failure_mid_run_keeps_samples_up_to_it(fmu_dir: Path) -> None:
     """External reference with a velocity bound the start violates -> controller clips;
     instead force a NaN reference input mid-run through the controller's own check."""
-    result = simulate_ssp(
+    result = run_ssp(
         fmu_dir / "ehss.ssp",
         overrides={"controller.reference": "external", "controller.y_ref": math.nan},
         stop_time=0.05,
@@ -179,7 +178,7 @@ def test_failure_mid_run_keeps_samples_up_to_it(fmu_dir: Path) -> None:
 
 def test_committed_generated_files_are_current() -> None:
     """ssp/ and the README's variable tables equal what the core generates."""
-    from ehss_fmu.cli import generated_files
+    from ehss_fmu.fmi.generate import generated_files
 
     for path, text in generated_files(ROOT).items():
         assert path.read_text() == text, f"{path} is stale: run 'ehss generate'"
@@ -187,8 +186,8 @@ def test_committed_generated_files_are_current() -> None:
 
 def test_ssv_defaults_equal_dataclass_defaults() -> None:
     """Parse the committed .ssv with fmpy and compare with the dataclasses (no drift)."""
-    from ehss_fmu.master import read_parameter_file
-    from ehss_fmu.params import GAINS
+    from ehss_fmu.control.gains import GAINS
+    from ehss_fmu.cosim.master import read_parameter_file
 
     plant = read_parameter_file(ROOT / "ssp" / "plant_nominal.ssv")
     assert plant == {v.name: v.start for v in plant_table() if v.causality == "parameter"}
@@ -200,7 +199,7 @@ def test_ssv_defaults_equal_dataclass_defaults() -> None:
 
 
 def test_reference_generated_inside_controller_fmu(fmu_dir: Path) -> None:
-    result = simulate_ssp(
+    result = run_ssp(
         fmu_dir / "ehss.ssp",
         overrides={"controller.reference": "quasi_sine", "plant.y_0": 0.025},
         stop_time=0.1,
@@ -241,7 +240,7 @@ def test_bad_parameter_and_input_return_fmi2error(fmu_dir: Path) -> None:
     from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import FMU2Slave
 
-    from ehss_fmu.master import _callbacks
+    from ehss_fmu.cosim.master import _callbacks
 
     log: list = []
     md = read_model_description(str(fmu_dir / "plant.fmu"))
@@ -278,13 +277,17 @@ def test_bad_controller_parameter_returns_fmi2error_not_fatal(fmu_dir: Path) -> 
     from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import FMU2Slave
 
-    from ehss_fmu.master import _callbacks
+    from ehss_fmu.cosim.master import _callbacks
 
     log: list = []
     md = read_model_description(str(fmu_dir / "controller.fmu"))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_dir / "controller.fmu")),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=extract(str(fmu_dir / "controller.fmu")),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="c",
+    )
     fmu.instantiate(callbacks=_callbacks(log), loggingOn=True)
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()

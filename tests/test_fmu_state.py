@@ -10,9 +10,9 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from ehss_fmu.params import PlantParams
-from ehss_fmu.plant import PlantModel
-from ehss_fmu.simulate import simulate
+from ehss_fmu.loop import simulate
+from ehss_fmu.model.params import PlantParams
+from ehss_fmu.model.plant import PlantModel
 
 pytestmark = pytest.mark.fmu
 H = 1e-3

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from ehss_fmu.build import build_all
-from ehss_fmu.master import simulate_ssp
-from ehss_fmu.native_host import compiler, run_c_host
+from ehss_fmu.cosim.master import run_ssp
+from ehss_fmu.fmi.build import build_all
+from ehss_fmu.fmi.native import compiler, run_c_host
 
 pytestmark = [
     pytest.mark.fmu,
@@ -27,9 +27,7 @@ def linked_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def master_reference(folder: Path) -> np.ndarray:
-    r = simulate_ssp(
-        folder / "ehss.ssp", overrides={"controller.reference": "sine"}, stop_time=T_END
-    )
+    r = run_ssp(folder / "ehss.ssp", overrides={"controller.reference": "sine"}, stop_time=T_END)
     assert r.error is None
     return np.column_stack(
         [r["time"], r["plant.y"], r["plant.v"], r["plant.p_L"], r["controller.u"]]

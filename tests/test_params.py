@@ -6,18 +6,16 @@ import dataclasses
 
 import pytest
 
-from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import (
-    GAINS,
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import GAINS, Bounds, check_initial_state
+from ehss_fmu.model.params import (
     UNCERTAIN_FIELDS,
-    Bounds,
     DisturbanceParams,
     InitialState,
     PlantParams,
-    check_initial_state,
     perturb,
 )
-from ehss_fmu.plant import Plant, PlantModel
+from ehss_fmu.model.plant import Plant, PlantModel
 
 
 @pytest.mark.parametrize(

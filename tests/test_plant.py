@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ehss_fmu.params import PAPER_DISTURBANCE, InitialState, PlantParams, SolverParams
-from ehss_fmu.plant import Plant, PlantModel, inverse_dynamics, rhs, valve_opening
-from ehss_fmu.references import SIGNALS, make_reference
+from ehss_fmu.model.params import PAPER_DISTURBANCE, InitialState, PlantParams, SolverParams
+from ehss_fmu.model.plant import Plant, PlantModel, inverse_dynamics, rhs, valve_opening
+from ehss_fmu.signals import SIGNALS, make_reference
 
 
 def rich_input(t: float) -> float:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ehss_fmu.references import SIGNALS, make_reference
+from ehss_fmu.signals import SIGNALS, make_reference
 
 PAPER = {
     "arctan_sine": lambda t: 0.06 * math.atan(math.sin(20 * math.pi * t)) * (1 - math.exp(-8 * t)),

@@ -7,8 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehss_fmu.cli import main, validate
-from ehss_fmu.master import simulate_ssp
+from ehss_fmu.cli import main
+from ehss_fmu.cosim.master import run_ssp
+from ehss_fmu.cosim.validate import validate
+from ehss_fmu.fmi.build import pack_ssp
+from ehss_fmu.fmi.ssp import UNCERTAIN_SEED, system_description
+from ehss_fmu.loop import simulate
 
 pytestmark = pytest.mark.system
 
@@ -44,7 +48,7 @@ def libcosim_run(ssp: Path, stop: float, variables: dict[str, list[str]]):
 def test_libcosim_runs_the_ssp_unmodified_and_agrees(fmu_dir: Path) -> None:
     stop = 0.5
     theirs = libcosim_run(fmu_dir / "ehss.ssp", stop, {"plant": ["y"], "controller": ["y_d", "u"]})
-    ours = simulate_ssp(fmu_dir / "ehss.ssp", stop_time=stop)
+    ours = run_ssp(fmu_dir / "ehss.ssp", stop_time=stop)
     n = len(theirs["plant.y"])
     assert n >= 0.99 * stop / 1e-3
     assert np.allclose(theirs["time"], ours["time"][:n])
@@ -93,10 +97,6 @@ def test_ecos_runs_the_ssp_with_its_bindings(fmu_dir: Path) -> None:
     the PID gain set; ecos applies one named set per run, so each is checked against
     the in-process loop with the same plant and controller."""
     from conftest import uncertain_plant
-
-    from ehss_fmu.build import pack_ssp
-    from ehss_fmu.simulate import simulate  # before ecos puts FMU copies on sys.path
-    from ehss_fmu.ssp import UNCERTAIN_SEED, system_description
 
     try:
         import ecospy  # noqa: F401

@@ -25,11 +25,11 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import ALGORITHMS, NDOANCGains
-from ehss_fmu.plant import paper_plant
-from ehss_fmu.references import SIGNALS
-from ehss_fmu.simulate import constraint_stress, simulate
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import ALGORITHMS, NDOANCGains
+from ehss_fmu.loop import constraint_stress, simulate
+from ehss_fmu.model.plant import paper_plant
+from ehss_fmu.signals import SIGNALS
 
 
 def run(args: tuple[str, dict, str, int]) -> tuple[float, float, bool]:

@@ -23,11 +23,11 @@ import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 
-from ehss_fmu.controllers import make_controller
-from ehss_fmu.params import GAINS
-from ehss_fmu.plant import paper_plant
-from ehss_fmu.references import SIGNALS
-from ehss_fmu.simulate import constraint_stress, simulate
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import GAINS
+from ehss_fmu.loop import constraint_stress, simulate
+from ehss_fmu.model.plant import paper_plant
+from ehss_fmu.signals import SIGNALS
 
 SEARCH = {
     "pid": ("k_p", "k_i", "k_d"),

@@ -1,6 +1,6 @@
 """In-process closed loop: plant + controller + reference, sampled like the FMU master.
 
-Sampling semantics (the same as :mod:`ehss_fmu.master`, libcosim and fmpy's SSP runner)
+Sampling semantics (the same as :mod:`ehss_fmu.cosim.master`, libcosim and fmpy's SSP runner)
 at communication points t_k = t_0 + k h:
 
 * ``jacobi`` (default): at t_k the controller samples the plant outputs x_k and computes
@@ -16,69 +16,32 @@ Recorded at t_k: the plant state x_k, the reference y_d(t_k), the command applie
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .controllers import Controller, make_controller
-from .metrics import Indices, constraint_margins, control_effort, tracking_indices
-from .params import Bounds, InitialState, PlantParams
-from .plant import Plant, PlantModel
-from .references import make_reference
-
-ORDERS = ("jacobi", "gauss_seidel")
-
-
-@dataclass
-class SimulationResult:
-    """Time series of one closed-loop run (SI units)."""
-
-    t: np.ndarray
-    y: np.ndarray
-    v: np.ndarray
-    p_L: np.ndarray
-    u: np.ndarray
-    y_d: np.ndarray
-    dy_d: np.ndarray
-    internals: dict[str, np.ndarray] = field(default_factory=dict)
-    bounds: tuple[float, float, float, float] = Bounds().as_tuple()
-    error: str | None = None
-
-    @property
-    def e(self) -> np.ndarray:
-        """Tracking error y - y_d [m]."""
-        return self.y - self.y_d
-
-    def indices(self, t_from: float = 0.0) -> Indices:
-        """Me, mu_e, sigma_e over t >= t_from [s]."""
-        return tracking_indices(self.t, self.e, t_from)
-
-    def margins(self) -> dict[str, float]:
-        """max|x|/c for y, v, p_L, u."""
-        return constraint_margins(self.y, self.v, self.p_L, self.u, self.bounds)
-
-    def effort(self) -> dict[str, float]:
-        """RMS of u and du/dt."""
-        return control_effort(self.t, self.u)
-
-    def violated(self) -> bool:
-        """True if any of y, v, p_L, u reached or left its bound."""
-        return any(m >= 1.0 for m in self.margins().values())
+from .control import make_controller
+from .control.base import Controller
+from .control.gains import Bounds
+from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
+from .model.params import PAPER_DISTURBANCE, InitialState, PlantParams
+from .model.plant import Plant, PlantModel
+from .results import RunResult, structured
+from .signals import make_reference
 
 
 def simulate(
     controller: Controller | str = "ndo_anc",
     reference: Any = "sine",
-    t_end: float = 2.0,
-    h: float = 1e-3,
+    t_end: float = STOP_TIME,
+    h: float = STEP_SIZE,
     plant: PlantModel | None = None,
     initial: InitialState | None = None,
     order: str = "jacobi",
     nominal: PlantParams | None = None,
     bounds: Bounds | None = None,
     start_on_reference: bool = True,
-) -> SimulationResult:
+) -> RunResult:
     """Run the sampled closed loop from t = 0 to ``t_end`` [s] with period ``h`` [s].
 
     Parameters
@@ -99,15 +62,14 @@ def simulate(
     A run whose plant state stops being finite ends early; ``error`` then says why and
     the series hold the samples up to that point.
     """
-    if order not in ORDERS:
-        raise ValueError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
+    check_order(order)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} s must be positive and finite")
     ref = make_reference(reference) if isinstance(reference, str) else reference
     bounds = bounds or Bounds()
     if isinstance(controller, str):
         controller = make_controller(
-            controller, nominal=nominal, bounds=bounds, h=h, sample_delay=int(order == "jacobi")
+            controller, nominal=nominal, bounds=bounds, h=h, sample_delay=sample_delay(order)
         )
     if initial is None:
         initial = InitialState(y_0=ref(0.0)[0]) if start_on_reference else InitialState()
@@ -141,18 +103,17 @@ def simulate(
             k_done = k
             break
     sl = slice(0, k_done + 1)
-    return SimulationResult(
-        t=t_arr[sl],
-        y=out[sl, 0],
-        v=out[sl, 1],
-        p_L=out[sl, 2],
-        u=out[sl, 3],
-        y_d=out[sl, 4],
-        dy_d=out[sl, 5],
-        internals={name: internals[sl, i] for i, name in enumerate(names)},
-        bounds=bounds.as_tuple(),
-        error=error,
-    )
+    columns = {
+        "time": t_arr[sl],
+        "plant.u": out[sl, 3],
+        "plant.y": out[sl, 0],
+        "plant.v": out[sl, 1],
+        "plant.p_L": out[sl, 2],
+        "controller.y_d": out[sl, 4],
+        "controller.dy_d": out[sl, 5],
+    }
+    columns.update({f"controller.{name}": internals[sl, i] for i, name in enumerate(names)})
+    return RunResult(structured(columns), error=error, bounds=bounds.as_tuple())
 
 
 #: The constraint stress scenario: tight velocity bound, plant started off the reference.
@@ -161,12 +122,10 @@ STRESS_REFERENCE = "quasi_sine"
 STRESS_OFFSET = 0.005
 
 
-def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> SimulationResult:
+def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> RunResult:
     """``quasi_sine`` with c_v = 0.5 m/s (its peak demand is 0.31 m/s), the plant started
     5 mm below y_d(0), disturbances on: the start-up pushes every state towards its bound.
     """
-    from .params import PAPER_DISTURBANCE
-
     ref = make_reference(STRESS_REFERENCE)
     return simulate(
         make_controller(algorithm, gains, bounds=STRESS_BOUNDS),

@@ -1,4 +1,4 @@
-"""Valve-controlled hydraulic cylinder: the EHSS plant (DESIGN.md section 3).
+"""Valve-controlled hydraulic cylinder: the EHSS plant (docs/design.md, "Plant").
 
 State ``(y, v, p_L)`` [m, m/s, Pa]; inputs ``u`` [V] (valve command) and ``F_ext`` [N]::
 
@@ -22,29 +22,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import DisturbanceParams, InitialState, PlantParams, SolverParams
+from .hydraulics import load_flow, sroot_slope, valve_opening
+from .params import (
+    PAPER_DISTURBANCE,
+    DisturbanceParams,
+    InitialState,
+    PlantParams,
+    SolverParams,
+    perturb,
+)
 
 TWO_PI = 2.0 * math.pi
-
-
-def sroot(dp: float, dp_reg: float) -> float:
-    """Regularised signed square root of a pressure drop [sqrt(Pa)]."""
-    return dp / math.sqrt(math.sqrt(dp * dp + dp_reg * dp_reg))
-
-
-def valve_opening(u: float, p: PlantParams) -> float:
-    """Spool position x_v = k_v sat(u, u_max) [m] for a command ``u`` [V]."""
-    if u > p.u_max:
-        u = p.u_max
-    elif u < -p.u_max:
-        u = -p.u_max
-    return p.k_v * u
-
-
-def load_flow(x_v: float, p_L: float, p: PlantParams, dp_reg: float) -> float:
-    """Load flow Q_L [m3/s] through the critically centred 4-way valve."""
-    dp = p.p_s - p.p_r - (p_L if x_v >= 0.0 else -p_L)
-    return p.C_d * p.w * x_v * sroot(dp, dp_reg) / math.sqrt(p.rho)
 
 
 @dataclass(frozen=True)
@@ -115,12 +103,6 @@ def rhs(
     [N] acting against positive motion.
     """
     return model.rhs(t, y, v, p_L, x_v, F_ext / model.params.m)
-
-
-def sroot_slope(dp: float, dp_reg: float) -> float:
-    """d sroot / d dp [1/sqrt(Pa)]: (dp^2/2 + dp_reg^2) / (dp^2 + dp_reg^2)^(5/4)."""
-    q = dp * dp + dp_reg * dp_reg
-    return (0.5 * dp * dp + dp_reg * dp_reg) / (q * math.sqrt(math.sqrt(q)))
 
 
 #: Largest |lambda| dt an RK4 substep may take on the stiff orifice and friction modes.
@@ -279,6 +261,4 @@ def inverse_dynamics(
 def paper_plant(seed: int, fraction: float = 0.1) -> PlantModel:
     """The paper's test condition: parameters within +-``fraction`` (drawn from ``seed``)
     and friction, load and flow disturbances on (``PAPER_DISTURBANCE``)."""
-    from .params import PAPER_DISTURBANCE, perturb
-
     return PlantModel(perturb(PlantParams(), fraction, seed), PAPER_DISTURBANCE)

@@ -6,7 +6,7 @@ Dymola, OMSimulator, the ecos CLI, any ``dlopen`` with RTLD_LOCAL) fail with
 
 * ``LD_PRELOAD=<libpython>`` when starting the host (works with any build);
 * ``ehss build --link-libpython``: the FMI shim that every build puts in front of the
-  pythonfmu binary (``host/fmi_shim.c``; it also turns logged errors into fmi2Error)
+  pythonfmu binary (``ehss_fmu/fmi/csrc/fmi_shim.c``; it also turns logged errors into fmi2Error)
   additionally loads this Python's libpython with RTLD_GLOBAL. Trade-off: the FMU is
   then tied to this Python installation (its path and version).
 
@@ -26,7 +26,12 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-HOST_DIR = Path(__file__).resolve().parent.parent / "host"
+import fmpy
+from fmpy import extract, read_model_description
+
+CSRC = Path(__file__).resolve().parent / "csrc"
+SHIM_SOURCE = CSRC / "fmi_shim.c"
+HOST_SOURCE = CSRC / "fmi2_cosim_host.c"
 
 
 def libpython() -> Path:
@@ -43,8 +48,6 @@ def libpython() -> Path:
 
 def fmi_headers() -> Path:
     """The standard FMI 2.0 headers shipped with fmpy."""
-    import fmpy
-
     path = Path(fmpy.__file__).parent / "c-code"
     if not (path / "fmi2Functions.h").exists():
         raise RuntimeError(f"fmpy's FMI headers are missing in {path}")
@@ -65,7 +68,7 @@ def python_env() -> dict[str, str]:
 
 
 def install_shim(fmu: Path, with_libpython: bool = False) -> None:
-    """Put ``host/fmi_shim.c`` in front of the linux64 binary of ``fmu`` (in place).
+    """Put the FMI shim in front of the linux64 binary of ``fmu`` (in place).
 
     The shim reports fmi2Error when the FMU logged an error during a call (pythonfmu
     alone can only answer fmi2Discard or fmi2Fatal) and, ``with_libpython``, loads this
@@ -87,7 +90,7 @@ def install_shim(fmu: Path, with_libpython: bool = False) -> None:
         shim = tmp_dir / "shim.so"
         subprocess.run(
             [cc, "-shared", "-fPIC", "-O2", *defines, f"-I{fmi_headers()}",
-             "-o", str(shim), str(HOST_DIR / "fmi_shim.c"), "-ldl"],
+             "-o", str(shim), str(SHIM_SOURCE), "-ldl"],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
         rebuilt = tmp_dir / "rebuilt.fmu"
@@ -105,14 +108,14 @@ def install_shim(fmu: Path, with_libpython: bool = False) -> None:
 
 
 def compile_host(out_dir: Path) -> Path:
-    """Compile ``host/fmi2_cosim_host.c``; returns the executable."""
+    """Compile the C host (``csrc/fmi2_cosim_host.c``); returns the executable."""
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC)")
     exe = out_dir / "fmi2_cosim_host"
     subprocess.run(
         [cc, "-O1", "-Wall", f"-I{fmi_headers()}", "-o", str(exe),
-         str(HOST_DIR / "fmi2_cosim_host.c"), "-ldl"],
+         str(HOST_SOURCE), "-ldl"],
         check=True, capture_output=True, text=True,
     )  # fmt: skip
     return exe
@@ -126,8 +129,6 @@ def run_c_host(
     preload: bool = False,
 ) -> subprocess.CompletedProcess:
     """Run plant.fmu + controller.fmu of ``folder`` in the C host; CSV at work/c_host.csv."""
-    from fmpy import extract, read_model_description
-
     exe = compile_host(work)
     dirs, ids, vrs = {}, {}, {}
     for name in ("plant", "controller"):

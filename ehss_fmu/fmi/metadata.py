@@ -15,9 +15,9 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from . import __version__
-from .fmu_tables import Variable
-from .params import range_text
+from .. import __version__
+from ..parameters import range_text
+from .variables import Variable
 
 #: Symbol -> exponents of (kg, m, s, A) and factor; derived SI units spelled as used here.
 _SYMBOLS: dict[str, tuple[dict[str, int], float]] = {

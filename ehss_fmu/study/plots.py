@@ -5,15 +5,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
+matplotlib.use("Agg")  # headless: figures go to files
+import matplotlib.pyplot as plt
 
-def _pyplot():
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def pyplot():
+    """matplotlib.pyplot with the headless backend."""
     return plt
 
 
@@ -29,7 +29,7 @@ def tracking_figure(
     ``filter_signals`` (keys ``t``, ``q2``, ``dbeta``) adds panel (d): the second-order
     filter's derivative estimate against the numerically differentiated virtual control.
     """
-    plt = _pyplot()
+    plt = pyplot()
     n = 4 if filter_signals is not None else 3
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True)
     first = next(iter(runs.values()))

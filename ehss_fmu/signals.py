@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from .params import ParamSet, nonnegative, param
+from .parameters import ParamSet, nonnegative, param
 
 Jet = tuple[float, float, float, float]
 TWO_PI = 2.0 * math.pi

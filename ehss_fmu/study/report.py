@@ -8,13 +8,24 @@ from typing import Any
 
 import numpy as np
 
-from .plots import _pyplot, tracking_figure
+from ..control.gains import ALGORITHMS
+from ..loop import STRESS_BOUNDS, STRESS_OFFSET
+from ..markdown import markdown_table
+from ..model.params import PAPER_DISTURBANCE, UNCERTAIN_FIELDS
+from .paper import LABELS
+from .plots import pyplot, tracking_figure
 
 
 def _label(alg: str) -> str:
-    from .compare import LABELS
-
     return LABELS[alg]
+
+
+def format_rows(rows: list[dict[str, Any]], digits: int = 4) -> str:
+    """Result rows (dicts with the same keys) as a Markdown table."""
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    return markdown_table(keys, [[row[k] for k in keys] for row in rows], digits)
 
 
 def figures(summaries: list, references: list[str], out: Path) -> dict[str, Path]:
@@ -53,9 +64,7 @@ def figures(summaries: list, references: list[str], out: Path) -> dict[str, Path
 
 def bar_chart(summaries: list, references: list[str], path: Path) -> Path:
     """Grouped bars of Me, mu_e, sigma_e (steady part) per controller and reference."""
-    from .params import ALGORITHMS
-
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     width = 0.8 / len(ALGORITHMS)
     x = np.arange(len(references))
@@ -83,9 +92,7 @@ def bar_chart(summaries: list, references: list[str], path: Path) -> Path:
 
 def stress_figure(stress: dict, path: Path) -> Path:
     """The constraint stress scenario: y, v, p_L and u of BC and NDO-ANC with their bounds."""
-    from .simulate import STRESS_BOUNDS, STRESS_OFFSET
-
-    plt = _pyplot()
+    plt = pyplot()
     bounds = STRESS_BOUNDS
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
     specs = (
@@ -126,9 +133,6 @@ def write_report(
     versions: dict[str, str],
 ) -> Path:
     """``report.md``: conditions, tables, figures, Monte Carlo, stress scenario."""
-    from .compare import format_markdown
-    from .params import PAPER_DISTURBANCE, UNCERTAIN_FIELDS
-
     lines = ["# EHSS controller comparison (generated)", "", "## Conditions", ""]
     lines += [f"- {k}: {v}" for k, v in conditions.items()]
     lines += [
@@ -142,7 +146,7 @@ def write_report(
         "",
     ]
     for ref, rows in tables.items():
-        lines += [f"## {ref}", "", format_markdown(rows), ""]
+        lines += [f"## {ref}", "", format_rows(rows), ""]
         if ref in figs:
             lines += [f"![{ref}]({figs[ref].name})", ""]
     lines += [
@@ -154,7 +158,7 @@ def write_report(
     if montecarlo:
         lines += ["## Monte Carlo", ""]
         for ref, rows in montecarlo.items():
-            lines += [f"### {ref}", "", format_markdown(rows), ""]
+            lines += [f"### {ref}", "", format_rows(rows), ""]
     lines += [
         "## Constraint stress scenario",
         "",

@@ -2,7 +2,7 @@
 
 Conditions (the paper's "model uncertainty at most 10 %", disturbances on): each run's
 plant has its uncertain parameters scaled by U(1 - f, 1 + f) from a seed
-(:func:`ehss_fmu.params.perturb`) and friction, load and flow disturbances
+(:func:`ehss_fmu.model.params.perturb`) and friction, load and flow disturbances
 (``PAPER_DISTURBANCE``); the plant starts at rest at y_d(0). A run goes through the FMU
 system and our master (``via='fmu'``, default) or the in-process loop (``via='core'``);
 both have the same sampling semantics and agree to 1e-9.
@@ -16,6 +16,7 @@ runs are split over workers (each run depends on its seed only).
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
 import os
@@ -23,20 +24,26 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .metrics import constraint_margins, control_effort, tracking_indices
-from .params import ALGORITHMS, Bounds
-from .references import SIGNALS, make_reference
-
-#: The paper's reported reduction of mean error relative to PID [%].
-PAPER_REDUCTION = {"ndo_anc": 53.0, "bc": 40.0, "smc": 30.0, "anc": 15.0}
-LABELS = {"ndo_anc": "NDO-ANC", "anc": "ANC", "bc": "BC", "smc": "SMC", "pid": "PID"}
+from ..control.gains import ALGORITHMS, Bounds
+from ..cosim.master import run_ssp
+from ..experiment import STEADY_FROM, STEP_SIZE, STOP_TIME
+from ..fmi.build import ensure_built
+from ..loop import STRESS_REFERENCE, constraint_stress, simulate
+from ..metrics import constraint_margins, control_effort, tracking_indices
+from ..model.plant import paper_plant
+from ..results import RunResult
+from ..signals import SIGNALS, make_reference
+from . import report
+from .paper import LABELS, PAPER_REDUCTION
+from .progress import Progress
 
 
 @dataclass(frozen=True)
@@ -51,7 +58,7 @@ class Job:
     via: str
     ssp: str | None = None
     keep_series: bool = False
-    t_steady: float = 0.5
+    t_steady: float = STEADY_FROM
 
 
 @dataclass
@@ -74,8 +81,6 @@ class RunSummary:
 
 def plant_overrides(seed: int, uncertainty: float) -> dict[str, float]:
     """The perturbed, disturbed plant of ``seed`` as FMU parameter values."""
-    from .plant import paper_plant
-
     model = paper_plant(seed, uncertainty)
     return {**dataclasses.asdict(model.params), **dataclasses.asdict(model.disturbance)}
 
@@ -84,18 +89,11 @@ def run_job(job: Job) -> RunSummary:
     """Run one job and summarise it (module-level so worker processes can call it)."""
     ref = make_reference(job.reference)
     bounds = Bounds()
+    result: RunResult
     if job.via == "core":
-        from .plant import paper_plant
-        from .simulate import simulate
-
-        r = simulate(job.algorithm, ref, job.duration, plant=paper_plant(job.seed, job.uncertainty))
-        t, y, v, p_L, u, y_d = r.t, r.y, r.v, r.p_L, r.u, r.y_d
-        beta = r.internals.get("beta_1")
-        q2 = r.internals.get("q2_1")
-        error = r.error
+        plant = paper_plant(job.seed, job.uncertainty)
+        result = simulate(job.algorithm, ref, job.duration, plant=plant)
     else:
-        from .master import simulate_ssp
-
         overrides: dict[str, Any] = {
             f"plant.{k}": v for k, v in plant_overrides(job.seed, job.uncertainty).items()
         }
@@ -104,11 +102,9 @@ def run_job(job: Job) -> RunSummary:
             "controller.algorithm": job.algorithm,
             "controller.reference": job.reference,
         })  # fmt: skip
-        res = simulate_ssp(job.ssp, overrides=overrides, stop_time=job.duration)
-        t, y, v, p_L = res["time"], res["plant.y"], res["plant.v"], res["plant.p_L"]
-        u, y_d = res["plant.u"], res["controller.y_d"]
-        beta, q2 = res["controller.beta_1"], res["controller.q2_1"]
-        error = res.error
+        result = run_ssp(job.ssp, overrides=overrides, stop_time=job.duration)
+    t, y, v, p_L, u, y_d = result.t, result.y, result.v, result.p_L, result.u, result.y_d
+    error = result.error
     e = y - y_d
     summary = RunSummary(
         job=job,
@@ -120,8 +116,9 @@ def run_job(job: Job) -> RunSummary:
     )
     if job.keep_series:
         summary.series = {"t": t, "y": y, "v": v, "p_L": p_L, "u": u, "y_d": y_d}
-        if beta is not None and job.algorithm in ("ndo_anc", "anc", "bc"):
-            summary.series.update(beta_1=beta, q2_1=q2)
+        if "controller.beta_1" in result.names and job.algorithm in ("ndo_anc", "anc", "bc"):
+            summary.series["beta_1"] = result["controller.beta_1"]
+            summary.series["q2_1"] = result["controller.q2_1"]
     return summary
 
 
@@ -139,8 +136,6 @@ def run_jobs(
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-            from concurrent.futures import as_completed
-
             for done, fut in enumerate(as_completed(futures), 1):
                 results[futures[fut]] = fut.result()
                 if progress:
@@ -195,28 +190,8 @@ def monte_carlo_rows(summaries: Iterable[RunSummary], reference: str) -> list[di
     return rows
 
 
-def format_markdown(rows: list[dict[str, Any]], digits: int = 4) -> str:
-    """Rows as a Markdown table."""
-    if not rows:
-        return ""
-    keys = list(rows[0])
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for row in rows:
-        cells = []
-        for k in keys:
-            v = row[k]
-            if isinstance(v, float):
-                cells.append("" if math.isnan(v) else f"{v:.{digits}g}")
-            else:
-                cells.append(str(v))
-        out.append("| " + " | ".join(cells) + " |")
-    return "\n".join(out)
-
-
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
     """Rows as CSV (floats with 17 digits, so reruns compare exactly)."""
-    import csv
-
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -227,8 +202,6 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
 
 def tool_versions() -> dict[str, str]:
     """Versions of what produced the results."""
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in ("ehss-fmu", "numpy", "scipy", "fmpy", "pythonfmu", "matplotlib"):
         try:
@@ -239,9 +212,7 @@ def tool_versions() -> dict[str, str]:
 
 
 def stress_scenario() -> dict[str, RunSummary]:
-    """BC vs NDO-ANC in :func:`ehss_fmu.simulate.constraint_stress` (in-process)."""
-    from .simulate import STRESS_REFERENCE, constraint_stress
-
+    """BC vs NDO-ANC in :func:`ehss_fmu.loop.constraint_stress` (in-process)."""
     out = {}
     for alg in ("bc", "ndo_anc"):
         r = constraint_stress(alg)
@@ -258,13 +229,13 @@ def compare(
     out: Path,
     references: list[str] | None = None,
     controllers: list[str] | None = None,
-    duration: float = 2.0,
+    duration: float = STOP_TIME,
     uncertainty: float = 0.1,
     seed: int = 0,
     runs: int = 1,
     via: str = "fmu",
     workers: int | None = None,
-    t_steady: float = 0.5,
+    t_steady: float = STEADY_FROM,
     progress: Callable[[float], None] | None = None,
     build_dir: Path | None = None,
 ) -> dict[str, Any]:
@@ -283,8 +254,6 @@ def compare(
         raise ValueError(f"runs = {runs} must be >= 1")
     ssp = None
     if via == "fmu":
-        from .cli import ensure_built
-
         ssp = str(ensure_built(build_dir or Path("build"))["ssp"])
     out.mkdir(parents=True, exist_ok=True)
     jobs = [
@@ -300,21 +269,19 @@ def compare(
         rows = table_rows(first, ref)
         tables[ref] = rows
         write_csv(rows, out / f"table_{ref}.csv")
-        (out / f"table_{ref}.md").write_text(format_markdown(rows) + "\n")
+        (out / f"table_{ref}.md").write_text(report.format_rows(rows) + "\n")
     mc = {}
     if runs > 1:
         for ref in references:
             rows = monte_carlo_rows(summaries, ref)
             mc[ref] = rows
             write_csv(rows, out / f"montecarlo_{ref}.csv")
-            (out / f"montecarlo_{ref}.md").write_text(format_markdown(rows) + "\n")
-    from . import report
-
+            (out / f"montecarlo_{ref}.md").write_text(report.format_rows(rows) + "\n")
     figures = report.figures(first, references, out)
     stress = stress_scenario()
     figures["stress"] = report.stress_figure(stress, out / "stress.png")
     conditions = {
-        "duration [s]": duration, "step [s]": 1e-3, "order": "jacobi", "via": via,
+        "duration [s]": duration, "step [s]": STEP_SIZE, "order": "jacobi", "via": via,
         "uncertainty": uncertainty, "seed": seed, "runs": runs, "steady part from [s]": t_steady,
         "workers": workers or os.cpu_count(), "wall time [s]": round(elapsed, 1),
         "command": " ".join(["ehss", *sys.argv[1:]]) if sys.argv else "",
@@ -328,3 +295,43 @@ def compare(
         "summaries": summaries,
         "stress": stress,
     }
+
+
+def compare_command(
+    out: Path,
+    references: list[str],
+    controllers: list[str],
+    duration: float,
+    uncertainty: float,
+    seed: int,
+    runs: int,
+    via: str,
+    workers: int | None,
+    build_dir: Path,
+) -> int:
+    """``ehss compare``: run the comparison, print its tables; 2 for a bad argument."""
+    try:
+        result = compare(
+            out,
+            references,
+            controllers,
+            duration,
+            uncertainty,
+            seed,
+            runs,
+            via,
+            workers,
+            progress=Progress(f"{runs} x comparison"),
+            build_dir=build_dir,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for ref, rows in result["tables"].items():
+        print(f"\n## {ref}\n")
+        print(report.format_rows(rows))
+    for ref, rows in result["montecarlo"].items():
+        print(f"\n## Monte Carlo: {ref}\n")
+        print(report.format_rows(rows))
+    print(f"\nwrote {out / 'report.md'} ({result['elapsed']:.1f} s)")
+    return 0

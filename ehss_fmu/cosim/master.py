@@ -22,21 +22,32 @@ result, whose ``error`` names the component, the time and the FMU's own log mess
 
 from __future__ import annotations
 
-import csv
 import math
 import shutil
 import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from ctypes import byref
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
 
 import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException, calloc, free
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+from fmpy.ssp.ssd import read_ssd, read_ssv
 
-ORDERS = ("jacobi", "gauss_seidel")
+from ..experiment import ORDERS, START_TIME, STOP_TIME
+from ..results import RunResult, structured
+
 _OSP = "{http://opensimulationplatform.com/SSP/OSPAnnotations}"
 _SSD = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
 
@@ -45,47 +56,8 @@ class MasterError(Exception):
     """A problem found before or during a co-simulation, with a message that names it."""
 
 
-@dataclass
-class CosimResult:
-    """Time series of one co-simulation run.
-
-    ``data`` is a numpy structured array with a ``time`` column and one column per
-    connector (``component.connector``); ``error`` is None for a complete run.
-    """
-
-    data: np.ndarray
-    error: str | None = None
-    log: list[tuple[str, int, str]] = field(default_factory=list)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.data[name]
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Column names."""
-        return self.data.dtype.names or ()
-
-    def write_csv(self, path: Path | str) -> Path:
-        """Write all columns as CSV (header row of names)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(self.names)
-            for row in self.data:
-                writer.writerow([repr(float(x)) for x in row])
-        return path
-
-
 def _callbacks(sink: list[tuple[str, int, str]]):
     """fmi2 callbacks whose logger appends (instance, status, message) to ``sink``."""
-    from fmpy.fmi1 import calloc, free
-    from fmpy.fmi2 import (
-        fmi2CallbackAllocateMemoryTYPE,
-        fmi2CallbackFreeMemoryTYPE,
-        fmi2CallbackFunctions,
-        fmi2CallbackLoggerTYPE,
-    )
 
     def logger(env, instance, status, category, message):
         sink.append(
@@ -100,12 +72,7 @@ def _callbacks(sink: list[tuple[str, int, str]]):
     callbacks.logger = fmi2CallbackLoggerTYPE(logger)
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    try:
-        from fmpy.logging import addLoggerProxy
-
-        addLoggerProxy(byref(callbacks))
-    except Exception:  # pragma: no cover - the proxy only formats printf arguments
-        pass
+    addLoggerProxy(byref(callbacks))  # formats the FMU's printf-style arguments
     return callbacks
 
 
@@ -137,8 +104,6 @@ def _parse_value(kind: str, text: str) -> Any:
 
 def read_parameter_file(path: Path | str) -> dict[str, Any]:
     """Parameters of an ``.ssv`` file (schema-validated) as ``{name: value}``."""
-    from fmpy.ssp.ssd import read_ssv
-
     path = Path(path)
     if not path.exists():
         raise MasterError(f"parameter file {path} does not exist")
@@ -153,9 +118,6 @@ class _Component:
     """One FMU instance with its variable maps and batched I/O references."""
 
     def __init__(self, name: str, fmu_path: Path, workdir: Path, sink: list):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
         if not fmu_path.exists():
             raise MasterError(f"component {name!r}: FMU {fmu_path.name} is missing from the SSP")
         self.name = name
@@ -228,9 +190,15 @@ def _coerce(component: str, name: str, kind: str, value: Any, source: str) -> An
 
 
 ParameterFiles = Iterable[str | Path | tuple[str, str | Path]]
+#: Parameter values per component: {component: {variable: (value, where it came from)}}.
+Values = dict[str, dict[str, tuple[Any, str]]]
+#: A connection as (source component, source vr, target component, target vr).
+Link = tuple[str, int, str, int]
+#: A recorded column as (component, connector, vr, causality).
+Column = tuple[str, str, int, str]
 
 
-def simulate_ssp(
+def run_ssp(
     ssp: str | Path,
     parameter_files: ParameterFiles = (),
     overrides: Mapping[str, Any] | None = None,
@@ -240,8 +208,12 @@ def simulate_ssp(
     order: str = "jacobi",
     sequence: Iterable[str] | None = None,
     progress: Callable[[float], None] | None = None,
-) -> CosimResult:
+) -> RunResult:
     """Run the system of an ``.ssp`` package and return every connector's time series.
+
+    The stages: load the SSD and the FMUs, bind the parameters (SSD bindings, then
+    ``parameter_files``, then ``overrides``), check connections and values, initialise,
+    step.
 
     Parameters
     ----------
@@ -266,139 +238,23 @@ def simulate_ssp(
     ------
     MasterError
         For anything wrong before the first step. Failures during the run are
-        returned in ``CosimResult.error`` with the samples recorded so far.
+        returned in ``RunResult.error`` with the samples recorded so far.
     """
-    from fmpy.ssp.ssd import read_ssd
-
     ssp = Path(ssp)
     if order not in ORDERS:
         raise MasterError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
-    if not ssp.exists():
-        raise MasterError(f"SSP file {ssp} does not exist")
-    try:
-        ssd = read_ssd(str(ssp))
-    except Exception as exc:
-        raise MasterError(f"{ssp}: not a valid SSP 1.0 package: {exc}") from exc
-    experiment = read_default_experiment(ssp)
-    t0 = experiment.get("startTime", 0.0) if start_time is None else start_time
-    t_end = experiment.get("stopTime", 1.0) if stop_time is None else stop_time
-    h = experiment.get("stepSize") if step_size is None else step_size
-    if h is None:
-        raise MasterError(
-            "no step size: the SSD has no osp:FixedStepAlgorithm baseStepSize and none was given"
-        )
-    for label, value in (("start_time", t0), ("stop_time", t_end), ("step_size", h)):
-        if not math.isfinite(value):
-            raise MasterError(f"{label} = {value!r} is not finite")
-    if not h > 0:
-        raise MasterError(f"step_size = {h!r} s must be > 0")
-    if not t_end > t0:
-        raise MasterError(f"stop_time = {t_end!r} s must exceed start_time = {t0!r} s")
-    n_steps = round((t_end - t0) / h)
-
+    ssd = _read_package(ssp)
+    t0, h, n_steps = _experiment(ssp, start_time, stop_time, step_size)
     sink: list[tuple[str, int, str]] = []
     callbacks = _callbacks(sink)
     workdir = Path(tempfile.mkdtemp(prefix="ehss_master_"))
     components: dict[str, _Component] = {}
     try:
-        with zipfile.ZipFile(ssp) as zf:
-            zf.extractall(workdir / "ssp")
-        for element in ssd.system.elements:
-            if element.source is None:
-                raise MasterError(f"component {element.name!r} has no source FMU")
-            components[element.name] = _Component(
-                element.name, workdir / "ssp" / element.source, workdir / "fmus", sink
-            )
-        # Parameters: SSD bindings, then caller files, then overrides.
-        values: dict[str, dict[str, Any]] = {name: {} for name in components}
-        for element in ssd.system.elements:
-            for binding in element.parameterBindings:
-                prefix = binding.prefix or ""
-                for pset in binding.parameterValues:
-                    for p in pset.parameters:
-                        name = (
-                            p.name[len(prefix) :]
-                            if prefix and p.name.startswith(prefix)
-                            else p.name
-                        )
-                        values[element.name][name] = (_parse_value(p.type, p.value), "SSD binding")
-        for item in parameter_files:
-            if isinstance(item, tuple):
-                comp, path = item
-                if comp not in components:
-                    raise MasterError(
-                        f"parameter file {path}: no component {comp!r} in the SSP "
-                        f"(components: {', '.join(components)})"
-                    )
-                for key, value in read_parameter_file(path).items():
-                    values[comp][key] = (value, str(path))
-            else:
-                for key, value in read_parameter_file(item).items():
-                    comp, _, var = key.partition(".")
-                    if comp not in components or not var:
-                        raise MasterError(
-                            f"parameter file {item}: {key!r} does not name a component "
-                            f"({', '.join(components)}) as 'component.variable'"
-                        )
-                    values[comp][var] = (value, str(item))
-        for key, value in (overrides or {}).items():
-            comp, _, var = key.partition(".")
-            if comp not in components or not var:
-                raise MasterError(
-                    f"override {key!r} does not name a component ({', '.join(components)}) "
-                    "as 'component.variable'"
-                )
-            values[comp][var] = (value, "override")
-
-        # Connections, checked before anything is instantiated.
-        links = []
-        for c in ssd.system.connections:
-            for comp_name in (c.startElement, c.endElement):
-                if comp_name not in components:
-                    raise MasterError(f"connection names unknown component {comp_name!r}")
-            src = components[c.startElement].variable(c.startConnector, "connection source")
-            dst = components[c.endElement].variable(c.endConnector, "connection target")
-            if src.causality != "output":
-                raise MasterError(f"{c.startElement}.{c.startConnector} is not an output")
-            if dst.causality != "input":
-                raise MasterError(f"{c.endElement}.{c.endConnector} is not an input")
-            if src.type != dst.type:
-                raise MasterError(
-                    f"type mismatch: {c.startElement}.{c.startConnector} ({src.type}) -> "
-                    f"{c.endElement}.{c.endConnector} ({dst.type})"
-                )
-            links.append((c.startElement, src.valueReference, c.endElement, dst.valueReference))
-        for name in components:
-            for key, (value, source) in values[name].items():
-                var = components[name].variable(key, source)
-                _coerce(name, key, var.type, value, source)
-
-        # Recorded connectors (Real), per component in SSD order.
-        columns: list[tuple[str, str, int, str]] = []
-        for element in ssd.system.elements:
-            comp = components[element.name]
-            for conn in element.connectors:
-                var = comp.variable(conn.name, "connector")
-                if var.type != "Real":
-                    continue
-                columns.append((element.name, conn.name, var.valueReference, var.causality))
-
-        # Instantiate and initialise.
-        for name, comp in components.items():
-            comp.fmu.instantiate(callbacks=callbacks, loggingOn=True)
-            comp.alive = True
-            comp.fmu.setupExperiment(startTime=t0, stopTime=t_end)
-            comp.fmu.enterInitializationMode()
-            comp.set_values({k: v for k, (v, _) in values[name].items()}, "parameters")
-        for name, comp in components.items():
-            before = len(sink)
-            _call(comp, "exitInitializationMode", t0, sink)
-            errors = [m for (_, status, m) in sink[before:] if status >= 3]
-            if errors:
-                raise MasterError(
-                    f"component {name!r} rejected its parameters: " + "; ".join(errors)
-                )
-
+        components = _load(ssp, ssd, workdir, sink)
+        values = _bind(ssd, components, parameter_files, overrides)
+        links = _check(ssd, components, values)
+        columns = _columns(ssd, components)
+        _initialise(components, values, callbacks, t0, t0 + n_steps * h, sink)
         return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
     finally:
         for comp in components.values():
@@ -414,10 +270,160 @@ def simulate_ssp(
         shutil.rmtree(workdir, ignore_errors=True)
 
 
+def _read_package(ssp: Path) -> Any:
+    """The package's SSD, schema-validated by fmpy."""
+    if not ssp.exists():
+        raise MasterError(f"SSP file {ssp} does not exist")
+    try:
+        return read_ssd(str(ssp))
+    except Exception as exc:
+        raise MasterError(f"{ssp}: not a valid SSP 1.0 package: {exc}") from exc
+
+
+def _experiment(
+    ssp: Path, start_time: float | None, stop_time: float | None, step_size: float | None
+) -> tuple[float, float, int]:
+    """(t0 [s], h [s], number of steps): the caller's values, else the DefaultExperiment."""
+    experiment = read_default_experiment(ssp)
+    t0 = experiment.get("startTime", START_TIME) if start_time is None else start_time
+    t_end = experiment.get("stopTime", STOP_TIME) if stop_time is None else stop_time
+    h = experiment.get("stepSize") if step_size is None else step_size
+    if h is None:
+        raise MasterError(
+            "no step size: the SSD has no osp:FixedStepAlgorithm baseStepSize and none was given"
+        )
+    for label, value in (("start_time", t0), ("stop_time", t_end), ("step_size", h)):
+        if not math.isfinite(value):
+            raise MasterError(f"{label} = {value!r} is not finite")
+    if not h > 0:
+        raise MasterError(f"step_size = {h!r} s must be > 0")
+    if not t_end > t0:
+        raise MasterError(f"stop_time = {t_end!r} s must exceed start_time = {t0!r} s")
+    return t0, h, round((t_end - t0) / h)
+
+
+def _load(ssp: Path, ssd: Any, workdir: Path, sink: list) -> dict[str, _Component]:
+    """Extract the package and load every component's FMU (not yet instantiated)."""
+    with zipfile.ZipFile(ssp) as zf:
+        zf.extractall(workdir / "ssp")
+    components: dict[str, _Component] = {}
+    for element in ssd.system.elements:
+        if element.source is None:
+            raise MasterError(f"component {element.name!r} has no source FMU")
+        components[element.name] = _Component(
+            element.name, workdir / "ssp" / element.source, workdir / "fmus", sink
+        )
+    return components
+
+
+def _bind(
+    ssd: Any,
+    components: Mapping[str, _Component],
+    parameter_files: ParameterFiles,
+    overrides: Mapping[str, Any] | None,
+) -> Values:
+    """Parameter values per component: SSD bindings, then caller files, then overrides."""
+    values: Values = {name: {} for name in components}
+    for element in ssd.system.elements:
+        for binding in element.parameterBindings:
+            prefix = binding.prefix or ""
+            for pset in binding.parameterValues:
+                for p in pset.parameters:
+                    name = p.name[len(prefix) :] if prefix and p.name.startswith(prefix) else p.name
+                    values[element.name][name] = (_parse_value(p.type, p.value), "SSD binding")
+    for item in parameter_files:
+        if isinstance(item, tuple):
+            comp, path = item
+            if comp not in components:
+                raise MasterError(
+                    f"parameter file {path}: no component {comp!r} in the SSP "
+                    f"(components: {', '.join(components)})"
+                )
+            for key, value in read_parameter_file(path).items():
+                values[comp][key] = (value, str(path))
+        else:
+            for key, value in read_parameter_file(item).items():
+                comp, _, var = key.partition(".")
+                if comp not in components or not var:
+                    raise MasterError(
+                        f"parameter file {item}: {key!r} does not name a component "
+                        f"({', '.join(components)}) as 'component.variable'"
+                    )
+                values[comp][var] = (value, str(item))
+    for key, value in (overrides or {}).items():
+        comp, _, var = key.partition(".")
+        if comp not in components or not var:
+            raise MasterError(
+                f"override {key!r} does not name a component ({', '.join(components)}) "
+                "as 'component.variable'"
+            )
+        values[comp][var] = (value, "override")
+    return values
+
+
+def _check(ssd: Any, components: Mapping[str, _Component], values: Values) -> list[Link]:
+    """Check every connection and parameter value before anything is instantiated."""
+    links = []
+    for c in ssd.system.connections:
+        for comp_name in (c.startElement, c.endElement):
+            if comp_name not in components:
+                raise MasterError(f"connection names unknown component {comp_name!r}")
+        src = components[c.startElement].variable(c.startConnector, "connection source")
+        dst = components[c.endElement].variable(c.endConnector, "connection target")
+        if src.causality != "output":
+            raise MasterError(f"{c.startElement}.{c.startConnector} is not an output")
+        if dst.causality != "input":
+            raise MasterError(f"{c.endElement}.{c.endConnector} is not an input")
+        if src.type != dst.type:
+            raise MasterError(
+                f"type mismatch: {c.startElement}.{c.startConnector} ({src.type}) -> "
+                f"{c.endElement}.{c.endConnector} ({dst.type})"
+            )
+        links.append((c.startElement, src.valueReference, c.endElement, dst.valueReference))
+    for name in components:
+        for key, (value, source) in values[name].items():
+            var = components[name].variable(key, source)
+            _coerce(name, key, var.type, value, source)
+    return links
+
+
+def _columns(ssd: Any, components: Mapping[str, _Component]) -> list[Column]:
+    """The recorded (Real) connectors, per component in SSD order."""
+    columns: list[Column] = []
+    for element in ssd.system.elements:
+        comp = components[element.name]
+        for conn in element.connectors:
+            var = comp.variable(conn.name, "connector")
+            if var.type == "Real":
+                columns.append((element.name, conn.name, var.valueReference, var.causality))
+    return columns
+
+
+def _initialise(
+    components: Mapping[str, _Component],
+    values: Values,
+    callbacks: Any,
+    t0: float,
+    t_end: float,
+    sink: list,
+) -> None:
+    """Instantiate, set the parameters in initialisation mode, exit it (errors named)."""
+    for name, comp in components.items():
+        comp.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        comp.alive = True
+        comp.fmu.setupExperiment(startTime=t0, stopTime=t_end)
+        comp.fmu.enterInitializationMode()
+        comp.set_values({k: v for k, (v, _) in values[name].items()}, "parameters")
+    for name, comp in components.items():
+        before = len(sink)
+        _call(comp, "exitInitializationMode", t0, sink)
+        errors = [m for (_, status, m) in sink[before:] if status >= 3]
+        if errors:
+            raise MasterError(f"component {name!r} rejected its parameters: " + "; ".join(errors))
+
+
 def _call(comp: _Component, method: str, t: float, sink: list, *args: Any) -> None:
     """Call an FMI function; turn its failure into a MasterError with the FMU's log."""
-    from fmpy.fmi1 import FMICallException
-
     before = len(sink)
     try:
         getattr(comp.fmu, method)(*args)
@@ -433,8 +439,8 @@ def _call(comp: _Component, method: str, t: float, sink: list, *args: Any) -> No
 
 def _run(
     components: dict[str, _Component],
-    links: list[tuple[str, int, str, int]],
-    columns: list[tuple[str, str, int, str]],
+    links: list[Link],
+    columns: list[Column],
     t0: float,
     h: float,
     n_steps: int,
@@ -442,7 +448,7 @@ def _run(
     sequence: Iterable[str] | None,
     sink: list,
     progress: Callable[[float], None] | None,
-) -> CosimResult:
+) -> RunResult:
     names = list(components)
     seq = list(sequence) if sequence is not None else names
     unknown = [s for s in seq if s not in components]
@@ -540,9 +546,7 @@ def _run(
             next_report += 0.02
     if progress is not None and error is None:
         progress(1.0)
-    dtype = [("time", "f8")] + [(f"{c}.{conn}", "f8") for (c, conn, _, _) in columns]
+    names_out = ["time"] + [f"{c}.{conn}" for (c, conn, _, _) in columns]
     rows = data[: k_done + 1]
-    structured = np.empty(len(rows), dtype=dtype)
-    for i, (name, _) in enumerate(dtype):
-        structured[name] = rows[:, i]
-    return CosimResult(data=structured, error=error, log=list(sink))
+    table = structured({name: rows[:, i] for i, name in enumerate(names_out)})
+    return RunResult(data=table, error=error, log=list(sink))

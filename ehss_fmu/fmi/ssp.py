@@ -21,20 +21,15 @@ import dataclasses
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from .fmu_tables import Variable, controller_table, plant_table
-from .params import (
-    ALGORITHMS,
-    GAINS,
-    PAPER_DISTURBANCE,
-    DisturbanceParams,
-    PlantParams,
-    perturb,
-)
+from ..control.gains import ALGORITHMS, GAINS
+from ..experiment import START_TIME, STEP_SIZE, STOP_TIME
+from ..model.params import PAPER_DISTURBANCE, DisturbanceParams, PlantParams, perturb
+from .controller_variables import controller_table
+from .plant_variables import plant_table
+from .variables import Variable
 
 SSD_NAME = "SystemStructure.ssd"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
-STEP = 1e-3
-STOP = 2.0
 UNCERTAIN_SEED = 0
 UNCERTAINTY = 0.1
 
@@ -155,10 +150,10 @@ def system_description(
 {connections}
   </ssd:Connections>
  </ssd:System>
- <ssd:DefaultExperiment startTime="0" stopTime="{STOP:g}">
+ <ssd:DefaultExperiment startTime="{START_TIME:g}" stopTime="{STOP_TIME:g}">
   <ssd:Annotations>
    <ssc:Annotation type="com.opensimulationplatform">
-    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP:g}"/></osp:Algorithm>
+    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP_SIZE:g}"/></osp:Algorithm>
    </ssc:Annotation>
   </ssd:Annotations>
  </ssd:DefaultExperiment>

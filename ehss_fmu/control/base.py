@@ -1,0 +1,36 @@
+"""The controller interface every control law implements.
+
+A controller is a small stateful object: ``reset()`` returns it to its initial state,
+``step(t, measurements, reference)`` samples the plant at ``t`` [s] and returns the
+valve command u [V], ``internals()`` names the signals of the last step (published
+by the controller FMU and recorded by the in-process loop). Measurements are
+(y [m], v [m/s], p_L [Pa]); the reference is the jet (y_d, dy_d, ddy_d, dddy_d).
+"""
+
+from __future__ import annotations
+
+Measurements = tuple[float, float, float]
+Jet = tuple[float, float, float, float]
+
+
+class Controller:
+    """Base class: ``reset()``, ``step(t, measurements, reference) -> u``, ``internals()``."""
+
+    name = "controller"
+
+    #: Names returned by :meth:`internals` (fixed per class; FMU outputs use them).
+    INTERNALS: tuple[str, ...] = ()
+
+    def reset(self) -> None:  # pragma: no cover - overridden
+        """Return to the initial state."""
+        raise NotImplementedError
+
+    def step(
+        self, t: float, measurements: Measurements, reference: Jet
+    ) -> float:  # pragma: no cover
+        """Sample the measurements at ``t`` [s] and return the command u [V]."""
+        raise NotImplementedError
+
+    def internals(self) -> dict[str, float]:
+        """Named internal signals of the last step (for plots and tests)."""
+        return {}

@@ -1,0 +1,179 @@
+"""Parameters of the controllers: bounds, configuration and each algorithm's gains."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..model.params import InitialState
+from ..parameters import ParamSet, nonnegative, param, positive, redefault
+
+
+@dataclass(frozen=True)
+class Bounds(ParamSet):
+    """Full-state constraints |y| < c_y, |v| < c_v, |p_L| < c_p, |u| < c_u."""
+
+    c_y: float = positive(0.1, "m", "c_1", "position bound")
+    c_v: float = positive(5.0, "m/s", "c_2", "velocity bound")
+    c_p: float = positive(18.0e6, "Pa", "c_3 m/A", "load pressure bound")
+    c_u: float = positive(10.0, "V", "c_4", "control input bound")
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        """(c_y, c_v, c_p, c_u)."""
+        return (self.c_y, self.c_v, self.c_p, self.c_u)
+
+
+def check_initial_state(initial: InitialState, bounds: Bounds, prefix: str = "") -> None:
+    """Raise ``ValueError`` if the initial state lies on or outside the state bounds."""
+    for name, value, bound in (
+        ("y_0", initial.y_0, bounds.c_y),
+        ("v_0", initial.v_0, bounds.c_v),
+        ("p_L0", initial.p_L0, bounds.c_p),
+    ):
+        if abs(value) >= bound:
+            raise ValueError(
+                f"{prefix}{name} = {value!r} lies outside the state bound; allowed range "
+                f"(-{bound:g}, {bound:g})"
+            )
+
+
+# --------------------------------------------------------------------------- controllers
+ALGORITHMS = ("ndo_anc", "anc", "bc", "smc", "pid")
+REFERENCES = ("external", "arctan_sine", "sine", "multisine", "quasi_sine")
+
+
+@dataclass(frozen=True)
+class ControllerConfig(ParamSet):
+    """Which controller runs, what it tracks, and the loop's sampling order."""
+
+    algorithm: str = param("ndo_anc", "", "", "control algorithm", choices=ALGORITHMS)
+    reference: str = param(
+        "arctan_sine",
+        "",
+        "",
+        "tracked signal: 'external' (inputs y_ref, dy_ref, ddy_ref) or a built-in signal",
+        choices=REFERENCES,
+    )
+    sample_delay: int = param(
+        1,
+        "",
+        "",
+        "samples between computing u and its application (1 = Jacobi master, 0 = "
+        "Gauss-Seidel controller-first); the observers use it to know the applied input",
+        lo=0,
+        hi=1,
+    )
+
+
+@dataclass(frozen=True)
+class PIDGains(ParamSet):
+    """PID on the position error e = y_d - y, filtered derivative, back-calculation."""
+
+    k_p: float = nonnegative(125.0, "V/m", "k_p", "proportional gain")
+    k_i: float = nonnegative(1375.0, "V/(m.s)", "k_i", "integral gain")
+    k_d: float = nonnegative(0.2, "V.s/m", "k_d", "derivative gain")
+    T_f: float = positive(2.0e-3, "s", "T_f", "time constant of the derivative filter")
+    k_aw: float = nonnegative(100.0, "1/s", "k_aw", "anti-windup back-calculation gain")
+
+
+@dataclass(frozen=True)
+class SMCGains(ParamSet):
+    """Sliding mode on S = e'' + 2 lam e' + lam^2 e, equivalent control + boundary layer."""
+
+    lam: float = positive(320.0, "rad/s", "lambda", "bandwidth of the sliding surface")
+    k_s: float = nonnegative(1320.0, "1/s", "k_s", "linear reaching gain")
+    eta: float = nonnegative(350.0, "m/s3", "eta", "switching gain")
+    phi: float = positive(2.56, "m/s2", "phi", "boundary layer width on S")
+
+
+@dataclass(frozen=True)
+class BCGains(ParamSet):
+    """Backstepping with second-order integral filters (no NDO, NN or constraint map)."""
+
+    k_1: float = positive(264.0, "1/s", "k_1", "gain of step 1 (position)")
+    k_2: float = positive(750.0, "1/s", "k_2", "gain of step 2 (velocity)")
+    k_3: float = positive(1126.0, "1/s", "k_3", "gain of step 3 (pressure)")
+    omega: float = positive(1000.0, "rad/s", "omega", "natural frequency of the filters")
+    zeta: float = positive(0.9, "1", "zeta", "damping ratio of the filters")
+    coupling: float = param(
+        1.0,
+        "1",
+        "",
+        "weight of the term cancelling the coupling from the previous step "
+        "(1 = the continuous-time design)",
+        lo=0.0,
+        hi=1.0,
+    )
+
+
+@dataclass(frozen=True)
+class ANCGains(BCGains):
+    """Backstepping + RBF NN with minimal-learning-parameter adaptive laws."""
+
+    a_1: float = positive(0.01, "m/s", "a_1", "NN design constant of step 1")
+    a_2: float = positive(0.1, "m/s2", "a_2", "NN design constant of step 2")
+    a_3: float = positive(2.5, "m/s3", "a_3", "NN design constant of step 3")
+    gamma_1: float = nonnegative(4096.0, "1", "gamma_1", "adaptation rate of step 1")
+    gamma_2: float = nonnegative(16.0, "1", "gamma_2", "adaptation rate of step 2")
+    gamma_3: float = nonnegative(16.0, "1", "gamma_3", "adaptation rate of step 3")
+    sigma_1: float = nonnegative(1.0, "1/s", "sigma_1", "sigma-modification of step 1")
+    sigma_2: float = nonnegative(1.0, "1/s", "sigma_2", "sigma-modification of step 2")
+    sigma_3: float = nonnegative(1.0, "1/s", "sigma_3", "sigma-modification of step 3")
+    rbf_centres: int = param(5, "", "", "RBF centres per input dimension", lo=1, hi=15)
+    rbf_width: float = positive(0.5, "1", "b", "width of the Gaussian RBFs (normalised)")
+
+
+@dataclass(frozen=True)
+class NDOANCGains(ANCGains):
+    """NDO-ANC: ANC + nonlinear disturbance observers + constraint mapping."""
+
+    k_1: float = redefault(BCGains, "k_1", 264.0)
+    k_2: float = redefault(BCGains, "k_2", 600.0)
+    k_3: float = redefault(BCGains, "k_3", 1500.0)
+    # The NN constants live in mapped (dimensionless) coordinates here: other units.
+    a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
+    a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
+    a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
+    gamma_1: float = redefault(ANCGains, "gamma_1", 1.0)
+    gamma_2: float = redefault(ANCGains, "gamma_2", 1.0)
+    gamma_3: float = redefault(ANCGains, "gamma_3", 1.0)
+    coupling: float = redefault(BCGains, "coupling", 0.0)  # 1 is unstable when sampled
+    kappa_1: float = nonnegative(100.0, "1/s", "kappa_1", "NDO gain of step 1")
+    kappa_2: float = nonnegative(400.0, "1/s", "kappa_2", "NDO gain of step 2")
+    kappa_3: float = nonnegative(600.0, "1/s", "kappa_3", "NDO gain of step 3")
+    lam: float = param(
+        0.95,
+        "1",
+        "lambda",
+        "virtual controls saturate at lam times the next bound",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
+        hi_open=True,
+    )
+    margin: float = param(
+        0.02,
+        "1",
+        "",
+        "states are mapped no closer to a bound than this fraction of it",
+        lo=0.0,
+        hi=0.5,
+    )
+    knee: float = param(
+        0.7,
+        "1",
+        "",
+        "virtual controls pass unchanged up to knee * lam * bound",
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+    )
+
+
+#: Algorithm name -> its gain dataclass; FMU parameters are ``<algorithm>.<field>``.
+GAINS: dict[str, type] = {
+    "ndo_anc": NDOANCGains,
+    "anc": ANCGains,
+    "bc": BCGains,
+    "smc": SMCGains,
+    "pid": PIDGains,
+}

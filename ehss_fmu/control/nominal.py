@@ -1,0 +1,78 @@
+"""The controllers' nominal model of the plant, in controller coordinates.
+
+x1 = y, x2 = v, x3 = A p_L / m::
+
+    x1' = x2 + D1,   x2' = x3 + f2 + D2,   x3' = f3 + g3 u + D3
+    f2 = -(K x1 + B x2)/m,   f3 = -th1 x2 - th2 x3,
+    g3 = b sroot(p_s - p_r - sgn(u) m x3 / A)
+    th1 = 4 beta_e A^2/(m V_t),  th2 = 4 beta_e C_t/V_t,  b = 4 beta_e A C_d w k_v/(m V_t sqrt(rho))
+
+D_i lumps what the nominal model misses (estimated by the NDOs of ``ndo_anc``).
+:meth:`NominalModel.predict` carries the state one sample ahead: the model-based laws
+use it to compensate the Jacobi master's one-sample delay.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..model.hydraulics import sroot
+from ..model.params import PlantParams, SolverParams
+
+
+class NominalModel:
+    """The controller's own copy of the plant in controller coordinates."""
+
+    __slots__ = ("b", "dp_reg", "dp_supply", "p", "p_to_x3", "th1", "th2", "x3_to_p")
+
+    def __init__(self, p: PlantParams, dp_reg: float = SolverParams().dp_reg):
+        self.p = p
+        self.th1 = 4.0 * p.beta_e * p.A**2 / (p.m * p.V_t)
+        self.th2 = 4.0 * p.beta_e * p.C_t / p.V_t
+        self.b = 4.0 * p.beta_e * p.A * p.C_d * p.w * p.k_v / (p.m * p.V_t * math.sqrt(p.rho))
+        self.dp_reg = dp_reg
+        self.p_to_x3 = p.A / p.m
+        self.x3_to_p = p.m / p.A
+        self.dp_supply = p.p_s - p.p_r
+
+    def f2(self, x1: float, x2: float) -> float:
+        """-(K x1 + B x2)/m [m/s2]."""
+        return -(self.p.K * x1 + self.p.B * x2) / self.p.m
+
+    def f3(self, x2: float, x3: float) -> float:
+        """-th1 x2 - th2 x3 [m/s3]."""
+        return -self.th1 * x2 - self.th2 * x3
+
+    def g3(self, x3: float, sign: float) -> float:
+        """Input gain b sroot(p_s - p_r - sgn(u) p_L) [m/(s3 V)] for a command of ``sign``."""
+        p_L = self.x3_to_p * x3
+        return self.b * sroot(self.dp_supply - (p_L if sign >= 0.0 else -p_L), self.dp_reg)
+
+    def derivatives(
+        self, x1: float, x2: float, x3: float, u: float, D: tuple[float, float, float]
+    ) -> tuple[float, float, float]:
+        """(x1', x2', x3') of the nominal model plus the disturbance estimates ``D``."""
+        return (
+            x2 + D[0],
+            x3 + self.f2(x1, x2) + D[1],
+            self.f3(x2, x3) + self.g3(x3, u) * u + D[2],
+        )
+
+    def predict(
+        self,
+        x: tuple[float, float, float],
+        u: float,
+        D: tuple[float, float, float],
+        h: float,
+        substeps: int = 4,
+    ) -> tuple[float, float, float]:
+        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay)."""
+        x1, x2, x3 = x
+        dt = h / substeps
+        for _ in range(substeps):
+            a = self.derivatives(x1, x2, x3, u, D)
+            b = self.derivatives(x1 + dt * a[0], x2 + dt * a[1], x3 + dt * a[2], u, D)
+            x1 += 0.5 * dt * (a[0] + b[0])
+            x2 += 0.5 * dt * (a[1] + b[1])
+            x3 += 0.5 * dt * (a[2] + b[2])
+        return x1, x2, x3

@@ -1,0 +1,1 @@
+"""Co-simulation: the fmpy-based SSP master."""

@@ -1,0 +1,87 @@
+"""``ehss validate``: what a user's CI runs on built FMUs; exit status 1 on any finding.
+
+fmpy's ``validate_fmu`` on both FMUs, the SSD against the SSP 1.0 schema, a short run
+of the SSP through our master, and the C host check (both FMUs in a native host).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+from fmpy.ssp.ssd import read_ssd
+from fmpy.validation import validate_fmu
+
+from ..fmi.native import compiler, run_c_host
+from .master import MasterError, run_ssp
+
+DEFAULT_OUT = Path("build")
+
+
+def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
+    """validate_fmu on both FMUs, the SSD schema check and a short run; 0 if all pass."""
+    problems: list[str] = []
+    for name in ("plant", "controller"):
+        path = folder / f"{name}.fmu"
+        if not path.exists():
+            problems.append(f"{path}: missing (run 'ehss build --out {folder}')")
+            continue
+        try:
+            found = validate_fmu(str(path))
+        except Exception as exc:  # a broken archive is a finding, not a crash
+            found = [f"cannot be read as an FMU: {exc}"]
+        problems += [f"{path}: {p}" for p in found]
+        print(f"{path}: {'OK' if not found else f'{len(found)} problem(s)'}")
+    ssp = folder / "ehss.ssp"
+    if ssp.exists():
+        try:
+            read_ssd(str(ssp), validate=True)
+            print(f"{ssp}: SSD passes the SSP 1.0 schema")
+            result = run_ssp(ssp, stop_time=smoke_time)
+            if result.error:
+                problems.append(f"{ssp}: smoke run failed: {result.error}")
+            else:
+                print(f"{ssp}: smoke run of {smoke_time:g} s OK ({len(result.data)} samples)")
+        except (MasterError, Exception) as exc:  # any failure is a finding here
+            problems.append(f"{ssp}: {exc}")
+    else:
+        problems.append(f"{ssp}: missing (run 'ehss build --out {folder}')")
+    if not problems:
+        problems += native_host_check(folder)
+    for p in problems:
+        print(f"PROBLEM: {p}", file=sys.stderr)
+    print("validation " + ("passed" if not problems else f"failed: {len(problems)} problem(s)"))
+    return 0 if not problems else 1
+
+
+def native_host_check(folder: Path) -> list[str]:
+    """Run both FMUs in the C host (if a compiler exists); returns problems found."""
+    if compiler() is None:
+        print("native host check skipped: no C compiler")
+        return []
+    with tempfile.TemporaryDirectory(prefix="ehss_host_") as tmp:
+        linked = _links_libpython(folder / "plant.fmu")
+        try:
+            done = run_c_host(folder, Path(tmp), t_end=0.05, preload=not linked)
+        except Exception as exc:  # compiler or FMU trouble is a finding
+            return [f"native host check could not run: {exc}"]
+        how = "libpython shim" if linked else "LD_PRELOAD of libpython"
+        if done.returncode != 0:
+            return [f"C host failed ({how}): {done.stderr.strip()[-500:]}"]
+        print(f"C host ran both FMUs for 0.05 s ({how})")
+    return []
+
+
+def _links_libpython(fmu: Path) -> bool:
+    """True if the FMU's shim loads libpython itself (built with --link-libpython)."""
+    with zipfile.ZipFile(fmu) as zf:
+        sos = [
+            n
+            for n in zf.namelist()
+            if n.startswith("binaries/linux64/")
+            and n.endswith(".so")
+            and not n.endswith("_pythonfmu.so")
+        ]
+        return any(b"libpython" in zf.read(n) for n in sos)

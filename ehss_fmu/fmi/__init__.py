@@ -1,0 +1,1 @@
+"""FMI machinery: variable tables, the slave base, metadata, FMU and SSP build."""

@@ -1,0 +1,34 @@
+"""The plant FMU's variables: its inputs, outputs and every plant parameter."""
+
+from __future__ import annotations
+
+from ..model.params import DisturbanceParams, InitialState, PlantParams, SolverParams
+from .variables import Variable, io_variable, parameters_of
+
+#: Parameter groups of the plant FMU: group -> (dataclass, name prefix).
+PLANT_GROUPS: dict[str, tuple[type, str]] = {
+    "params": (PlantParams, ""),
+    "disturbance": (DisturbanceParams, ""),
+    "initial": (InitialState, ""),
+    "solver": (SolverParams, ""),
+}
+
+PLANT_INPUTS = [
+    io_variable("u", "input", "V", "valve command"),
+    io_variable("F_ext", "input", "N", "external load force (against positive motion)"),
+]
+PLANT_OUTPUTS = [
+    io_variable("y", "output", "m", "piston position"),
+    io_variable("v", "output", "m/s", "piston velocity"),
+    io_variable("p_L", "output", "Pa", "load pressure p_1 - p_2"),
+    io_variable("x_v", "output", "m", "valve spool position (saturated command times k_v)"),
+    io_variable("Q_L", "output", "m3/s", "load flow through the valve"),
+]
+
+
+def plant_table() -> list[Variable]:
+    """All variables of the plant FMU."""
+    table = PLANT_INPUTS + PLANT_OUTPUTS
+    for group, (cls, prefix) in PLANT_GROUPS.items():
+        table += parameters_of(cls, prefix, group)
+    return table

@@ -1,0 +1,1 @@
+"""Physics of the plant: its parameters, the hydraulics and the integrated plant."""

@@ -1,0 +1,1 @@
+"""The paper study: comparison, reports and figures."""
