@@ -49,8 +49,15 @@ STAMP = ".ehss-build-stamp"
 
 
 def slave_script(name: str) -> Path:
-    """Path of the pythonfmu slave script of the FMU ``name``."""
+    """Path of the pythonfmu slave script of the FMU ``name``.
+
+    In a source checkout the script beside the package (``plant_fmu/``,
+    ``controller_fmu/``); in an installation the copy the wheel carries.
+    """
     package, filename = SLAVES[name]
+    checkout = PACKAGE_DIR.parent / package.rsplit(".", 1)[1] / filename
+    if checkout.exists():
+        return checkout
     spec = importlib.util.find_spec(package)
     if spec is None or not spec.submodule_search_locations:
         raise FileNotFoundError(f"the slave package {package} is not installed")
