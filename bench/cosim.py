@@ -33,7 +33,7 @@ def best_of(fn, repeat: int) -> float:
 def run_master(ssp: Path, stop: float) -> None:
     from ehss_fmu.cosim.master import run_ssp
 
-    result = simulate_ssp(ssp, stop_time=stop)
+    result = run_ssp(ssp, stop_time=stop)
     assert result.error is None, result.error
 
 

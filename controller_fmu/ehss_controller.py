@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 from ehss_fmu.control import make_controller
-from ehss_fmu.control.backstepping import BACKSTEPPING_INTERNALS
 from ehss_fmu.fmi.controller_variables import controller_groups, controller_table
 from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
 from ehss_fmu.fmi.variables import build_group
@@ -106,9 +105,7 @@ class EhssController(EhssSlave):
             return False
         values["u"] = u
         values["e"] = meas[0] - jet[0]
-        internals = self.controller.internals()
-        for name in BACKSTEPPING_INTERNALS:
-            values[name] = internals.get(name, 0.0)
+        values.update(self.controller.internals())
         nxt = self._reference_jet(current_time + step_size, step_size)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

@@ -1,4 +1,4 @@
-"""The paper's reference signals with analytic derivatives (DESIGN.md section 4).
+"""The paper's reference signals with analytic derivatives (docs/design.md, "Reference signals").
 
 ========== ===================================================== ==========
 name       y_d(t)                                                 default

@@ -58,7 +58,7 @@ def test_saturation_is_bounded_c1_and_identity_below_knee(cmap: ConstraintMap) -
         slope_out = (cmap.saturate(edge + d, lam, knee) - cmap.saturate(edge, lam, knee)) / d
         assert slope_in == pytest.approx(1.0, abs=1e-5)
         assert slope_out == pytest.approx(1.0, abs=1e-5)
-    # knee = 0 is DESIGN.md's lam c tanh(alpha / (lam c)).
+    # knee = 0 is the reconstruction's lam c tanh(alpha / (lam c)).
     sym = MAPS[1]
     assert sym.saturate(3.0, lam, 0.0) == pytest.approx(lam * 5.0 * math.tanh(3.0 / (lam * 5.0)))
 

@@ -299,3 +299,60 @@ def test_bad_controller_parameter_returns_fmi2error_not_fatal(fmu_dir: Path) -> 
         fmu.doStep(0.0, 1e-3)
     fmu.terminate()
     fmu.freeInstance()
+
+
+@pytest.mark.parametrize(
+    ("name", "table"), [("plant", plant_table), ("controller", controller_table)]
+)
+def test_every_real_output_has_a_unit(fmu_dir: Path, name: str, table) -> None:
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    outputs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    assert outputs
+    missing = [v.name for v in outputs if not v.unit]
+    assert missing == [], f"{name}: Real outputs without a unit: {missing}"
+
+
+def _bundled(fmu: Path) -> set[str]:
+    """Module paths of the ehss core inside ``fmu``'s resources/, relative to the package."""
+    with zipfile.ZipFile(fmu) as zf:
+        names = [n for n in zf.namelist() if n.startswith("resources/ehss_")]
+    return {n.split("/", 2)[2] for n in names if n.endswith(".py") and n.count("/") >= 2}
+
+
+def test_each_fmu_bundles_only_what_it_runs(fmu_dir: Path) -> None:
+    plant = _bundled(fmu_dir / "plant.fmu")
+    controller = _bundled(fmu_dir / "controller.fmu")
+    print("plant.fmu resources:", sorted(plant))
+    print("controller.fmu resources:", sorted(controller))
+    assert "model/plant.py" in plant and "fmi/plant_variables.py" in plant
+    assert "control/backstepping.py" in controller and "signals.py" in controller
+    assert not any(n.startswith("control/") for n in plant), "the plant FMU carries control code"
+    assert "model/plant.py" not in controller  # the controller has only the nominal model
+    for bundle in (plant, controller):
+        assert not any(n.startswith(("cosim/", "study/")) for n in bundle)
+        assert "cli.py" not in bundle and "loop.py" not in bundle
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "names"),
+    [
+        ("smc", ("smc.S", "smc.e", "smc.de", "smc.dde")),
+        ("pid", ("pid.e", "pid.integral", "pid.derivative")),
+    ],
+)
+def test_smc_and_pid_internals_are_published(fmu_dir: Path, algorithm: str, names) -> None:
+    """The controller FMU's outputs carry each algorithm's own internals (not zeros), and
+    they equal the core loop's."""
+    result = run_ssp(
+        fmu_dir / "ehss.ssp",
+        overrides={"controller.algorithm": algorithm, "controller.reference": "sine"},
+        stop_time=0.2,
+    )
+    assert result.error is None
+    core = simulate(algorithm, "sine", 0.2, initial=None)
+    for name in names:
+        fmu = result[f"controller.{name}"]
+        assert np.max(np.abs(fmu)) > 0.0, name
+        # The FMU publishes the internals of the step from t_k at t_k+1.
+        ref = core.internals[name]
+        assert np.max(np.abs(fmu[1:] - ref[:-1])) <= 1e-9 * np.max(np.abs(ref)), name

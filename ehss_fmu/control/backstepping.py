@@ -110,6 +110,11 @@ class Backstepping(Controller):
             self.maps = tuple(IdentityMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
             self.lam = self.knee = 1.0
         self.scales = (bounds.c_y, bounds.c_v, c3)
+        # Published z_i, beta_i, q1_i, q2_i are dimensionless for every member: the map's
+        # coordinates s for ndo_anc, x / c (the state over its bound) for bc and anc.
+        self._publish_scale = (
+            (1.0, 1.0, 1.0) if constrained else tuple(1.0 / c for c in self.scales)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -228,16 +233,22 @@ class Backstepping(Controller):
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u
         theta = tuple(law.theta for law in self.laws) if self.use_nn else (0.0, 0.0, 0.0)
+        w1, w2, w3 = self._publish_scale
         self._last = {
-            "z_1": z[0], "z_2": z[1], "z_3": z[2],
+            "z_1": w1 * z[0], "z_2": w2 * z[1], "z_3": w3 * z[2],
             "alpha_1": alpha[0], "alpha_2": alpha[1], "alpha_3": alpha[2],
-            "beta_1": betas[0], "beta_2": betas[1],
-            "q1_1": q1s[0], "q2_1": q2s[0], "q1_2": q1s[1], "q2_2": q2s[1],
+            "beta_1": w2 * betas[0], "beta_2": w3 * betas[1],
+            "q1_1": w2 * q1s[0], "q2_1": w2 * q2s[0], "q1_2": w3 * q1s[1], "q2_2": w3 * q2s[1],
             "Dhat_1": D[0], "Dhat_2": D[1], "Dhat_3": D[2],
             "theta_1": theta[0], "theta_2": theta[1], "theta_3": theta[2],
         }  # fmt: skip
         return u
 
     def internals(self) -> dict[str, float]:
-        """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters."""
+        """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters.
+
+        z_i, beta_i, q1_i [1] and q2_i [1/s] in the map's coordinates (``ndo_anc``) or as
+        the state over its bound (``bc``, ``anc``); alpha_i in the units of x_{i+1}
+        (m/s, m/s2) and V; Dhat_i in those of dx_i/dt; theta_i in m2/s3, m2/s5, m2/s7.
+        """
         return self._last

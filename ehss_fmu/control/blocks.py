@@ -1,4 +1,4 @@
-"""Reusable pieces of the NDO-ANC design (DESIGN.md section 5), each testable alone.
+"""Reusable pieces of the NDO-ANC design (docs/design.md), each testable alone.
 
 * :class:`ConstraintMap` - the nonlinear mapping x = T(s) that removes a constraint
   -c_a < x < c_b::
@@ -135,7 +135,7 @@ class ConstraintMap:
         """Smooth saturation of a virtual control inside lam times the bounds.
 
         Identity for alpha within ``knee`` lam c, then a C1 tanh approach to lam c (with
-        ``knee = 0`` it is lam c tanh(alpha / (lam c)), DESIGN.md's form, which already
+        ``knee = 0`` it is lam c tanh(alpha / (lam c)), the reconstruction's form, which already
         compresses alpha by 17 % at 0.8 lam c; the knee keeps a feasible demand intact).
         """
         limit = lam * (self.c_b if alpha >= 0.0 else self.c_a)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from ..experiment import STEP_SIZE
 from ..model.params import PlantParams
 from .backstepping import Backstepping
 from .base import Controller
@@ -32,7 +33,7 @@ def make_controller(
     gains: Any = None,
     nominal: PlantParams | None = None,
     bounds: Bounds | None = None,
-    h: float = 1e-3,
+    h: float = STEP_SIZE,
     sample_delay: int = 1,
 ) -> Controller:
     """Build a controller by name with validated parameters.

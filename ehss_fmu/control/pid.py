@@ -16,7 +16,7 @@ class PID(Controller):
     """PID with a first-order filtered derivative and back-calculation anti-windup."""
 
     name = "pid"
-    INTERNALS = ("e", "integral", "derivative")
+    INTERNALS = ("pid.e", "pid.integral", "pid.derivative")
 
     def __init__(self, gains: PIDGains, bounds: Bounds, h: float):
         self.gains, self.bounds, self.h = gains, bounds, h
@@ -40,7 +40,7 @@ class PID(Controller):
         raw = g.k_p * e + self.integral + self.derivative
         u = clip(raw, -self.bounds.c_u, self.bounds.c_u)
         self.integral += h * (g.k_i * e + g.k_aw * (u - raw))
-        self._last = {"e": e, "integral": self.integral, "derivative": self.derivative}
+        self._last = {"pid.e": e, "pid.integral": self.integral, "pid.derivative": self.derivative}
         return u
 
     def internals(self) -> dict[str, float]:

@@ -21,7 +21,7 @@ class SlidingMode(Controller):
     """Sliding-mode control with model-based equivalent control and a boundary layer."""
 
     name = "smc"
-    INTERNALS = ("S", "e", "de", "dde")
+    INTERNALS = ("smc.S", "smc.e", "smc.de", "smc.dde")
 
     def __init__(
         self, gains: SMCGains, nominal: PlantParams, bounds: Bounds, h: float, sample_delay: int = 1
@@ -58,7 +58,7 @@ class SlidingMode(Controller):
         u = num / m.g3(x3, num)
         u = clip(u, -self.bounds.c_u, self.bounds.c_u)
         self.u_prev = u
-        self._last = {"S": S, "e": e, "de": de, "dde": dde}
+        self._last = {"smc.S": S, "smc.e": e, "smc.de": de, "smc.dde": dde}
         return u
 
     def internals(self) -> dict[str, float]:

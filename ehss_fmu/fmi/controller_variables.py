@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from ..control.backstepping import BACKSTEPPING_INTERNALS
 from ..control.gains import GAINS, Bounds, ControllerConfig
+from ..control.pid import PID
+from ..control.smc import SlidingMode
 from ..model.params import PlantParams
 from ..signals import SIGNALS
 from .variables import Variable, io_variable, parameters_of
@@ -33,31 +35,43 @@ CONTROLLER_INPUTS = [
     io_variable("ddy_ref", "input", "m/s2", "its second derivative"),
 ]
 
-_INTERNAL_DOC = {
-    "z": ("1", "backstepping error z_{i} (mapped coordinates for ndo_anc)"),
-    "alpha": ("", "virtual control alpha_{i} (physical units of x_{i+1}; V for i = 3)"),
-    "beta": ("1", "filter input beta_{i} (virtual control in the coordinates of x_{i+1})"),
-    "q1": ("1", "second-order filter output q1 of beta_{i}"),
-    "q2": ("1/s", "second-order filter derivative estimate q2 of beta_{i}"),
-    "Dhat": ("", "NDO estimate of the lumped disturbance D_{i} in dx_{i}/dt"),
-    "theta": ("", "adaptive NN parameter theta_hat_{i}"),
+_COORDINATES = "(ndo_anc: constraint-map coordinates; bc, anc: the state over its bound)"
+#: Output -> (unit, description) of every controller internal, per algorithm family.
+INTERNAL_DOC: dict[str, tuple[str, str]] = {
+    "z_1": ("1", f"backstepping error of step 1 {_COORDINATES}"),
+    "z_2": ("1", f"backstepping error of step 2 {_COORDINATES}"),
+    "z_3": ("1", f"backstepping error of step 3 {_COORDINATES}"),
+    "alpha_1": ("m/s", "virtual control alpha_1 (a velocity)"),
+    "alpha_2": ("m/s2", "virtual control alpha_2 (x_3 = A p_L / m)"),
+    "alpha_3": ("V", "virtual control alpha_3 (the unsaturated command)"),
+    "beta_1": ("1", f"filter input beta_1, alpha_1 in the coordinates of x_2 {_COORDINATES}"),
+    "beta_2": ("1", f"filter input beta_2, alpha_2 in the coordinates of x_3 {_COORDINATES}"),
+    "q1_1": ("1", "second-order filter output q1 of beta_1"),
+    "q2_1": ("1/s", "second-order filter derivative estimate q2 of beta_1"),
+    "q1_2": ("1", "second-order filter output q1 of beta_2"),
+    "q2_2": ("1/s", "second-order filter derivative estimate q2 of beta_2"),
+    "Dhat_1": ("m/s", "NDO estimate of the lumped disturbance D_1 in dx_1/dt"),
+    "Dhat_2": ("m/s2", "NDO estimate of the lumped disturbance D_2 in dx_2/dt"),
+    "Dhat_3": ("m/s3", "NDO estimate of the lumped disturbance D_3 in dx_3/dt"),
+    "theta_1": ("m2/s3", "adaptive NN parameter theta_hat_1"),
+    "theta_2": ("m2/s5", "adaptive NN parameter theta_hat_2"),
+    "theta_3": ("m2/s7", "adaptive NN parameter theta_hat_3"),
+    "smc.S": ("m/s2", "sliding variable S = e'' + 2 lam e' + lam^2 e (smc)"),
+    "smc.e": ("m", "predicted error e = y - y_d one sample ahead (smc)"),
+    "smc.de": ("m/s", "its derivative e' (smc)"),
+    "smc.dde": ("m/s2", "its second derivative e'' from the nominal model (smc)"),
+    "pid.e": ("m", "error y_d - y (pid)"),
+    "pid.integral": ("V", "integral state I (pid)"),
+    "pid.derivative": ("V", "filtered derivative state D (pid)"),
 }
-
-
-def _internal(name: str) -> Variable:
-    stem, index = name.rsplit("_", 1)
-    unit, doc = _INTERNAL_DOC[stem]
-    return io_variable(
-        name, "output", unit, doc.replace("{i}", index).replace("{i+1}", str(int(index) + 1))
-    )
-
+INTERNALS = BACKSTEPPING_INTERNALS + SlidingMode.INTERNALS + PID.INTERNALS
 
 CONTROLLER_OUTPUTS = [
     io_variable("u", "output", "V", "valve command"),
     io_variable("y_d", "output", "m", "reference position the controller tracks"),
     io_variable("dy_d", "output", "m/s", "its first derivative"),
     io_variable("e", "output", "m", "tracking error y - y_d at the last sample"),
-] + [_internal(n) for n in BACKSTEPPING_INTERNALS]
+] + [io_variable(name, "output", *INTERNAL_DOC[name]) for name in INTERNALS]
 
 
 def controller_table() -> list[Variable]:

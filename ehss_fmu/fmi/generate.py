@@ -16,23 +16,26 @@ from .variables import markdown
 
 
 def generated_files(root: Path) -> dict[Path, str]:
-    """Every committed generated file (ssp/ and the README's tables) and its content."""
+    """Every committed generated file and its content: ``ssp/`` and the variable tables
+    between ``<!-- plant-variables:start/end -->`` markers in ``README.md`` and ``docs/``."""
     files = {root / "ssp" / name: text for name, text in ssp.sources().items()}
-    readme = root / "README.md"
-    if readme.exists():
-        text = readme.read_text()
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        if not page.exists():
+            continue
+        text = original = page.read_text()
         for key, table in (("plant", plant_table()), ("controller", controller_table())):
             start, end = f"<!-- {key}-variables:start -->", f"<!-- {key}-variables:end -->"
             if start in text and end in text:
                 head, rest = text.split(start, 1)
                 _, tail = rest.split(end, 1)
                 text = f"{head}{start}\n{markdown(table)}\n{end}{tail}"
-        files[readme] = text
+        if text != original or "-variables:start -->" in text:
+            files[page] = text
     return files
 
 
 def generate_command(root: Path, check: bool) -> int:
-    """Regenerate (or, with ``check``, only compare) ssp/ and the README's tables."""
+    """Regenerate (or, with ``check``, only compare) ssp/ and the variable tables."""
     stale = []
     for path, text in generated_files(root).items():
         if path.exists() and path.read_text() == text:

@@ -1,4 +1,4 @@
-"""The base of the thin pythonfmu slaves (the only module that imports pythonfmu).
+"""The base of the thin pythonfmu slaves (the only runtime module importing pythonfmu).
 
 :class:`EhssSlave` registers every variable of an FMU's table with a getter/setter on
 one ``values`` dict (a slave keeps no per-variable attributes), sets the metadata both

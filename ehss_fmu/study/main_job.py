@@ -73,7 +73,9 @@ def run_main_job(
         if key.startswith("controller.c_"):
             bounds = bounds.replace(**{key.split(".", 1)[1]: float(value)})
     whole = tracking_indices(t, e)
-    steady = tracking_indices(t, e, STEADY_FROM) if t[-1] > STEADY_FROM else whole
+    rows = [("whole run", whole)]
+    if t[-1] > STEADY_FROM:  # the steady part the paper's indices are judged on
+        rows.append((f"t >= {STEADY_FROM:g} s", tracking_indices(t, e, STEADY_FROM)))
     margins = constraint_margins(
         result["plant.y"],
         result["plant.v"],
@@ -83,7 +85,7 @@ def run_main_job(
     )
     effort = control_effort(t, result["plant.u"])
     print(f"{'':14s}{'Me [mm]':>10s}{'mu_e [mm]':>11s}{'sigma_e [mm]':>14s}")
-    for label, idx in (("whole run", whole), (f"t >= {STEADY_FROM:g} s", steady)):
+    for label, idx in rows:
         print(f"{label:14s}{idx.Me * 1e3:10.4f}{idx.mu_e * 1e3:11.4f}{idx.sigma_e * 1e3:14.4f}")
     print("constraint margins max|x|/c: " + ", ".join(f"{k} {v:.3f}" for k, v in margins.items()))
     print(f"control effort: RMS u {effort['u_rms']:.3f} V, RMS du/dt {effort['du_rms']:.1f} V/s")
