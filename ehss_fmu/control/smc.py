@@ -37,26 +37,23 @@ class SlidingMode(Controller):
 
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
         """One sample of the SMC law; returns u [V]."""
-        g, m = self.gains, self.model
-        y, v, p_L = measurements
-        x3 = m.p_to_x3 * p_L
+        g, model = self.gains, self.model
+        y, vel, p_L = measurements
+        x3 = model.p_to_x3 * p_L
         if self.sample_delay:
-            y, v, x3 = m.predict((y, v, x3), self.u_prev, (0.0, 0.0, 0.0), self.h)
+            y, vel, x3 = model.predict((y, vel, x3), self.u_prev, (0.0, 0.0, 0.0), self.h)
             reference = shift_jet(reference, self.h)
-        f2 = m.f2(y, v)
-        acc = x3 + f2
+        acc = x3 + model.f2(y, vel)
         e = y - reference[0]
-        de = v - reference[1]
+        de = vel - reference[1]
         dde = acc - reference[2]
         lam = g.lam
         S = dde + 2.0 * lam * de + lam * lam * e
-        df2 = -(m.p.K * v + m.p.B * acc) / m.p.m
-        sat = S / g.phi
-        sat = 1.0 if sat > 1.0 else (-1.0 if sat < -1.0 else sat)
-        num = reference[3] - df2 - m.f3(v, x3) - 2.0 * lam * dde - lam * lam * de
-        num -= g.k_s * S + g.eta * sat
-        u = num / m.g3(x3, num)
-        u = clip(u, -self.bounds.c_u, self.bounds.c_u)
+        plant = model.p
+        df2 = -(plant.K * vel + plant.B * acc) / plant.m  # d f2 / dt
+        num = reference[3] - df2 - model.f3(vel, x3) - 2.0 * lam * dde - lam * lam * de
+        num -= g.k_s * S + g.eta * clip(S / g.phi, -1.0, 1.0)
+        u = clip(num / model.g3(x3, num), -self.bounds.c_u, self.bounds.c_u)
         self.u_prev = u
         self._last = {"smc.S": S, "smc.e": e, "smc.de": de, "smc.dde": dde}
         return u
