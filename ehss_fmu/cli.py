@@ -47,8 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--link-libpython",
         action="store_true",
-        help="make the FMUs load in non-Python hosts without LD_PRELOAD (ties them to "
-        "this Python installation; needs gcc)",
+        help="no-op, kept for old scripts: every build runs in native hosts (docs/hosts.md)",
     )
     p = sub.add_parser("run", help="the main job: run the SSP, print indices, write CSV + PNG")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -76,7 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="only report stale files")
     args = parser.parse_args(argv)
     if args.command == "build":
-        return build_command(args.out, args.link_libpython)
+        if args.link_libpython:
+            print(
+                "note: --link-libpython is a no-op: every build runs in native hosts",
+                file=sys.stderr,
+            )
+        return build_command(args.out)
     if args.command == "run":
         overrides = dict(parse_assignment(s) for s in args.set)
         return run_main_job(

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 import tempfile
-import zipfile
 from pathlib import Path
 
 from fmpy.ssp.ssd import read_ssd
@@ -57,31 +56,20 @@ def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
 
 
 def native_host_check(folder: Path) -> list[str]:
-    """Run both FMUs in the C host (if a compiler exists); returns problems found."""
+    """Run both FMUs in the C host (if a compiler exists); returns problems found.
+
+    The host starts without PYTHONPATH or LD_PRELOAD: the FMUs must find Python and
+    numpy by themselves, as in any native host.
+    """
     if compiler() is None:
         print("native host check skipped: no C compiler")
         return []
     with tempfile.TemporaryDirectory(prefix="ehss_host_") as tmp:
-        linked = _links_libpython(folder / "plant.fmu")
         try:
-            done = run_c_host(folder, Path(tmp), t_end=0.05, preload=not linked)
+            done = run_c_host(folder, Path(tmp), t_end=0.05)
         except Exception as exc:  # compiler or FMU trouble is a finding
             return [f"native host check could not run: {exc}"]
-        how = "libpython shim" if linked else "LD_PRELOAD of libpython"
         if done.returncode != 0:
-            return [f"C host failed ({how}): {done.stderr.strip()[-500:]}"]
-        print(f"C host ran both FMUs for 0.05 s ({how})")
+            return [f"C host failed (exit {done.returncode}): {done.stderr.strip()[-800:]}"]
+        print("C host ran both FMUs for 0.05 s (no PYTHONPATH, no LD_PRELOAD)")
     return []
-
-
-def _links_libpython(fmu: Path) -> bool:
-    """True if the FMU's shim loads libpython itself (built with --link-libpython)."""
-    with zipfile.ZipFile(fmu) as zf:
-        sos = [
-            n
-            for n in zf.namelist()
-            if n.startswith("binaries/linux64/")
-            and n.endswith(".so")
-            and not n.endswith("_pythonfmu.so")
-        ]
-        return any(b"libpython" in zf.read(n) for n in sos)

@@ -34,7 +34,7 @@ from ..model import plant
 from . import ssp
 from .controller_variables import controller_table
 from .metadata import documentation_html, postprocess_fmu
-from .native import SHIM_SOURCE, compiler, install_shim
+from .native import SHIM_SOURCE, compiler, install_shim, python_config
 from .plant_variables import plant_table
 from .variables import Variable
 
@@ -178,9 +178,9 @@ def pack_ssp(
     return path
 
 
-def source_stamp(link_libpython: bool = False) -> str:
-    """Hash of everything that goes into the FMUs (core, slave scripts, shim)."""
-    digest = hashlib.sha256(f"link_libpython={link_libpython}".encode())
+def source_stamp() -> str:
+    """Hash of everything that goes into the FMUs (core, slave scripts, shim, Python)."""
+    digest = hashlib.sha256(python_config().encode())  # the Python the shim is built for
     paths = [*sorted(PACKAGE_DIR.rglob("*.py")), SHIM_SOURCE]
     paths += [slave_script(name) for name in FMU_NAMES]
     for path in paths:
@@ -195,33 +195,30 @@ def is_current(out: Path) -> bool:
     files = [out / "plant.fmu", out / "controller.fmu", out / "ehss.ssp"]
     if not (stamp.exists() and all(f.exists() for f in files)):
         return False
-    recorded = stamp.read_text().strip()
-    return recorded in (source_stamp(False), source_stamp(True))
+    return stamp.read_text().strip() == source_stamp()
 
 
-def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[str, Path]:
+def build_all(out: Path | str = "build") -> dict[str, Path]:
     """Build both FMUs and the SSP into ``out``; returns their paths.
 
-    Where a C compiler exists, each FMU's linux64 binary gets the FMI shim (fmi2Error for
-    logged errors); ``link_libpython`` makes it load libpython as well, so non-Python
-    hosts need no LD_PRELOAD (see :mod:`ehss_fmu.fmi.native`; ties the FMUs to this
-    Python installation).
+    Where a C compiler exists, each FMU's linux64 binary gets the FMI shim: the FMUs
+    then run in Python and native hosts alike and report fmi2Error for logged errors
+    (see :mod:`ehss_fmu.fmi.native`). Without one they keep pythonfmu's plain binary.
     """
     out = Path(out)
     fmus = {name: build_fmu(name, out) for name in FMU_NAMES}
     if compiler() is not None:
         for fmu in fmus.values():
-            install_shim(fmu, with_libpython=link_libpython)
-    elif link_libpython:
-        raise RuntimeError("--link-libpython needs a C compiler (gcc) on this machine")
+            install_shim(fmu)
     else:
         warnings.warn(
-            "no C compiler: the FMUs keep pythonfmu's plain binary, which reports a "
-            "rejected parameter or input as fmi2Discard/fmi2Fatal instead of fmi2Error",
+            "no C compiler: the FMUs keep pythonfmu's plain binary, which runs only in "
+            "Python hosts and reports a rejected parameter or input as "
+            "fmi2Discard/fmi2Fatal instead of fmi2Error",
             stacklevel=2,
         )
     paths = {**fmus, "ssp": pack_ssp(out, fmus)}
-    (out / STAMP).write_text(source_stamp(link_libpython) + "\n")
+    (out / STAMP).write_text(source_stamp() + "\n")
     return paths
 
 
@@ -235,10 +232,10 @@ def ensure_built(out: Path) -> dict[str, Path]:
     return build_all(out)
 
 
-def build_command(out: Path, link_libpython: bool = False) -> int:
+def build_command(out: Path) -> int:
     """``ehss build``: build plant.fmu, controller.fmu and ehss.ssp into ``out``."""
     try:
-        paths = build_all(out, link_libpython=link_libpython)
+        paths = build_all(out)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

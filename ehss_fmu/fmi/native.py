@@ -1,18 +1,14 @@
-"""Non-Python FMI hosts: the FMI shim build step and a C host check.
+"""Any FMI host: the FMI shim build step and a C host check.
 
-pythonfmu's binary needs libpython but does not declare it, so C hosts (Simulink,
-Dymola, OMSimulator, the ecos CLI, any ``dlopen`` with RTLD_LOCAL) fail with
-``undefined symbol: _Py_NoneStruct``. Two remedies, both tested:
-
-* ``LD_PRELOAD=<libpython>`` when starting the host (works with any build);
-* ``ehss build --link-libpython``: the FMI shim that every build puts in front of the
-  pythonfmu binary (``ehss_fmu/fmi/csrc/fmi_shim.c``; it also turns logged errors into fmi2Error)
-  additionally loads this Python's libpython with RTLD_GLOBAL. Trade-off: the FMU is
-  then tied to this Python installation (its path and version).
-
-Either way the embedded interpreter must find numpy: it uses the libpython's own
-installation; for a virtual environment, set ``PYTHONPATH`` to its site-packages
-(:func:`python_env`).
+pythonfmu's binary uses the Python C API without depending on libpython, so alone it
+loads only in a process that already has Python (fmpy, libcosimpy, ecospy); a C host
+(the ecos CLI, Simulink, OMSimulator, any ``dlopen`` with RTLD_LOCAL) fails with
+``undefined symbol: _Py_NoneStruct``. Every build puts the FMI shim
+(``csrc/fmi_shim.c``) in front of it: the shim uses the process's Python if there is one
+and otherwise loads libpython of the build's version itself (``EHSS_LIBPYTHON``, the
+build-time path, then the loader's path) with RTLD_GLOBAL, and makes numpy importable
+from the build's site-packages recorded in ``resources/ehss_python.cfg``
+(``EHSS_SITE_PACKAGES`` overrides it). See ``docs/hosts.md``.
 """
 
 from __future__ import annotations
@@ -32,6 +28,10 @@ from fmpy import extract, read_model_description
 CSRC = Path(__file__).resolve().parent / "csrc"
 SHIM_SOURCE = CSRC / "fmi_shim.c"
 HOST_SOURCE = CSRC / "fmi2_cosim_host.c"
+#: The shim's configuration inside an FMU.
+CONFIG_ENTRY = "resources/ehss_python.cfg"
+#: Variables a native host run drops, so that the FMU's own search is what is tested.
+_HOST_UNSET = ("PYTHONPATH", "PYTHONHOME", "LD_PRELOAD", "EHSS_LIBPYTHON", "EHSS_SITE_PACKAGES")
 
 
 def libpython() -> Path:
@@ -59,52 +59,111 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
-def python_env() -> dict[str, str]:
-    """Environment for a non-Python host: PYTHONPATH with this interpreter's packages."""
-    env = dict(os.environ)
-    paths = [p for p in sys.path if p and ("site-packages" in p or "dist-packages" in p)]
-    env["PYTHONPATH"] = os.pathsep.join([*paths, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return env
+def python_version() -> str:
+    """``major.minor`` of the running interpreter: the Python the FMUs are built for."""
+    return f"{sys.version_info.major}.{sys.version_info.minor}"
 
 
-def install_shim(fmu: Path, with_libpython: bool = False) -> None:
-    """Put the FMI shim in front of the linux64 binary of ``fmu`` (in place).
+def build_libpython() -> str:
+    """The shared libpython the shim tries after ``EHSS_LIBPYTHON``; "" if there is none."""
+    try:
+        return str(libpython())
+    except RuntimeError:
+        return ""
 
-    The shim reports fmi2Error when the FMU logged an error during a call (pythonfmu
-    alone can only answer fmi2Discard or fmi2Fatal) and, ``with_libpython``, loads this
-    Python's libpython with RTLD_GLOBAL so non-Python hosts need no LD_PRELOAD.
+
+def site_packages() -> list[str]:
+    """The build environment's package folders (a virtual environment's included)."""
+    import numpy  # the core's one dependency: where it lives must be on the list
+
+    paths = sysconfig.get_paths()
+    found = [paths["purelib"], paths["platlib"], str(Path(numpy.__file__).resolve().parents[1])]
+    return [p for i, p in enumerate(found) if p not in found[:i] and Path(p).is_dir()]
+
+
+def python_config(libpython_path: str | None = None) -> str:
+    """Text of ``resources/ehss_python.cfg``: what the shim needs to run the FMU."""
+    lib = build_libpython() if libpython_path is None else libpython_path
+    return (
+        "# ehss build: the Python this FMU was built with (docs/hosts.md).\n"
+        "# The shim reads site_packages; EHSS_SITE_PACKAGES overrides it.\n"
+        f"python_version={python_version()}\n"
+        f"libpython={lib}\n"
+        f"site_packages={os.pathsep.join(site_packages())}\n"
+    )
+
+
+def compile_shim(out: Path, libpython_path: str | None = None) -> Path:
+    """Compile the FMI shim for this Python into ``out``; returns the shared library.
+
+    ``libpython_path`` replaces the build-time libpython path (default: this Python's).
     """
     cc = compiler()
     if cc is None:
         raise RuntimeError("the FMI shim needs a C compiler (gcc) on this machine")
-    defines = [f'-DLIBPYTHON="{libpython()}"'] if with_libpython else []
+    lib = build_libpython() if libpython_path is None else libpython_path
+    if '"' in lib or "\\" in lib:
+        raise RuntimeError(f"libpython path {lib!r} cannot be compiled into the shim")
+    shim = out / "shim.so"
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O2", "-Wall",
+         f'-DEHSS_PY_VERSION="{python_version()}"', f'-DEHSS_LIBPYTHON_BUILD="{lib}"',
+         f"-I{fmi_headers()}", "-o", str(shim), str(SHIM_SOURCE), "-ldl", "-lpthread"],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    return shim
+
+
+def install_shim(fmu: Path, libpython_path: str | None = None) -> None:
+    """Put the FMI shim in front of the linux64 binary of ``fmu`` (in place).
+
+    The shim runs the FMU in any host (it loads libpython when the process has no
+    Python) and reports fmi2Error when the FMU logged an error during a call (pythonfmu
+    alone can only answer fmi2Discard or fmi2Fatal). It also writes
+    ``resources/ehss_python.cfg``. An FMU that has a shim gets the new one.
+    ``libpython_path`` replaces the recorded build-time libpython (for tests).
+    """
     with tempfile.TemporaryDirectory(prefix="ehss_shim_") as tmp:
         tmp_dir = Path(tmp)
         with zipfile.ZipFile(fmu) as zf:
             names = zf.namelist()
-            so_names = [n for n in names if n.startswith("binaries/linux64/") and n.endswith(".so")]
-            if len(so_names) != 1 or so_names[0].endswith("_pythonfmu.so"):
+            so_names = [
+                n
+                for n in names
+                if n.startswith("binaries/linux64/")
+                and n.endswith(".so")
+                and not n.endswith("_pythonfmu.so")
+            ]
+            if len(so_names) != 1:
                 raise RuntimeError(f"{fmu}: expected one pythonfmu linux64 binary, got {so_names}")
             so_name = so_names[0]
-            original = zf.read(so_name)
-        shim = tmp_dir / "shim.so"
-        subprocess.run(
-            [cc, "-shared", "-fPIC", "-O2", *defines, f"-I{fmi_headers()}",
-             "-o", str(shim), str(SHIM_SOURCE), "-ldl"],
-            check=True, capture_output=True, text=True,
-        )  # fmt: skip
+            real_name = so_name.replace(".so", "_pythonfmu.so")
+            # pythonfmu's binary: already moved aside by an earlier shim, or still in place.
+            original = zf.read(real_name if real_name in names else so_name)
+        shim = compile_shim(tmp_dir, libpython_path)
         rebuilt = tmp_dir / "rebuilt.fmu"
         with (
             zipfile.ZipFile(fmu) as src,
             zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst,
         ):
             for item in src.infolist():
-                if item.filename == so_name:
-                    dst.writestr(so_name.replace(".so", "_pythonfmu.so"), original)
-                    dst.write(shim, so_name)
-                else:
-                    dst.writestr(item, src.read(item.filename))
+                if item.filename in (so_name, real_name, CONFIG_ENTRY):
+                    continue
+                dst.writestr(item, src.read(item.filename))
+            dst.writestr(real_name, original)
+            dst.write(shim, so_name)
+            dst.writestr(CONFIG_ENTRY, python_config(libpython_path))
         shutil.move(str(rebuilt), fmu)
+
+
+def host_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    """Environment for a native host: this one without Python search or preload settings.
+
+    The FMUs must find Python and numpy by themselves; ``extra`` is added on top.
+    """
+    env = {k: v for k, v in os.environ.items() if k not in _HOST_UNSET}
+    env.update(extra or {})
+    return env
 
 
 def compile_host(out_dir: Path) -> Path:
@@ -126,9 +185,13 @@ def run_c_host(
     work: Path,
     reference: str = "sine",
     t_end: float = 0.5,
-    preload: bool = False,
+    env: dict[str, str] | None = None,
 ) -> subprocess.CompletedProcess:
-    """Run plant.fmu + controller.fmu of ``folder`` in the C host; CSV at work/c_host.csv."""
+    """Run plant.fmu + controller.fmu of ``folder`` in the C host; CSV at work/c_host.csv.
+
+    The host starts without PYTHONPATH, PYTHONHOME or LD_PRELOAD (:func:`host_env`);
+    ``env`` adds variables (e.g. ``EHSS_LIBPYTHON``).
+    """
     exe = compile_host(work)
     dirs, ids, vrs = {}, {}, {}
     for name in ("plant", "controller"):
@@ -142,7 +205,4 @@ def run_c_host(
             str(p["u"]), str(p["y"]), str(p["v"]), str(p["p_L"]),
             str(c["y"]), str(c["v"]), str(c["p_L"]), str(c["u"]),
             str(c["reference"]), reference]  # fmt: skip
-    env = python_env()
-    if preload:
-        env["LD_PRELOAD"] = str(libpython())
-    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(args, env=host_env(env), capture_output=True, text=True, timeout=600)
