@@ -192,6 +192,7 @@ def run_c_host(
     The host starts without PYTHONPATH, PYTHONHOME or LD_PRELOAD (:func:`host_env`);
     ``env`` adds variables (e.g. ``EHSS_LIBPYTHON``).
     """
+    work.mkdir(parents=True, exist_ok=True)
     exe = compile_host(work)
     dirs, ids, vrs = {}, {}, {}
     for name in ("plant", "controller"):

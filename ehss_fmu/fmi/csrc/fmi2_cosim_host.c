@@ -33,9 +33,14 @@ typedef struct {
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...) {
+    char text[8192];
+    va_list args;
     (void)env;
     (void)category;
-    fprintf(stderr, "[%s status %d] %s\n", name, (int)status, message);
+    va_start(args, message); /* the message is a printf format (FMI 2.0, 2.1.5) */
+    vsnprintf(text, sizeof text, message, args);
+    va_end(args);
+    fprintf(stderr, "[%s status %d] %s\n", name, (int)status, text);
 }
 
 static void *sym(void *lib, const char *name) {

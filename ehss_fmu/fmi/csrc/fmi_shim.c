@@ -94,7 +94,9 @@ static void own_dir(char *dir, size_t size) {
 static void *open_libpython(const char *path, const char *origin) {
     void *lib = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
     if (!lib) {
-        tried("\n  %s %s: %s", origin, path, dlerror());
+        const char *why = dlerror();
+        tried("\n  %s %s: %s", origin, path, why);
+        note("%s %s: %s", origin, path, why);
         return NULL;
     }
     const char *(*version)(void) = (const char *(*)(void))dlsym(lib, "Py_GetVersion");
@@ -102,9 +104,11 @@ static void *open_libpython(const char *path, const char *origin) {
     size_t n = strlen(EHSS_PY_VERSION);
     if (strncmp(v, EHSS_PY_VERSION, n) != 0 || (v[n] != '.' && v[n] != ' ' && v[n] != '\0')) {
         tried("\n  %s %s: is Python %.20s, not " EHSS_PY_VERSION, origin, path, v);
+        note("%s %s: is Python %.20s, not " EHSS_PY_VERSION, origin, path, v);
         dlclose(lib);
         return NULL;
     }
+    tried("\n  %s %s: loaded (Python %.*s)", origin, path, (int)strcspn(v, " "), v);
     note("loaded %s (%s, Python %.*s)", path, origin, (int)strcspn(v, " "), v);
     return lib;
 }
@@ -204,8 +208,8 @@ static int start_python(void *py, const char *dir) {
     int rc = run(code);
     save(); /* release the GIL: pythonfmu takes it per call */
     if (rc != 0) {
-        tried("\n  numpy is not importable by the embedded Python, neither from its own "
-              "installation nor from %s (%s) (the ImportError is printed above on stderr)",
+        tried("\n  numpy is not importable by that Python, neither from its own installation "
+              "nor from %s (%s); the ImportError is on stderr",
               sites[0] ? sites : "(none recorded)", origin);
         return -1;
     }
@@ -224,7 +228,7 @@ static int ensure_ready(void) {
         snprintf(failure, sizeof failure, "ehss shim: cannot run this FMU; tried:");
         void *py = find_python();
         if (!py) {
-            tried("\n  no libpython " EHSS_PY_VERSION " found");
+            tried("\n  no libpython " EHSS_PY_VERSION " could be loaded");
         } else if (start_python(py, dir) == 0) {
             /* The library beside us: <id>.so -> <id>_pythonfmu.so */
             Dl_info info;
@@ -278,16 +282,29 @@ static Wrap *checked(fmi2Component c, const char *caller) {
     return w;
 }
 
+/* text as a printf format that prints text (% doubled): right in hosts that format the
+ * message as FMI says and readable in those that print it as is. */
+static void as_format(char *out, size_t size, const char *text) {
+    size_t n = 0;
+    for (; *text && n + 3 < size; text++) {
+        if (*text == '%') out[n++] = '%';
+        out[n++] = *text;
+    }
+    out[n] = '\0';
+}
+
 static void relay(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                   fmi2String category, fmi2String message, ...) {
     Wrap *w = (Wrap *)env;
-    char text[8192];
+    char text[8192], format[16384];
     va_list args;
     va_start(args, message);
     vsnprintf(text, sizeof text, message ? message : "", args);
     va_end(args);
     if (status > w->worst) w->worst = status;
-    if (w->host.logger) w->host.logger(w->host.componentEnvironment, name, status, category, "%s", text);
+    if (!w->host.logger) return;
+    as_format(format, sizeof format, text);
+    w->host.logger(w->host.componentEnvironment, name, status, category, format);
 }
 
 static fmi2Status judged(Wrap *w, fmi2Status s) {
@@ -315,9 +332,12 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2Boolean visible, fmi2Boolean logging) {
     if (ensure_ready() != 0) {
         fprintf(stderr, "%s\n", failure);
-        if (cb && cb->logger)
+        if (cb && cb->logger) {
+            char format[sizeof failure * 2];
+            as_format(format, sizeof format, failure);
             cb->logger(cb->componentEnvironment, name ? name : "", fmi2Error, "logStatusError",
-                       "%s", failure);
+                       format);
+        }
         return NULL;
     }
     static fmi2InstantiateTYPE *f = NULL;
