@@ -6,6 +6,7 @@ of the SSP through our master, and the C host check (both FMUs in a native host)
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -59,17 +60,21 @@ def native_host_check(folder: Path) -> list[str]:
     """Run both FMUs in the C host (if a compiler exists); returns problems found.
 
     The host starts without PYTHONPATH or LD_PRELOAD: the FMUs must find Python and
-    numpy by themselves, as in any native host.
+    numpy by themselves, as in any native host (the user's ``EHSS_*`` settings apply).
     """
     if compiler() is None:
         print("native host check skipped: no C compiler")
         return []
     with tempfile.TemporaryDirectory(prefix="ehss_host_") as tmp:
         try:
-            done = run_c_host(folder, Path(tmp), t_end=0.05)
+            settings = {k: v for k, v in os.environ.items() if k.startswith("EHSS_")}
+            done = run_c_host(folder, Path(tmp), t_end=0.05, env=settings)
         except Exception as exc:  # compiler or FMU trouble is a finding
             return [f"native host check could not run: {exc}"]
         if done.returncode != 0:
-            return [f"C host failed (exit {done.returncode}): {done.stderr.strip()[-800:]}"]
+            text = done.stderr.strip()
+            start = text.rfind("ehss shim: cannot run")  # the shim's own account, once
+            text = text[start:] if start >= 0 else text[-800:]
+            return [f"C host failed (exit {done.returncode}): {text}"]
         print("C host ran both FMUs for 0.05 s (no PYTHONPATH, no LD_PRELOAD)")
     return []
