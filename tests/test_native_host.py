@@ -154,14 +154,21 @@ def test_unknown_components_get_fmi2error_not_a_crash(fmu_dir: Path, tmp_path: P
     lib.fmi2DoStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
     lib.fmi2Terminate.argtypes = [ctypes.c_void_p]
     lib.fmi2GetReal.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_size_t, ctypes.c_void_p]
+    lib.fmi2GetString.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_size_t, ctypes.c_void_p]
     lib.fmi2FreeInstance.argtypes = [ctypes.c_void_p]
     lib.fmi2FreeInstance.restype = None
     foreign = ctypes.create_string_buffer(256)  # not an instance of this shim
-    vr, value = (ctypes.c_uint * 1)(0), (ctypes.c_double * 1)(0.0)
+    vr = (ctypes.c_uint * 2)(0, 1)
     for component in (None, ctypes.addressof(foreign), 0x10):
         assert lib.fmi2DoStep(component, 0.0, 1e-3, 1) == FMI2_ERROR
         assert lib.fmi2Terminate(component) == FMI2_ERROR
-        assert lib.fmi2GetReal(component, vr, 1, value) == FMI2_ERROR
+        # Outputs are defined even so, for hosts that read them regardless of the status.
+        real = (ctypes.c_double * 2)(7.0, 7.0)
+        assert lib.fmi2GetReal(component, vr, 2, real) == FMI2_ERROR
+        assert list(real) == [0.0, 0.0]
+        text = (ctypes.c_char_p * 2)(b"x", b"x")
+        assert lib.fmi2GetString(component, vr, 2, text) == FMI2_ERROR
+        assert list(text) == [b"", b""]
         lib.fmi2FreeInstance(component)  # ignored
     assert foreign.raw == bytes(256)  # never written
 
@@ -218,3 +225,20 @@ def test_ecos_cli_runs_the_default_ssp_like_our_master(fmu_dir: Path, tmp_path: 
     resolution = 10.0**-decimals
     assert np.max(np.abs(y)) > 1e3 * resolution  # a trajectory, not a column of zeros
     assert np.max(np.abs(y - np.asarray(ours["plant.y"])[index])) <= 0.5 * resolution + 1e-12
+
+
+def test_ecos_cli_reports_a_missing_libpython_without_crashing(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    exe = ecos_cli(tmp_path)
+    missing = tmp_path / "nowhere" / f"libpython{python_version()}.so.1.0"
+    done = subprocess.run(
+        [str(exe), "simulate", "--path", str(fmu_dir / "ehss.ssp"),
+         "--stopTime", "0.01", "--stepSize", "0.001"],
+        cwd=tmp_path, env=host_env({"EHSS_LIBPYTHON": str(missing)}),
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    # ecos ignores a NULL fmi2Instantiate and goes on calling; the FMUs answer fmi2Error.
+    assert done.returncode >= 0, f"killed by signal {-done.returncode}: {done.stderr}"
+    assert done.stderr.count("ehss shim: cannot run this FMU; tried:") == 2  # both FMUs
+    assert f"EHSS_LIBPYTHON {missing}: " in done.stderr

@@ -271,6 +271,17 @@ typedef struct Wrap {
 
 static Wrap *live = NULL; /* every instance this shim made and has not freed */
 
+/* Report a call with a component this shim did not make (once: a host that ignored a
+ * failed fmi2Instantiate may go on calling with NULL). */
+static void unknown(const char *caller, fmi2Component c) {
+    static int reported = 0;
+    if (reported++) return;
+    fprintf(stderr,
+            "ehss shim: %s called with %p, not an instance of this FMU: fmi2Error (further "
+            "such calls are not reported)\n",
+            caller, c);
+}
+
 /* The instance c, if it is one of ours; else NULL (c is compared, never dereferenced). */
 static Wrap *checked(fmi2Component c, const char *caller) {
     Wrap *w;
@@ -278,7 +289,7 @@ static Wrap *checked(fmi2Component c, const char *caller) {
     for (w = live; w && (void *)w != c; w = w->next) {
     }
     pthread_mutex_unlock(&lock);
-    if (!w) fprintf(stderr, "ehss shim: %s called with an unknown component %p\n", caller, c);
+    if (!w) unknown(caller, c);
     return w;
 }
 
@@ -313,16 +324,27 @@ static fmi2Status judged(Wrap *w, fmi2Status s) {
     return s;
 }
 
-#define FORWARD(name, params, args)                              \
+/* Forward a call to the instance's real component. Without a live instance (or the real
+ * function), `refuse` fills the caller's outputs (its own memory, never the component):
+ * some hosts (ecos) ignore the status and read them, e.g. strlen() a string. */
+#define FORWARD_OR(name, params, args, refuse)                   \
     fmi2Status name params {                                     \
         static name##TYPE *f = NULL;                             \
         Wrap *w = checked(c, #name);                             \
-        if (!w) return fmi2Error;                                \
-        if (!f) f = (name##TYPE *)lookup(#name);                 \
-        if (!f) return fmi2Error;                                \
+        if (w && !f) f = (name##TYPE *)lookup(#name);            \
+        if (!w || !f) {                                          \
+            refuse;                                              \
+            return fmi2Error;                                    \
+        }                                                        \
         w->worst = fmi2OK;                                       \
         return judged(w, f args);                                \
     }
+#define FORWARD(name, params, args) FORWARD_OR(name, params, args, (void)0)
+#define FILL(v, n, value)                                                  \
+    do {                                                                   \
+        if (v)                                                             \
+            for (size_t i_ = 0; i_ < (size_t)(n); i_++) (v)[i_] = (value); \
+    } while (0)
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -374,7 +396,7 @@ void fmi2FreeInstance(fmi2Component c) {
     }
     pthread_mutex_unlock(&lock);
     if (!w) {
-        if (c) fprintf(stderr, "ehss shim: fmi2FreeInstance called with an unknown component %p\n", c);
+        if (c) unknown("fmi2FreeInstance", c); /* NULL is allowed: nothing to free */
         return;
     }
     if (!f) f = (fmi2FreeInstanceTYPE *)lookup("fmi2FreeInstance");
@@ -392,17 +414,21 @@ FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (w->real))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (w->real))
 FORWARD(fmi2Terminate, (fmi2Component c), (w->real))
 FORWARD(fmi2Reset, (fmi2Component c), (w->real))
-FORWARD(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2GetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2GetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2GetString,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-        (w->real, vr, n, v))
+FORWARD_OR(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
+           (w->real, vr, n, v),
+           FILL(v, n, 0.0))
+FORWARD_OR(fmi2GetInteger,
+           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
+           (w->real, vr, n, v),
+           FILL(v, n, 0))
+FORWARD_OR(fmi2GetBoolean,
+           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
+           (w->real, vr, n, v),
+           FILL(v, n, fmi2False))
+FORWARD_OR(fmi2GetString,
+           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
+           (w->real, vr, n, v),
+           FILL(v, n, ""))
 FORWARD(fmi2SetReal,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
         (w->real, vr, n, v))
@@ -415,37 +441,47 @@ FORWARD(fmi2SetBoolean,
 FORWARD(fmi2SetString,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
         (w->real, vr, n, v))
-FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (w->real, s))
+FORWARD_OR(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (w->real, s),
+           FILL(s, 1, NULL))
 FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (w->real, s))
 FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (w->real, s))
-FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n),
-        (w->real, s, n))
+FORWARD_OR(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n),
+           (w->real, s, n),
+           FILL(n, 1, 0))
 FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),
         (w->real, s, b, n))
-FORWARD(fmi2DeSerializeFMUstate,
-        (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s), (w->real, b, n, s))
-FORWARD(fmi2GetDirectionalDerivative,
-        (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[],
-         size_t nz, const fmi2Real dv[], fmi2Real dz[]),
-        (w->real, u, nu, z, nz, dv, dz))
+FORWARD_OR(fmi2DeSerializeFMUstate,
+           (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s), (w->real, b, n, s),
+           FILL(s, 1, NULL))
+FORWARD_OR(fmi2GetDirectionalDerivative,
+           (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[],
+            size_t nz, const fmi2Real dv[], fmi2Real dz[]),
+           (w->real, u, nu, z, nz, dv, dz),
+           FILL(dz, nz, 0.0))
 FORWARD(fmi2SetRealInputDerivatives,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[],
          const fmi2Real v[]),
         (w->real, vr, n, o, v))
-FORWARD(fmi2GetRealOutputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[],
-         fmi2Real v[]),
-        (w->real, vr, n, o, v))
+FORWARD_OR(fmi2GetRealOutputDerivatives,
+           (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[],
+            fmi2Real v[]),
+           (w->real, vr, n, o, v),
+           FILL(v, n, 0.0))
 FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior),
         (w->real, t, h, no_prior))
 FORWARD(fmi2CancelStep, (fmi2Component c), (w->real))
-FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v),
-        (w->real, k, v))
-FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v),
-        (w->real, k, v))
-FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v),
-        (w->real, k, v))
-FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v),
-        (w->real, k, v))
-FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v),
-        (w->real, k, v))
+FORWARD_OR(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v),
+           (w->real, k, v),
+           FILL(v, 1, fmi2Error))
+FORWARD_OR(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v),
+           (w->real, k, v),
+           FILL(v, 1, 0.0))
+FORWARD_OR(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v),
+           (w->real, k, v),
+           FILL(v, 1, 0))
+FORWARD_OR(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v),
+           (w->real, k, v),
+           FILL(v, 1, fmi2False))
+FORWARD_OR(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v),
+           (w->real, k, v),
+           FILL(v, 1, ""))
