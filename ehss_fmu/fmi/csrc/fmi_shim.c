@@ -18,7 +18,7 @@
  * 3. Clean failure. Without a usable Python, fmi2Instantiate logs what was tried and how
  *    to fix it (host logger and stderr) and returns NULL. Every other entry point checks
  *    that its component is a live instance of this shim (by address, never reading it)
- *    and returns fmi2Error otherwise.
+ *    and returns fmi2Error otherwise, with its outputs set to 0 or "".
  * 4. Error status. pythonfmu can only answer fmi2Fatal (a Python exception, which also
  *    destroys the instance) or fmi2Discard (do_step returning False). The slaves log a
  *    rejected parameter or input with status fmi2Error and carry on; the shim relays the
