@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehss_fmu.cli import main
 from ehss_fmu.cosim.master import run_ssp
 from ehss_fmu.fmi.native import (
     CONFIG_ENTRY,
@@ -242,3 +243,13 @@ def test_ecos_cli_reports_a_missing_libpython_without_crashing(
     assert done.returncode >= 0, f"killed by signal {-done.returncode}: {done.stderr}"
     assert done.stderr.count("ehss shim: cannot run this FMU; tried:") == 2  # both FMUs
     assert f"EHSS_LIBPYTHON {missing}: " in done.stderr
+
+
+def test_link_libpython_is_a_no_op_alias(fmu_dir: Path, tmp_path: Path, capsys) -> None:
+    assert main(["build", "--out", str(tmp_path), "--link-libpython"]) == 0
+    assert "--link-libpython is a no-op" in capsys.readouterr().err
+    for fmu in ("plant.fmu", "controller.fmu"):
+        with zipfile.ZipFile(fmu_dir / fmu) as a, zipfile.ZipFile(tmp_path / fmu) as b:
+            for name in a.namelist():
+                if name.startswith("binaries/") or name == CONFIG_ENTRY:
+                    assert a.read(name) == b.read(name), name

@@ -8,7 +8,8 @@ loads only in a process that already has Python (fmpy, libcosimpy, ecospy); a C 
 and otherwise loads libpython of the build's version itself (``EHSS_LIBPYTHON``, the
 build-time path, then the loader's path) with RTLD_GLOBAL, and makes numpy importable
 from the build's site-packages recorded in ``resources/ehss_python.cfg``
-(``EHSS_SITE_PACKAGES`` overrides it). See ``docs/hosts.md``.
+(``EHSS_SITE_PACKAGES`` overrides it). See ``docs/hosts.md``. Only linux64 gets the
+shim; the win64 binary stays as pythonfmu ships it.
 """
 
 from __future__ import annotations
