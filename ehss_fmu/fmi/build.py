@@ -34,7 +34,7 @@ from ..model import plant
 from . import ssp
 from .controller_variables import controller_table
 from .metadata import documentation_html, postprocess_fmu
-from .native import SHIM_SOURCE, compiler, install_shim, python_config
+from .native import SHIM_SOURCE, build_libpython, compiler, install_shim, python_config
 from .plant_variables import plant_table
 from .variables import Variable
 
@@ -210,6 +210,12 @@ def build_all(out: Path | str = "build") -> dict[str, Path]:
     if compiler() is not None:
         for fmu in fmus.values():
             install_shim(fmu)
+        if not build_libpython():
+            warnings.warn(
+                f"this Python ({sys.executable}) has no shared libpython: native hosts find "
+                f"one only through EHSS_LIBPYTHON or the loader's path (docs/hosts.md)",
+                stacklevel=2,
+            )
     else:
         warnings.warn(
             "no C compiler: the FMUs keep pythonfmu's plain binary, which runs only in "
