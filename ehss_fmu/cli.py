@@ -1,9 +1,9 @@
-"""The ``ehss`` command: build, run, validate, compare, generate.
+"""The ``ehss`` command: build, run, validate, compare, sweep, generate.
 
 Argument parsing only: each subcommand's logic is an importable function
 (:func:`ehss_fmu.study.main_job.run_main_job`, :func:`ehss_fmu.cosim.validate.validate`,
-:func:`ehss_fmu.study.compare.compare_command`, :func:`ehss_fmu.fmi.build.build_command`,
-:func:`ehss_fmu.fmi.generate.generate_command`).
+:func:`ehss_fmu.study.compare.compare_command`, :func:`ehss_fmu.study.sweep.sweep_command`,
+:func:`ehss_fmu.fmi.build.build_command`, :func:`ehss_fmu.fmi.generate.generate_command`).
 """
 
 from __future__ import annotations
@@ -15,12 +15,13 @@ from typing import Any
 
 from .control.gains import ALGORITHMS
 from .cosim.validate import validate
-from .experiment import ORDERS, STOP_TIME
+from .experiment import ORDERS, STEADY_FROM, STOP_TIME
 from .fmi.build import build_command
 from .fmi.generate import generate_command
 from .signals import SIGNALS
 from .study.compare import compare_command
 from .study.main_job import DEFAULT_OUT, run_main_job
+from .study.sweep import METRICS, parse_value, sweep_command
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -28,14 +29,30 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise SystemExit(f"--set expects component.variable=value, got {text!r}")
     key, raw = text.split("=", 1)
-    value: Any = raw
-    for cast in (int, float):
-        try:
-            value = cast(raw)
-            break
-        except ValueError:
-            continue
-    return key.strip(), value
+    return key.strip(), parse_value(raw)
+
+
+def _study_options(p: argparse.ArgumentParser) -> None:
+    """Options ``compare`` and ``sweep`` share: steady part and cluster."""
+    p.add_argument(
+        "--steady-from",
+        type=float,
+        default=STEADY_FROM,
+        metavar="SECONDS",
+        help="start of the steady part the indices are computed over",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on this Dask cluster (tcp://host:8786) instead of local workers",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local single-threaded worker processes (default: all cores)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,8 +84,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--uncertainty", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--runs", type=int, default=1, help="Monte Carlo plants per pair")
-    p.add_argument("--workers", type=int, default=None, help="default: all cores")
+    _study_options(p)
     p.add_argument("--via", default="fmu", choices=("fmu", "core"))
+    p = sub.add_parser(
+        "sweep", help="cases (a grid of --set values or a CSV) x references x seeds: one CSV"
+    )
+    p.add_argument("--out", type=Path, default=Path("results/sweep"))
+    p.add_argument("--build", type=Path, default=DEFAULT_OUT, help="where the FMUs are built")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="COMP.VAR=V1,V2,...",
+        help="a swept FMU parameter (repeat: every combination)",
+    )
+    p.add_argument("--cases", type=Path, default=None, help="CSV: header of names, row per case")
+    p.add_argument("--references", default="sine")
+    p.add_argument("--controllers", default="ndo_anc")
+    p.add_argument("--duration", type=float, default=STOP_TIME)
+    p.add_argument("--uncertainty", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--runs", type=int, default=1, help="plants (seeds) per case")
+    p.add_argument("--metric", default="mu_e", choices=METRICS, help="index in the figure")
+    _study_options(p)
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
     p.add_argument("folder", nargs="?", type=Path, default=DEFAULT_OUT)
     p = sub.add_parser("generate", help="regenerate ssp/ and the README tables from the core")
@@ -102,6 +140,25 @@ def main(argv: list[str] | None = None) -> int:
             args.via,
             args.workers,
             args.build,
+            args.scheduler,
+            args.steady_from,
+        )
+    if args.command == "sweep":
+        return sweep_command(
+            args.out,
+            args.set,
+            args.cases,
+            args.references.split(","),
+            args.controllers.split(","),
+            args.seed,
+            args.runs,
+            args.duration,
+            args.uncertainty,
+            args.metric,
+            args.workers,
+            args.scheduler,
+            args.build,
+            args.steady_from,
         )
     if args.command == "generate":
         return generate_command(args.root, args.check)

@@ -114,22 +114,39 @@ def read_parameter_file(path: Path | str) -> dict[str, Any]:
     return {p.name: _parse_value(p.type, p.value) for p in pset.parameters}
 
 
+#: Marks a completely unpacked package in a reused folder (``run_ssp(unpacked=...)``).
+_UNPACKED_MARK = ".ehss-unpacked"
+#: Per process: parsed SSDs of reused folders and model descriptions of their FMUs.
+_SSDS: dict[Path, Any] = {}
+_MODEL_DESCRIPTIONS: dict[str, Any] = {}
+
+
 class _Component:
     """One FMU instance with its variable maps and batched I/O references."""
 
-    def __init__(self, name: str, fmu_path: Path, workdir: Path, sink: list):
+    def __init__(
+        self, name: str, fmu_path: Path, workdir: Path, sink: list, reuse: bool, unzip: bool
+    ):
         if not fmu_path.exists():
             raise MasterError(f"component {name!r}: FMU {fmu_path.name} is missing from the SSP")
         self.name = name
-        self.md = read_model_description(str(fmu_path))
+        key = str(fmu_path)
+        if reuse and key in _MODEL_DESCRIPTIONS:
+            self.md = _MODEL_DESCRIPTIONS[key]
+        else:
+            self.md = read_model_description(key)
         if self.md.coSimulation is None:
             raise MasterError(f"component {name!r}: {fmu_path.name} has no co-simulation interface")
+        if reuse:
+            _MODEL_DESCRIPTIONS[key] = self.md
         self.vars = {v.name: v for v in self.md.modelVariables}
-        unzip = extract(str(fmu_path), unzipdir=str(workdir / name))
+        folder = str(workdir / name)
+        if unzip:
+            extract(key, unzipdir=folder)
         self.sink = sink
         self.fmu = FMU2Slave(
             guid=self.md.guid,
-            unzipDirectory=unzip,
+            unzipDirectory=folder,
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
@@ -208,6 +225,7 @@ def run_ssp(
     order: str = "jacobi",
     sequence: Iterable[str] | None = None,
     progress: Callable[[float], None] | None = None,
+    unpacked: str | Path | None = None,
 ) -> RunResult:
     """Run the system of an ``.ssp`` package and return every connector's time series.
 
@@ -233,6 +251,11 @@ def run_ssp(
         Component order for Gauss-Seidel (default: the SSD's element order).
     progress : callable, optional
         Called with the fraction done (0..1) every ~2 % of the run.
+    unpacked : path, optional
+        A folder kept for this package (one package per folder: name it by the package's
+        content hash). The first run extracts the package and its FMUs into it; later
+        runs in the process reuse the files, the parsed SSD and the model descriptions.
+        Every run still gets fresh FMU instances. Default: a temporary folder per run.
 
     Raises
     ------
@@ -243,14 +266,19 @@ def run_ssp(
     ssp = Path(ssp)
     if order not in ORDERS:
         raise MasterError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
-    ssd = _read_package(ssp)
+    reuse = unpacked is not None
+    workdir = Path(unpacked) if reuse else Path(tempfile.mkdtemp(prefix="ehss_master_"))
+    ssd = _SSDS.get(workdir) if reuse else None
+    if ssd is None:
+        ssd = _read_package(ssp)
     t0, h, n_steps = _experiment(ssp, start_time, stop_time, step_size)
     sink: list[tuple[str, int, str]] = []
     callbacks = _callbacks(sink)
-    workdir = Path(tempfile.mkdtemp(prefix="ehss_master_"))
     components: dict[str, _Component] = {}
     try:
-        components = _load(ssp, ssd, workdir, sink)
+        components = _load(ssp, ssd, workdir, sink, reuse)
+        if reuse:
+            _SSDS[workdir] = ssd
         values = _bind(ssd, components, parameter_files, overrides)
         links = _check(ssd, components, values)
         columns = _columns(ssd, components)
@@ -267,7 +295,8 @@ def run_ssp(
                     comp.fmu.freeInstance()
                 except Exception:
                     pass
-        shutil.rmtree(workdir, ignore_errors=True)
+        if not reuse:
+            shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _read_package(ssp: Path) -> Any:
@@ -302,17 +331,23 @@ def _experiment(
     return t0, h, round((t_end - t0) / h)
 
 
-def _load(ssp: Path, ssd: Any, workdir: Path, sink: list) -> dict[str, _Component]:
-    """Extract the package and load every component's FMU (not yet instantiated)."""
-    with zipfile.ZipFile(ssp) as zf:
-        zf.extractall(workdir / "ssp")
+def _load(ssp: Path, ssd: Any, workdir: Path, sink: list, reuse: bool) -> dict[str, _Component]:
+    """Extract the package (unless ``reuse`` finds it extracted) and load every
+    component's FMU (not yet instantiated)."""
+    mark = workdir / _UNPACKED_MARK
+    unzip = not (reuse and mark.exists())
+    if unzip:
+        with zipfile.ZipFile(ssp) as zf:
+            zf.extractall(workdir / "ssp")
     components: dict[str, _Component] = {}
     for element in ssd.system.elements:
         if element.source is None:
             raise MasterError(f"component {element.name!r} has no source FMU")
         components[element.name] = _Component(
-            element.name, workdir / "ssp" / element.source, workdir / "fmus", sink
+            element.name, workdir / "ssp" / element.source, workdir / "fmus", sink, reuse, unzip
         )
+    if reuse:
+        mark.touch()
     return components
 
 

@@ -10,8 +10,12 @@ both have the same sampling semantics and agree to 1e-9.
 Indices per run (:mod:`ehss_fmu.metrics`): Me, mu_e, sigma_e over the whole run and over
 the steady part (t >= ``t_steady``), max|x|/c for y, v, p_L, u, and RMS of u and du/dt.
 Monte Carlo (``runs > 1``) repeats every (controller, reference) pair on ``runs`` plants
-(seeds ``seed .. seed + runs - 1``) in parallel processes; results do not depend on how
-runs are split over workers (each run depends on its seed only).
+(seeds ``seed .. seed + runs - 1``). Every run is a task of :mod:`.engine` on a Dask
+cluster (local worker processes, or an existing cluster at ``scheduler``); each run depends
+on its job only (its seed, never the worker), results are gathered in job order, so the
+tables are byte-identical whatever the cluster. A run that fails (an FMU error, a state
+that stops being finite) is a summary with ``error``: a row with its seed and message in
+``runs_<reference>.csv``, counted in the Monte Carlo table; the other runs complete.
 """
 
 from __future__ import annotations
@@ -19,18 +23,18 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
 import platform
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from distributed import Client
 
 from ..control.gains import ALGORITHMS, Bounds
 from ..cosim.master import run_ssp
@@ -41,14 +45,19 @@ from ..metrics import constraint_margins, control_effort, tracking_indices
 from ..model.plant import paper_plant
 from ..results import RunResult
 from ..signals import SIGNALS, make_reference
-from . import report
+from . import engine, report
 from .paper import LABELS, PAPER_REDUCTION
 from .progress import Progress
 
 
 @dataclass(frozen=True)
 class Job:
-    """One closed-loop run."""
+    """One closed-loop run.
+
+    ``overrides`` (``(("controller.ndo_anc.k_1", 150.0), ...)``, FMU runs only) are set
+    after the plant drawn from ``seed``. ``ssp_digest`` (filled by :func:`run_jobs`) names
+    the package by content, so a worker runs its own local copy of ``ssp``.
+    """
 
     algorithm: str
     reference: str
@@ -59,6 +68,8 @@ class Job:
     ssp: str | None = None
     keep_series: bool = False
     t_steady: float = STEADY_FROM
+    overrides: tuple[tuple[str, Any], ...] = ()
+    ssp_digest: str | None = None
 
 
 @dataclass
@@ -85,15 +96,42 @@ def plant_overrides(seed: int, uncertainty: float) -> dict[str, float]:
     return {**dataclasses.asdict(model.params), **dataclasses.asdict(model.disturbance)}
 
 
+MARGINS = ("y", "v", "p_L", "u")
+EFFORT = ("u_rms", "du_rms")
+#: FMU runs in one process go one at a time (a worker may run several threads).
+_FMU_LOCK = threading.Lock()
+
+
+def failed_summary(job: Job, message: str) -> RunSummary:
+    """The summary of a run that produced no samples: NaN figures and ``message``."""
+    return RunSummary(
+        job, {}, {}, dict.fromkeys(MARGINS, math.nan), dict.fromkeys(EFFORT, math.nan), message
+    )
+
+
 def run_job(job: Job) -> RunSummary:
-    """Run one job and summarise it (module-level so worker processes can call it)."""
+    """Run one job and summarise it; never raises (a failure is a summary with ``error``).
+
+    Module-level so that workers import it by name.
+    """
+    try:
+        return _run_job(job)
+    except Exception as exc:  # one failed run is a row, never the end of the study
+        return failed_summary(job, f"{type(exc).__name__}: {exc}")
+
+
+def _run_job(job: Job) -> RunSummary:
     ref = make_reference(job.reference)
     bounds = Bounds()
     result: RunResult
     if job.via == "core":
+        if job.overrides:
+            raise ValueError("overrides need via='fmu'")
         plant = paper_plant(job.seed, job.uncertainty)
         result = simulate(job.algorithm, ref, job.duration, plant=plant)
     else:
+        if job.ssp is None:
+            raise ValueError("via='fmu' needs the SSP package (Job.ssp)")
         overrides: dict[str, Any] = {
             f"plant.{k}": v for k, v in plant_overrides(job.seed, job.uncertainty).items()
         }
@@ -102,17 +140,33 @@ def run_job(job: Job) -> RunSummary:
             "controller.algorithm": job.algorithm,
             "controller.reference": job.reference,
         })  # fmt: skip
-        result = run_ssp(job.ssp, overrides=overrides, stop_time=job.duration)
+        overrides.update(job.overrides)
+        for key, value in job.overrides:
+            if key.startswith("controller.c_"):
+                bounds = bounds.replace(**{key.split(".", 1)[1]: float(value)})
+        # On a worker: its local copy, unpacked once per process next to it.
+        local = engine.local_ssp(job.ssp_digest) if job.ssp_digest else None
+        with _FMU_LOCK:
+            if local is None:
+                result = run_ssp(job.ssp, overrides=overrides, stop_time=job.duration)
+            else:
+                result = run_ssp(
+                    local,
+                    overrides=overrides,
+                    stop_time=job.duration,
+                    unpacked=local.parent / "unpacked",
+                )
     t, y, v, p_L, u, y_d = result.t, result.y, result.v, result.p_L, result.u, result.y_d
-    error = result.error
+    if len(t) == 0:
+        return failed_summary(job, result.error or "no samples")
     e = y - y_d
     summary = RunSummary(
         job=job,
-        whole=tracking_indices(t, e).as_dict() if len(t) else {},
+        whole=tracking_indices(t, e).as_dict(),
         steady=tracking_indices(t, e, job.t_steady).as_dict() if t[-1] >= job.t_steady else {},
         margins=constraint_margins(y, v, p_L, u, bounds.as_tuple()),
         effort=control_effort(t, u),
-        error=error,
+        error=result.error,
     )
     if job.keep_series:
         summary.series = {"t": t, "y": y, "v": v, "p_L": p_L, "u": u, "y_d": y_d}
@@ -123,24 +177,73 @@ def run_job(job: Job) -> RunSummary:
 
 
 def run_jobs(
-    jobs: list[Job], workers: int | None = None, progress: Callable[[float], None] | None = None
+    jobs: list[Job],
+    workers: int | None = None,
+    progress: Callable[[float], None] | None = None,
+    scheduler: str | None = None,
+    client: Client | None = None,
 ) -> list[RunSummary]:
-    """Run ``jobs`` over ``workers`` processes (default: all cores), in job order."""
-    workers = workers or os.cpu_count() or 1
-    results: list[RunSummary | None] = [None] * len(jobs)
-    if workers == 1:
-        for i, job in enumerate(jobs):
-            results[i] = run_job(job)
-            if progress:
-                progress((i + 1) / len(jobs))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-            for done, fut in enumerate(as_completed(futures), 1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done / len(jobs))
-    return [r for r in results if r is not None]
+    """Run ``jobs`` on a Dask cluster and return their summaries in job order.
+
+    Parameters
+    ----------
+    jobs : list of Job
+        The runs.
+    workers : int, optional
+        Local worker processes (default: all cores) when neither ``scheduler`` nor
+        ``client`` is given.
+    progress : callable, optional
+        Called with the fraction of runs done.
+    scheduler : str, optional
+        Address of an existing Dask scheduler.
+    client : Client, optional
+        An open client to use (and leave open).
+    """
+    if not jobs:
+        return []
+    with engine.connect(scheduler, workers, client) as c:
+        return run_on(c, jobs, progress)
+
+
+def run_on(
+    client: Client, jobs: list[Job], progress: Callable[[float], None] | None = None
+) -> list[RunSummary]:
+    """:func:`run_jobs` on an open client: send the SSPs, map :func:`run_job`."""
+    digests = {
+        ssp: engine.send_ssp(client, ssp)
+        for ssp in dict.fromkeys(j.ssp for j in jobs if j.via == "fmu" and j.ssp)
+    }
+    jobs = [
+        dataclasses.replace(j, ssp_digest=digests[j.ssp])
+        if j.via == "fmu" and j.ssp in digests
+        else j
+        for j in jobs
+    ]
+    return engine.map_ordered(client, run_job, jobs, progress, failed=failed_summary)
+
+
+def run_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
+    """One row per run of ``reference``: controller, seed, indices, margins, error."""
+    rows = []
+    for s in summaries:
+        if s.job.reference != reference:
+            continue
+        rows.append({"controller": LABELS[s.job.algorithm], "seed": s.job.seed, **summary_row(s)})
+    return rows
+
+
+def summary_row(s: RunSummary) -> dict[str, Any]:
+    """The figures of one run as table columns (mm for the indices; NaN if missing)."""
+    row: dict[str, Any] = {}
+    for part, idx in (("", s.steady), ("whole ", s.whole)):
+        for key in ("Me", "mu_e", "sigma_e"):
+            row[f"{part}{key} [mm]"] = idx.get(key, math.nan) * 1e3
+    for key in MARGINS:
+        row[f"max|{key}|/c"] = s.margins.get(key, math.nan)
+    row["RMS u [V]"] = s.effort.get("u_rms", math.nan)
+    row["RMS du/dt [V/s]"] = s.effort.get("du_rms", math.nan)
+    row["error"] = s.error or ""
+    return row
 
 
 def table_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
@@ -169,7 +272,8 @@ def table_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str
 
 
 def monte_carlo_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
-    """Median and 95th percentile of the steady indices, and the violation count."""
+    """Median and 95th percentile of the steady indices (over the runs that completed),
+    the runs leaving a bound (failed runs included) and the failed runs."""
     groups: dict[str, list[RunSummary]] = {}
     for s in summaries:
         if s.job.reference == reference:
@@ -180,10 +284,11 @@ def monte_carlo_rows(summaries: Iterable[RunSummary], reference: str) -> list[di
         if not runs:
             continue
         row: dict[str, Any] = {"controller": LABELS[alg], "runs": len(runs)}
+        ok = [r for r in runs if r.error is None and r.steady]
         for key in ("Me", "mu_e", "sigma_e"):
-            vals = np.array([r.steady.get(key, math.nan) for r in runs]) * 1e3
-            row[f"{key} median [mm]"] = float(np.median(vals))
-            row[f"{key} p95 [mm]"] = float(np.percentile(vals, 95))
+            vals = np.array([r.steady[key] for r in ok]) * 1e3
+            row[f"{key} median [mm]"] = float(np.median(vals)) if ok else math.nan
+            row[f"{key} p95 [mm]"] = float(np.percentile(vals, 95)) if ok else math.nan
         row["runs leaving a bound"] = sum(r.violated for r in runs)
         row["failed runs"] = sum(r.error is not None for r in runs)
         rows.append(row)
@@ -238,8 +343,16 @@ def compare(
     t_steady: float = STEADY_FROM,
     progress: Callable[[float], None] | None = None,
     build_dir: Path | None = None,
+    scheduler: str | None = None,
+    client: Client | None = None,
 ) -> dict[str, Any]:
-    """Run the comparison and write tables, figures and ``report.md`` into ``out``."""
+    """Run the comparison and write tables, figures and ``report.md`` into ``out``.
+
+    The runs go to the Dask cluster at ``scheduler``, to ``client``, or to a local cluster
+    of ``workers`` processes (default: all cores); see :func:`run_jobs`. Files: per
+    reference ``table_<ref>``, ``runs_<ref>.csv`` (every run, with its seed and error) and,
+    for ``runs > 1``, ``montecarlo_<ref>`` (CSV and Markdown); figures; ``report.md``.
+    """
     references = references or list(SIGNALS)
     controllers = controllers or list(ALGORITHMS)
     for r in references:
@@ -260,9 +373,11 @@ def compare(
         Job(c, r, seed + i, duration, uncertainty, via, ssp, i == 0, t_steady)
         for i in range(runs) for r in references for c in controllers
     ]  # fmt: skip
-    t0 = time.perf_counter()
-    summaries = run_jobs(jobs, workers, progress)
-    elapsed = time.perf_counter() - t0
+    with engine.connect(scheduler, workers, client) as c:
+        n_workers = engine.workers_of(c)
+        t0 = time.perf_counter()
+        summaries = run_on(c, jobs, progress)
+        elapsed = time.perf_counter() - t0
     first = [s for s in summaries if s.job.seed == seed]
     tables = {}
     for ref in references:
@@ -270,6 +385,8 @@ def compare(
         tables[ref] = rows
         write_csv(rows, out / f"table_{ref}.csv")
         (out / f"table_{ref}.md").write_text(report.format_rows(rows) + "\n")
+    for ref in references:
+        write_csv(run_rows(summaries, ref), out / f"runs_{ref}.csv")
     mc = {}
     if runs > 1:
         for ref in references:
@@ -283,7 +400,7 @@ def compare(
     conditions = {
         "duration [s]": duration, "step [s]": STEP_SIZE, "order": "jacobi", "via": via,
         "uncertainty": uncertainty, "seed": seed, "runs": runs, "steady part from [s]": t_steady,
-        "workers": workers or os.cpu_count(), "wall time [s]": round(elapsed, 1),
+        "workers": n_workers, "scheduler": scheduler or "local", "wall time [s]": round(elapsed, 1),
         "command": " ".join(["ehss", *sys.argv[1:]]) if sys.argv else "",
     }  # fmt: skip
     report.write_report(out / "report.md", tables, mc, figures, conditions, stress, tool_versions())
@@ -308,8 +425,11 @@ def compare_command(
     via: str,
     workers: int | None,
     build_dir: Path,
+    scheduler: str | None = None,
+    t_steady: float = STEADY_FROM,
 ) -> int:
     """``ehss compare``: run the comparison, print its tables; 2 for a bad argument."""
+    n_jobs = runs * len(references) * len(controllers)
     try:
         result = compare(
             out,
@@ -321,8 +441,10 @@ def compare_command(
             runs,
             via,
             workers,
-            progress=Progress(f"{runs} x comparison"),
+            t_steady,
+            progress=Progress(f"{runs} x comparison", total=n_jobs),
             build_dir=build_dir,
+            scheduler=scheduler,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -70,6 +70,7 @@ def bar_chart(summaries: list, references: list[str], path: Path) -> Path:
     x = np.arange(len(references))
     for k, key in enumerate(("Me", "mu_e", "sigma_e")):
         ax = axes[k]
+        positive = False
         for j, alg in enumerate(ALGORITHMS):
             vals = []
             for ref in references:
@@ -79,8 +80,10 @@ def bar_chart(summaries: list, references: list[str], path: Path) -> Path:
                 )
                 vals.append(s.steady.get(key, math.nan) * 1e3 if s else math.nan)
             ax.bar(x + (j - 2) * width, vals, width, label=_label(alg))
+            positive = positive or any(v > 0 for v in vals if math.isfinite(v))
         ax.set_xticks(x, references, rotation=15)
-        ax.set_yscale("log")
+        if positive:  # a run shorter than its steady part has no steady indices
+            ax.set_yscale("log")
         ax.set_title(f"{key} [mm] (t >= 0.5 s)")
         ax.grid(True, axis="y", alpha=0.3)
     axes[0].legend(fontsize=7)
