@@ -1,8 +1,9 @@
-"""Shared fixtures: a session-wide FMU build into a temporary folder."""
+"""Shared fixtures: a session-wide FMU build into a temporary folder, a local cluster."""
 
 from __future__ import annotations
 
 import pytest
+from distributed import Client, LocalCluster
 
 from ehss_fmu.model.plant import paper_plant as uncertain_plant  # noqa: F401 - used by tests
 
@@ -15,3 +16,19 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("build")
     build_all(out)
     return out
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """A local Dask cluster of two single-threaded worker processes on the loopback."""
+    with (
+        LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",  # no fixed port: clusters side by side
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        yield client

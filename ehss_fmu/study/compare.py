@@ -223,7 +223,8 @@ def run_on(
 
 
 def run_rows(summaries: Iterable[RunSummary], reference: str) -> list[dict[str, Any]]:
-    """One row per run of ``reference``: controller, seed, indices, margins, error."""
+    """One row per run of ``reference``: controller, seed, indices, margins, the states
+    that left their bound, the error of a failed run."""
     rows = []
     for s in summaries:
         if s.job.reference != reference:
@@ -242,6 +243,7 @@ def summary_row(s: RunSummary) -> dict[str, Any]:
         row[f"max|{key}|/c"] = s.margins.get(key, math.nan)
     row["RMS u [V]"] = s.effort.get("u_rms", math.nan)
     row["RMS du/dt [V/s]"] = s.effort.get("du_rms", math.nan)
+    row["bounds left"] = " ".join(k for k in MARGINS if s.margins.get(k, math.nan) >= 1.0)
     row["error"] = s.error or ""
     return row
 

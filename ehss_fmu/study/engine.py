@@ -124,7 +124,7 @@ def connect(
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
-            dashboard_address=None,
+            dashboard_address="127.0.0.1:0",  # no fixed port: clusters side by side
             silence_logs=logging.ERROR,
         ) as cluster,
         Client(cluster) as local,

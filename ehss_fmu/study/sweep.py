@@ -158,7 +158,11 @@ def medians(
 
 
 def sweep_figure(
-    rows: list[dict[str, Any]], names: list[str], metric: str, path: Path
+    rows: list[dict[str, Any]],
+    names: list[str],
+    metric: str,
+    path: Path,
+    t_steady: float = STEADY_FROM,
 ) -> Path | None:
     """Median over seeds of ``metric`` (steady, mm) against one name (lines) or two (heat
     map), one panel per controller and reference; None for more than two names."""
@@ -166,7 +170,7 @@ def sweep_figure(
         return None
     med = medians(rows, names, f"{metric} [mm]")
     pairs = list(dict.fromkeys((r["controller"], r["reference"]) for r in rows))
-    label = f"{metric} [mm] (t >= {STEADY_FROM:g} s, median over seeds)"
+    label = f"{metric} [mm] (t >= {t_steady:g} s, median over seeds)"
     plt = pyplot()
     if len(names) == 1:
         fig, ax = plt.subplots(figsize=(7, 4))
@@ -186,7 +190,8 @@ def sweep_figure(
             image = ax.imshow(cells, origin="lower", aspect="auto", cmap="viridis")
             for (i, j), value in np.ndenumerate(cells):
                 if math.isfinite(value):
-                    ax.text(j, i, f"{value:.3g}", ha="center", va="center", color="w", fontsize=7)
+                    color = "k" if image.norm(value) > 0.5 else "w"
+                    ax.text(j, i, f"{value:.3g}", ha="center", va="center", color=color, fontsize=7)
             ax.set_xticks(range(len(xs)), [str(x) for x in xs], rotation=30)
             ax.set_yticks(range(len(ys)), [str(y) for y in ys])
             ax.set_xlabel(names[1])
@@ -263,7 +268,7 @@ def sweep(
     rows = sweep_rows(cases, summaries)
     names = list(dict.fromkeys(k for case in cases for k in case))
     csv_path = write_csv(rows, out / "sweep.csv")
-    figure = sweep_figure(rows, names, metric, out / "sweep.png")
+    figure = sweep_figure(rows, names, metric, out / "sweep.png", t_steady)
     return {
         "rows": rows,
         "csv": csv_path,
