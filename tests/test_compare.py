@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 from distributed import Client, get_task_stream
 
+from ehss_fmu.cosim.master import run_ssp
 from ehss_fmu.study.compare import (
     Job,
     RunSummary,
     compare,
     monte_carlo_rows,
+    plant_overrides,
     run_job,
     run_jobs,
     run_rows,
@@ -85,8 +87,9 @@ def test_a_killed_worker_s_runs_are_re_executed(fmu_dir: Path, dask_client: Clie
         if killed or fraction >= 1.0:
             return
         busy = [w for w, keys in dask_client.processing().items() if keys and w in pids]
-        os.kill(pids[busy[0]], signal.SIGKILL)
-        killed.append(busy[0])
+        if busy:
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            killed.append(busy[0])
 
     summaries = run_jobs(jobs, progress=kill_a_busy_worker, client=dask_client)
     assert killed
@@ -119,6 +122,23 @@ def test_failed_runs_are_rows_with_seed_and_message(fmu_dir: Path, dask_client: 
     assert (mc["runs"], mc["failed runs"], mc["runs leaving a bound"]) == (5, 2, 3)
     completed = [s.steady["mu_e"] * 1e3 for s in summaries if s.error is None]
     assert mc["mu_e median [mm]"] == float(np.median(completed))
+
+
+def test_runs_from_a_kept_unpacked_package_are_bit_identical_to_fresh_ones(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    # What a worker does (unpack once, fresh instances per run) against a fresh unpack.
+    ssp = fmu_dir / "ehss.ssp"
+    plant = {f"plant.{k}": v for k, v in plant_overrides(3, 0.1).items()}
+    fresh = run_ssp(ssp, overrides=plant, stop_time=0.2)
+    kept = tmp_path / "unpacked"
+    first = run_ssp(ssp, overrides=plant, stop_time=0.2, unpacked=kept)
+    other = run_ssp(ssp, overrides={"controller.algorithm": "bc"}, stop_time=0.2, unpacked=kept)
+    again = run_ssp(ssp, overrides=plant, stop_time=0.2, unpacked=kept)
+    assert (kept / ".ehss-unpacked").exists()
+    assert fresh.error is None and len(fresh.data) == 201
+    assert first.data.tobytes() == fresh.data.tobytes() == again.data.tobytes()
+    assert other.data.tobytes() != fresh.data.tobytes()
 
 
 def test_fmu_and_core_runs_agree(fmu_dir: Path) -> None:
