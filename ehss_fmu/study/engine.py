@@ -9,8 +9,8 @@ same code path.
   bytes, writes them into each worker's local directory when the worker starts (also a
   worker that joins later or replaces a killed one) and registers the path under the
   package's SHA-256 (:func:`local_ssp`). The master unpacks it there once per process.
-* :func:`map_ordered` submits one task per item and returns the results in item order,
-  whatever worker ran them and in whatever order they finished. A task lost with its
+* :func:`map_ordered` submits the items in batches (one task each) and returns the results
+  in item order, whatever worker ran them and in whatever order they finished. A task lost with its
   worker is re-executed by the scheduler; one that still fails (``KilledWorker``, ...)
   is submitted again up to ``resubmits`` times and then becomes ``failed(item, message)``.
   Tasks are meant to catch their own errors (a failed run is a result, not an exception).
@@ -148,6 +148,23 @@ def workers_of(client: Client) -> int:
     return len(client.scheduler_info()["workers"])
 
 
+#: Automatic batches: at least this many tasks per worker thread, at most this many items.
+TASKS_PER_THREAD = 8
+MAX_BATCH = 10
+
+
+def run_batch(fn: Callable[[T], R], items: list[T]) -> list[R]:
+    """``[fn(item) for item in items]``: one task (module-level for the workers)."""
+    return [fn(item) for item in items]
+
+
+def batch_size(client: Client, n_items: int) -> int:
+    """Items per task: few enough that every worker thread gets ``TASKS_PER_THREAD``
+    tasks, at most ``MAX_BATCH`` (fewer round trips for the scheduler and the client)."""
+    threads = sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+    return max(1, min(MAX_BATCH, n_items // (TASKS_PER_THREAD * max(threads, 1))))
+
+
 def map_ordered(
     client: Client,
     fn: Callable[[T], R],
@@ -155,6 +172,7 @@ def map_ordered(
     progress: Callable[[float], None] | None = None,
     failed: Callable[[T, str], R] | None = None,
     resubmits: int = 2,
+    batch: int | None = None,
 ) -> list[R]:
     """``[fn(item) for item in items]`` on the cluster, in item order.
 
@@ -165,42 +183,48 @@ def map_ordered(
     fn : callable
         Module-level function (workers import it by name).
     items : sequence
-        One task per item.
+        The work; consecutive items go to one task in batches of ``batch``.
     progress : callable, optional
-        Called with the fraction of items done (0..1) as they finish.
+        Called with the fraction of items done (0..1) as tasks finish.
     failed : callable, optional
-        ``failed(item, message)`` is the result of a task that raised (or whose worker
-        died too often) ``resubmits`` + 1 times; without it the exception propagates.
+        ``failed(item, message)`` is the result of each item of a task that raised (or
+        whose worker died too often) ``resubmits`` + 1 times; without it the exception
+        propagates.
     resubmits : int
         How often such a task is submitted again.
+    batch : int, optional
+        Items per task (default: :func:`batch_size`). Results do not depend on it.
     """
     items = list(items)
     if not items:
         return []
-    futures = client.map(fn, items, pure=False)
-    index = {f.key: i for i, f in enumerate(futures)}
+    size = batch or batch_size(client, len(items))
+    chunks = [items[i : i + size] for i in range(0, len(items), size)]
+    futures = client.map(run_batch, [fn] * len(chunks), chunks, pure=False)
+    index = {f.key: k for k, f in enumerate(futures)}
     results: list[Any] = [None] * len(items)
-    attempts = [0] * len(items)
+    attempts = [0] * len(chunks)
     done = 0
     pending = as_completed(futures)
     del futures
     for future in pending:
-        i = index.pop(future.key)
+        k = index.pop(future.key)
         try:
-            results[i] = future.result()
+            out = future.result()
         except Exception as exc:
-            if attempts[i] < resubmits:
-                attempts[i] += 1
-                again = client.submit(fn, items[i], pure=False)
-                index[again.key] = i
+            if attempts[k] < resubmits:
+                attempts[k] += 1
+                again = client.submit(run_batch, fn, chunks[k], pure=False)
+                index[again.key] = k
                 pending.add(again)
                 continue
             if failed is None:
                 raise
-            results[i] = failed(items[i], f"{type(exc).__name__}: {exc}")
+            out = [failed(item, f"{type(exc).__name__}: {exc}") for item in chunks[k]]
         finally:
             future.release()
-        done += 1
+        results[k * size : k * size + len(out)] = out
+        done += len(out)
         if progress is not None:
             progress(done / len(items))
     return results
