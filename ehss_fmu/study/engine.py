@@ -10,10 +10,11 @@ same code path.
   worker that joins later or replaces a killed one) and registers the path under the
   package's SHA-256 (:func:`local_ssp`). The master unpacks it there once per process.
 * :func:`map_ordered` submits the items in batches (one task each) and returns the results
-  in item order, whatever worker ran them and in whatever order they finished. A task lost with its
-  worker is re-executed by the scheduler; one that still fails (``KilledWorker``, ...)
-  is submitted again up to ``resubmits`` times and then becomes ``failed(item, message)``.
-  Tasks are meant to catch their own errors (a failed run is a result, not an exception).
+  in item order, whatever worker ran them and in whatever order they finished. A task lost
+  with its worker is re-executed by the scheduler; one that still fails (``KilledWorker``,
+  ...) is submitted again up to ``resubmits`` times and then becomes ``failed(item,
+  message)`` for each of its items. Tasks are meant to catch their own errors (a failed
+  run is a result, not an exception).
 """
 
 from __future__ import annotations

@@ -56,8 +56,11 @@ class Progress:
     def _bar(self, fraction: float) -> None:
         total = self.total or 100
         if self.bar is None:
-            unit = "run" if self.total else "%"
-            self.bar = tqdm(total=total, desc=self.label, file=self.stream, unit=unit)
+            # Without a count: percent, elapsed and ETA (no meaningless rate).
+            fmt = None if self.total else "{l_bar}{bar}| [{elapsed}<{remaining}]"
+            self.bar = tqdm(
+                total=total, desc=self.label, file=self.stream, unit="run", bar_format=fmt
+            )
         self.bar.update(round(fraction * total) - self.bar.n)
         if fraction >= 1.0:
             self.bar.close()
