@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import GAINS
+from ehss_fmu.control.step_range import check_step
 from ehss_fmu.fmi.controller_variables import controller_groups, controller_table
 from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
 from ehss_fmu.fmi.variables import build_group
@@ -45,17 +47,17 @@ class EhssController(EhssSlave):
             if config.reference != "external":
                 ref_params = groups["ref:" + config.reference]
                 self.reference = make_reference(config.reference, **ref_params.__dict__)
-        except ValueError as exc:
+            self.groups = groups
+            self.controller = None  # built at the first do_step, with its step size
+            self.values["u"] = 0.0
+            jet = self._reference_jet(self.start_time, None)
+            self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
+        except Exception as exc:  # noqa: BLE001 - any exception would be fmi2Fatal
             # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
             # log the error and refuse to step instead.
             self.log_error(f"controller: {exc}")
             return
-        self.groups = groups
         self.ready = True
-        self.controller = None  # built at the first do_step, with its step size
-        self.values["u"] = 0.0
-        jet = self._reference_jet(self.start_time, None)
-        self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
 
     def _build(self, h: float):
         g = self.groups
@@ -77,14 +79,36 @@ class EhssController(EhssSlave):
         dddy = 0.0 if (self.ddy_prev is None or not h) else (values["ddy_ref"] - self.ddy_prev) / h
         return (values["y_ref"], values["dy_ref"], values["ddy_ref"], dddy)
 
+    def _first_step(self, step_size: float) -> bool:
+        """Check the step against the measured stable range; build the controller."""
+        algorithm = self.groups["config"].algorithm
+        default = self.groups["gains:" + algorithm] == GAINS[algorithm]()
+        verdict = check_step(algorithm, step_size, default)
+        if verdict is not None:
+            kind, message = verdict
+            if kind == "error":
+                self.log_error(f"controller: {message}")
+                return False
+            self.log_warning(f"controller: {message}")
+        self.h = step_size
+        self.controller = self._build(step_size)
+        return True
+
     def do_step(self, current_time, step_size):
-        values = self.values
         if not self.ready:
             self.log_error("controller: do_step without accepted parameters")
             return False
+        try:
+            return self._do_step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001 - any exception would be fmi2Fatal
+            self.log_error(f"controller: {exc} (at t = {current_time:g} s)")
+            return False
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        values = self.values
         if self.controller is None:
-            self.h = step_size
-            self.controller = self._build(step_size)
+            if not self._first_step(step_size):
+                return False
         elif not math.isclose(step_size, self.h, rel_tol=1e-9):
             self.log_error(
                 f"controller: communication step {step_size!r} s differs from the first step "

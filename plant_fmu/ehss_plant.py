@@ -18,6 +18,8 @@ class EhssPlant(EhssSlave):
         super().__init__(plant_table(), **kwargs)
         self.plant: Plant | None = None
 
+    # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance: every
+    # failure is logged (fmi2Error through the FMI shim) and the call refused instead.
     def exit_initialization_mode(self):
         values = self.values
         try:
@@ -26,13 +28,10 @@ class EhssPlant(EhssSlave):
             }
             model = PlantModel(groups["params"], groups["disturbance"], groups["solver"])
             self.plant = Plant(model, groups["initial"])  # validates everything
-        except ValueError as exc:
-            # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
-            # log the error and refuse to step instead.
+            self._publish()
+        except Exception as exc:  # noqa: BLE001 - see above
             self.log_error(f"plant: {exc}")
             self.plant = None
-            return
-        self._publish()
 
     def _publish(self) -> None:
         assert self.plant is not None
@@ -46,8 +45,8 @@ class EhssPlant(EhssSlave):
             return False
         try:  # the core checks the inputs (a non-finite one is a ValueError)
             self.plant.step(current_time, step_size, self.values["u"], self.values["F_ext"])
-        except (ValueError, FloatingPointError, OverflowError) as exc:
+            self._publish()
+        except Exception as exc:  # noqa: BLE001 - see above
             self.log_error(f"plant: {exc}")
             return False
-        self._publish()
         return True

@@ -31,6 +31,8 @@ SHIM_SOURCE = CSRC / "fmi_shim.c"
 HOST_SOURCE = CSRC / "fmi2_cosim_host.c"
 #: The shim's configuration inside an FMU.
 CONFIG_ENTRY = "resources/ehss_python.cfg"
+#: The variable table the shim checks value references against (docs/robustness.md).
+VARIABLES_ENTRY = "resources/ehss_variables.txt"
 #: Variables a native host run drops, so that the FMU's own search is what is tested.
 _HOST_UNSET = ("PYTHONPATH", "PYTHONHOME", "LD_PRELOAD", "EHSS_LIBPYTHON", "EHSS_SITE_PACKAGES")
 
@@ -94,6 +96,18 @@ def python_config(libpython_path: str | None = None) -> str:
     )
 
 
+def variables_text(fmu: Path) -> str:
+    """Text of ``resources/ehss_variables.txt``: the GUID, then per variable its value
+    reference, type letter (R, I, B, S), causality, variability and name."""
+    md = read_model_description(str(fmu))
+    lines = [f"guid={md.guid}"]
+    for v in md.modelVariables:
+        if any(ch.isspace() for ch in v.name):
+            raise RuntimeError(f"{fmu}: variable name {v.name!r} contains white space")
+        lines.append(f"{v.valueReference} {v.type[0]} {v.causality} {v.variability} {v.name}")
+    return "\n".join(lines) + "\n"
+
+
 def compile_shim(out: Path, libpython_path: str | None = None) -> Path:
     """Compile the FMI shim for this Python into ``out``; returns the shared library.
 
@@ -121,7 +135,8 @@ def install_shim(fmu: Path, libpython_path: str | None = None) -> None:
     The shim runs the FMU in any host (it loads libpython when the process has no
     Python) and reports fmi2Error when the FMU logged an error during a call (pythonfmu
     alone can only answer fmi2Discard or fmi2Fatal). It also writes
-    ``resources/ehss_python.cfg``. An FMU that has a shim gets the new one.
+    ``resources/ehss_python.cfg`` and the variable table the shim checks calls against
+    (``resources/ehss_variables.txt``). An FMU that has a shim gets the new one.
     ``libpython_path`` replaces the recorded build-time libpython (for tests).
     """
     with tempfile.TemporaryDirectory(prefix="ehss_shim_") as tmp:
@@ -148,12 +163,13 @@ def install_shim(fmu: Path, libpython_path: str | None = None) -> None:
             zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst,
         ):
             for item in src.infolist():
-                if item.filename in (so_name, real_name, CONFIG_ENTRY):
+                if item.filename in (so_name, real_name, CONFIG_ENTRY, VARIABLES_ENTRY):
                     continue
                 dst.writestr(item, src.read(item.filename))
             dst.writestr(real_name, original)
             dst.write(shim, so_name)
             dst.writestr(CONFIG_ENTRY, python_config(libpython_path))
+            dst.writestr(VARIABLES_ENTRY, variables_text(fmu))
         shutil.move(str(rebuilt), fmu)
 
 

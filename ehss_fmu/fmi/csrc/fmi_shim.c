@@ -22,11 +22,34 @@
  * 4. Error status. pythonfmu can only answer fmi2Fatal (a Python exception, which also
  *    destroys the instance) or fmi2Discard (do_step returning False). The slaves log a
  *    rejected parameter or input with status fmi2Error and carry on; the shim relays the
- *    log and turns the call's status into fmi2Error when such a message was logged
- *    during it, as the standard expects.
+ *    log and turns the call's status into fmi2Error (fmi2Warning) when such a message was
+ *    logged during it, as the standard expects.
+ * 5. No call sequence or value crashes the process (docs/robustness.md). The shim keeps
+ *    each instance's FMI 2.0 co-simulation state (instantiated, initializationMode,
+ *    stepComplete, stepFailed, terminated, error, fatal) and refuses, with fmi2Error and a
+ *    message naming the call and the state, any call the standard does not allow there.
+ *    It checks arguments pythonfmu would dereference or misread before forwarding: NULL
+ *    arrays, value references against resources/ehss_variables.txt (type, causality,
+ *    fixed parameters after initialisation), strings that are NULL or not UTF-8, a
+ *    non-finite time, a step size that is not > 0 and finite. Such a refused call has no
+ *    effect; an error the model reports moves the instance to the error state, from which
+ *    getters, fmi2SetFMUstate, fmi2Reset, fmi2Terminate and fmi2FreeInstance work.
+ * 6. FMU states. pythonfmu's fmi2FreeFMUstate releases the Python object without
+ *    clearing the host's pointer, and every state function uses whatever pointer it is
+ *    given: a second free, or a set/serialize after a free, releases or reads a dead
+ *    object (the heap corruption of issue #11). The shim hands out its own handles,
+ *    forwards only handles it made for that instance, clears the pointer on free, frees
+ *    what is left at fmi2FreeInstance, and frames serialized states with a header (magic,
+ *    GUID hash, length, checksum, machine state) checked before pythonfmu sees the bytes.
+ * 7. Fatal. After fmi2Fatal pythonfmu's instance holds Python objects it has released;
+ *    any further call into it (fmi2FreeInstance included) crashes or corrupts the heap.
+ *    The shim never forwards a call to an instance after fmi2Fatal: every call returns
+ *    fmi2Error naming the call that was fatal, and fmi2FreeInstance frees only the shim's
+ *    part (the pythonfmu instance is left allocated, a few hundred bytes).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -218,7 +241,10 @@ static int start_python(void *py, const char *dir) {
     return 0;
 }
 
-/* Once per process: Python available, pythonfmu's binary loaded. 0 if ready. */
+static void load_variables(const char *dir);
+
+/* Once per process: Python available, pythonfmu's binary loaded, the variable table
+ * read. 0 if ready. */
 static int ensure_ready(void) {
     pthread_mutex_lock(&lock);
     if (state == 0) {
@@ -239,8 +265,10 @@ static int ensure_ready(void) {
                 memcpy(path, info.dli_fname, n - 3);
                 strcpy(path + n - 3, "_pythonfmu.so");
                 real = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-                if (real)
+                if (real) {
                     state = 1;
+                    load_variables(dir);
+                }
                 else
                     tried("\n  loading %s: %s", path, dlerror());
             } else {
@@ -260,12 +288,133 @@ static void *lookup(const char *name) {
     return p;
 }
 
-/* One instance: the host's callbacks, ours for the real FMU, the worst logged status. */
+/* ------------------------------------------------------------------ variable table */
+/* resources/ehss_variables.txt (written by `ehss build`): "guid=<guid>", then one line
+ * per variable: "<vr> <type R|I|B|S> <causality> <variability> <name>". */
+#define VARS_NAME "ehss_variables.txt"
+#define MAX_VARS 65536
+static int nvars = -1; /* -1: no table (checks on types and causality are skipped) */
+static char *vkind, *vcaus, *vvar;
+static char **vname;
+static char guid_text[256];
+
+static void load_variables(const char *dir) {
+    char path[4096], line[1024];
+    if (snprintf(path, sizeof path, "%s../../resources/" VARS_NAME, dir) >= (int)sizeof path)
+        return;
+    FILE *f = fopen(path, "r");
+    if (!f) {
+        note("no %s: value references are not checked", path);
+        return;
+    }
+    vkind = calloc(MAX_VARS, 1);
+    vcaus = calloc(MAX_VARS, 1);
+    vvar = calloc(MAX_VARS, 1);
+    vname = calloc(MAX_VARS, sizeof(char *));
+    if (!vkind || !vcaus || !vvar || !vname) {
+        fclose(f);
+        return;
+    }
+    int n = 0;
+    while (fgets(line, sizeof line, f)) {
+        line[strcspn(line, "\r\n")] = '\0';
+        if (strncmp(line, "guid=", 5) == 0) {
+            snprintf(guid_text, sizeof guid_text, "%.255s", line + 5);
+            continue;
+        }
+        unsigned vr;
+        char kind, caus[32], var[32], name[512];
+        if (sscanf(line, "%u %c %31s %31s %511s", &vr, &kind, caus, var, name) != 5) continue;
+        if (vr >= MAX_VARS) continue;
+        vkind[vr] = kind;
+        vcaus[vr] = caus[0]; /* p(arameter) i(nput) o(utput) l(ocal) c(alculated) ... */
+        vvar[vr] = var[0];   /* f(ixed) t(unable) c(ontinuous) d(iscrete) ... */
+        vname[vr] = strdup(name);
+        if ((int)vr + 1 > n) n = (int)vr + 1;
+    }
+    fclose(f);
+    nvars = n;
+}
+
+/* FNV-1a, 64 bit: the integrity check of serialized states. */
+static unsigned long long fnv1a(const void *data, size_t n) {
+    const unsigned char *p = data;
+    unsigned long long h = 1469598103934665603ULL;
+    for (size_t i = 0; i < n; i++) h = (h ^ p[i]) * 1099511628211ULL;
+    return h;
+}
+
+/* ------------------------------------------------------------------ state machine */
+/* The FMI 2.0 co-simulation states (stepInProgress/stepCanceled cannot occur: every
+ * fmi2DoStep completes before it returns). */
+enum {
+    INSTANTIATED = 1,
+    INIT_MODE = 2,
+    STEP_COMPLETE = 4,
+    STEP_FAILED = 8,
+    TERMINATED = 16,
+    ERROR_STATE = 32,
+    FATAL_STATE = 64
+};
+#define ANY (INSTANTIATED | INIT_MODE | STEP_COMPLETE | STEP_FAILED | TERMINATED | ERROR_STATE)
+#define GETTABLE (INIT_MODE | STEP_COMPLETE | STEP_FAILED | TERMINATED | ERROR_STATE)
+#define SETTABLE (INSTANTIATED | INIT_MODE | STEP_COMPLETE)
+/* fmi2Terminate also from the error state, so that a host's terminate-then-free cleanup
+ * after a failed call works. */
+#define TERMINABLE (STEP_COMPLETE | STEP_FAILED | ERROR_STATE)
+#define STATUS_QUERY (STEP_COMPLETE | STEP_FAILED | TERMINATED)
+
+static const char *phase_name(int phase) {
+    switch (phase) {
+    case INSTANTIATED: return "instantiated";
+    case INIT_MODE: return "initializationMode";
+    case STEP_COMPLETE: return "stepComplete";
+    case STEP_FAILED: return "stepFailed";
+    case TERMINATED: return "terminated";
+    case ERROR_STATE: return "error";
+    case FATAL_STATE: return "fatal";
+    default: return "unknown";
+    }
+}
+
+static void phase_list(char *out, size_t size, int mask) {
+    out[0] = '\0';
+    for (int bit = INSTANTIATED; bit <= FATAL_STATE; bit <<= 1) {
+        if (!(mask & bit)) continue;
+        size_t n = strlen(out);
+        snprintf(out + n, size - n, "%s%s", n ? ", " : "", phase_name(bit));
+    }
+}
+
+/* An FMU state this shim handed out: the pythonfmu state and the machine state then. */
+typedef struct Saved {
+    void *real;
+    int phase;
+    struct Saved *next;
+} Saved;
+
+/* Serialized state: this header, then pythonfmu's bytes. */
+typedef struct {
+    char magic[8];
+    unsigned long long guid_hash;
+    unsigned long long phase;
+    unsigned long long length;
+    unsigned long long hash;
+} Header;
+static const char MAGIC[8] = {'E', 'H', 'S', 'S', 'S', 'T', '0', '1'};
+
+/* One instance: the host's callbacks, ours for the real FMU, the worst logged status,
+ * the machine state, the FMU states handed out. */
 typedef struct Wrap {
     fmi2CallbackFunctions host;
     fmi2CallbackFunctions mine;
     fmi2Component real;
     fmi2Status worst;
+    int phase;
+    int debug;               /* the host's debug logging: messages below fmi2Warning */
+    char name[256];          /* instance name, for the shim's own messages */
+    char lost_in[64];        /* the call that returned fmi2Fatal */
+    Saved *states;
     struct Wrap *next;
 } Wrap;
 
@@ -304,74 +453,247 @@ static void as_format(char *out, size_t size, const char *text) {
     out[n] = '\0';
 }
 
+static const char *category_of(fmi2Status status) {
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+static void emit(Wrap *w, fmi2String name, fmi2Status status, fmi2String category,
+                 const char *text) {
+    char format[16384];
+    if (!w->host.logger) return;
+    if (status < fmi2Warning && !w->debug) return; /* warnings and errors always reach it */
+    as_format(format, sizeof format, text);
+    w->host.logger(w->host.componentEnvironment, name ? name : w->name, status,
+                   category ? category : category_of(status), format);
+}
+
 static void relay(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                   fmi2String category, fmi2String message, ...) {
     Wrap *w = (Wrap *)env;
-    char text[8192], format[16384];
+    char text[8192];
     va_list args;
     va_start(args, message);
     vsnprintf(text, sizeof text, message ? message : "", args);
     va_end(args);
-    if (status > w->worst) w->worst = status;
-    if (!w->host.logger) return;
-    as_format(format, sizeof format, text);
-    w->host.logger(w->host.componentEnvironment, name, status, category, format);
+    if (status > w->worst && status <= fmi2Fatal) w->worst = status;
+    emit(w, name, status, category, text);
 }
 
-static fmi2Status judged(Wrap *w, fmi2Status s) {
-    /* An error logged during the call makes the call an error (never a lesser status). */
-    if (w->worst >= fmi2Error && s < fmi2Error) return fmi2Error;
+/* The shim's own message about a call, with status fmi2Error. */
+static void refuse(Wrap *w, const char *fmt, ...) {
+    char text[8192];
+    va_list args;
+    va_start(args, fmt);
+    vsnprintf(text, sizeof text, fmt, args);
+    va_end(args);
+    emit(w, NULL, fmi2Error, NULL, text);
+}
+
+/* w if the call is allowed in w's state; otherwise log why and return NULL. */
+static Wrap *admit(Wrap *w, const char *call, int mask) {
+    char allowed[256];
+    if (!w) return NULL;
+    if (w->phase == FATAL_STATE) {
+        refuse(w, "%s: the instance was lost when %s returned fmi2Fatal; only "
+                  "fmi2FreeInstance is possible", call, w->lost_in);
+        return NULL;
+    }
+    if (!(w->phase & mask)) {
+        phase_list(allowed, sizeof allowed, mask);
+        refuse(w, "%s: not allowed in state %s (allowed in: %s)", call, phase_name(w->phase),
+               allowed);
+        return NULL;
+    }
+    w->worst = fmi2OK;
+    return w;
+}
+
+/* The call's status: an error logged during it makes it an error, a warning a warning.
+ * The machine moves to `next` on success, to error or fatal on failure. */
+static fmi2Status judged(Wrap *w, const char *call, fmi2Status s, int next) {
+    if (s < fmi2OK || s > fmi2Pending) s = fmi2Fatal; /* not a status: trust nothing */
+    if (w->worst >= fmi2Error && s < fmi2Error) s = fmi2Error;
+    if (w->worst == fmi2Warning && s == fmi2OK) s = fmi2Warning;
+    if (s == fmi2Fatal) {
+        w->phase = FATAL_STATE;
+        snprintf(w->lost_in, sizeof w->lost_in, "%s", call);
+    } else if (s == fmi2Error) {
+        w->phase = ERROR_STATE;
+    } else if (next) {
+        w->phase = next;
+    }
     return s;
 }
 
-/* Forward a call to the instance's real component. Without a live instance (or the real
- * function), `refuse` fills the caller's outputs (its own memory, never the component):
- * some hosts (ecos) ignore the status and read them, e.g. strlen() a string. */
-#define FORWARD_OR(name, params, args, refuse)                   \
-    fmi2Status name params {                                     \
-        static name##TYPE *f = NULL;                             \
-        Wrap *w = checked(c, #name);                             \
-        if (w && !f) f = (name##TYPE *)lookup(#name);            \
-        if (!w || !f) {                                          \
-            refuse;                                              \
-            return fmi2Error;                                    \
-        }                                                        \
-        w->worst = fmi2OK;                                       \
-        return judged(w, f args);                                \
-    }
-#define FORWARD(name, params, args) FORWARD_OR(name, params, args, (void)0)
-#define FILL(v, n, value)                                                  \
-    do {                                                                   \
-        if (v)                                                             \
-            for (size_t i_ = 0; i_ < (size_t)(n); i_++) (v)[i_] = (value); \
-    } while (0)
+#define REAL(name) \
+    static name##TYPE *f_ = NULL; \
+    if (!f_) f_ = (name##TYPE *)lookup(#name)
 
+/* A NULL array with n > 0 (pythonfmu would read or write through it). */
+static int null_array(Wrap *w, const char *call, const void *p, size_t n, const char *what) {
+    if (n > 0 && !p) {
+        refuse(w, "%s: %s is NULL with %zu elements", call, what, n);
+        return 1;
+    }
+    return 0;
+}
+
+static const char *type_name(char kind) {
+    switch (kind) {
+    case 'R': return "Real";
+    case 'I': return "Integer";
+    case 'B': return "Boolean";
+    case 'S': return "String";
+    default: return "unknown";
+    }
+}
+
+/* Check value references: each names a variable of type `kind`; for setting, one that
+ * may be set in the current state. 0 if all are fine. */
+static int bad_refs(Wrap *w, const char *call, const fmi2ValueReference vr[], size_t n,
+                    char kind, int setting) {
+    if (null_array(w, call, vr, n, "the value reference array")) return 1;
+    if (n > MAX_VARS * 16) {
+        refuse(w, "%s: nvr = %zu is implausibly large", call, n);
+        return 1;
+    }
+    if (nvars < 0) return 0;
+    for (size_t i = 0; i < n; i++) {
+        fmi2ValueReference r = vr[i];
+        if (r >= (fmi2ValueReference)nvars || !vkind[r]) {
+            refuse(w, "%s: value reference %u is not a variable of this FMU", call, r);
+            return 1;
+        }
+        if (vkind[r] != kind) {
+            refuse(w, "%s: %s (value reference %u) is a %s variable, not %s", call, vname[r], r,
+                   type_name(vkind[r]), type_name(kind));
+            return 1;
+        }
+        if (!setting) continue;
+        if (vcaus[r] != 'p' && vcaus[r] != 'i') {
+            refuse(w, "%s: %s is not a parameter or an input and cannot be set", call,
+                   vname[r]);
+            return 1;
+        }
+        if (vcaus[r] == 'p' && vvar[r] == 'f' && !(w->phase & (INSTANTIATED | INIT_MODE))) {
+            refuse(w, "%s: %s is a fixed parameter: it can be set only before "
+                      "fmi2ExitInitializationMode (state %s)", call, vname[r],
+                   phase_name(w->phase));
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Offset of the first invalid UTF-8 sequence in s, or -1 (pythonfmu cannot convert it). */
+static long bad_utf8(const char *s) {
+    const unsigned char *p = (const unsigned char *)s;
+    for (long i = 0; p[i];) {
+        unsigned char b = p[i];
+        int len = b < 0x80 ? 1 : (b >> 5) == 6 ? 2 : (b >> 4) == 14 ? 3 : (b >> 3) == 30 ? 4 : 0;
+        if (!len) return i;
+        unsigned cp = len == 1 ? b : b & (0x7F >> len);
+        for (int k = 1; k < len; k++) {
+            if ((p[i + k] & 0xC0) != 0x80) return i;
+            cp = (cp << 6) | (p[i + k] & 0x3F);
+        }
+        if ((len == 2 && cp < 0x80) || (len == 3 && cp < 0x800) || (len == 4 && cp < 0x10000) ||
+            cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF))
+            return i;
+        i += len;
+    }
+    return -1;
+}
+
+/* The saved state s of w, or NULL (s is compared, never dereferenced). */
+static Saved *saved_of(Wrap *w, fmi2FMUstate s) {
+    Saved *p;
+    for (p = w->states; p && (void *)p != s; p = p->next) {
+    }
+    return p;
+}
+
+static void forget(Wrap *w, Saved *s) {
+    Saved **p;
+    for (p = &w->states; *p; p = &(*p)->next) {
+        if (*p == s) {
+            *p = s->next;
+            break;
+        }
+    }
+    free(s);
+}
+
+/* Free a pythonfmu state (never after fmi2Fatal: pythonfmu then holds freed objects). */
+static void free_real_state(Wrap *w, void *state) {
+    REAL(fmi2FreeFMUstate);
+    if (f_ && w->phase != FATAL_STATE) f_(w->real, &state);
+}
+
+static Saved *unknown_state(Wrap *w, const char *call, fmi2FMUstate s) {
+    Saved *p = saved_of(w, s);
+    if (!p)
+        refuse(w, "%s: %p is not an FMU state of this instance (never made by it, made by "
+                  "another instance, or freed already)", call, (void *)s);
+    return p;
+}
+
+/* ------------------------------------------------------------------ entry points */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
+
+static void instantiate_failed(const fmi2CallbackFunctions *cb, fmi2String name,
+                               const char *text) {
+    fprintf(stderr, "%s\n", text);
+    if (cb && cb->logger) {
+        char format[sizeof failure * 2];
+        as_format(format, sizeof format, text);
+        cb->logger(cb->componentEnvironment, name ? name : "", fmi2Error, "logStatusError",
+                   format);
+    }
+}
 
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions *cb,
                               fmi2Boolean visible, fmi2Boolean logging) {
-    if (ensure_ready() != 0) {
-        fprintf(stderr, "%s\n", failure);
-        if (cb && cb->logger) {
-            char format[sizeof failure * 2];
-            as_format(format, sizeof format, failure);
-            cb->logger(cb->componentEnvironment, name ? name : "", fmi2Error, "logStatusError",
-                       format);
-        }
+    char why[512] = "";
+    if (!cb) snprintf(why, sizeof why, "no callback functions (NULL)");
+    else if (!name) snprintf(why, sizeof why, "instanceName is NULL");
+    else if (!resources) snprintf(why, sizeof why, "fmuResourceLocation is NULL");
+    else if (type != fmi2CoSimulation)
+        snprintf(why, sizeof why, "fmuType %d: this FMU supports co-simulation only", (int)type);
+    else if (bad_utf8(name) >= 0 || bad_utf8(resources) >= 0)
+        snprintf(why, sizeof why, "instanceName or fmuResourceLocation is not valid UTF-8");
+    if (why[0]) {
+        char text[600];
+        snprintf(text, sizeof text, "ehss shim: fmi2Instantiate refused: %s", why);
+        instantiate_failed(cb, name, text);
         return NULL;
     }
-    static fmi2InstantiateTYPE *f = NULL;
-    if (!f) f = (fmi2InstantiateTYPE *)lookup("fmi2Instantiate");
-    if (!f || !cb) return NULL;
+    if (ensure_ready() != 0) {
+        instantiate_failed(cb, name, failure);
+        return NULL;
+    }
+    REAL(fmi2Instantiate);
+    if (!f_) return NULL;
     Wrap *w = (Wrap *)calloc(1, sizeof(Wrap));
     if (!w) return NULL;
     w->host = *cb;
     w->mine = *cb;
     w->mine.logger = relay;
     w->mine.componentEnvironment = w;
-    w->real = f(name, type, guid, resources, &w->mine, visible, logging);
+    w->debug = logging == fmi2True;
+    w->phase = INSTANTIATED;
+    snprintf(w->name, sizeof w->name, "%s", name);
+    /* pythonfmu always logs; the shim filters (it must see every error to judge a call) */
+    w->real = f_(name, type, guid ? guid : "", resources, &w->mine, visible ? fmi2True : fmi2False,
+                 fmi2True);
     if (!w->real) {
         free(w);
         return NULL;
@@ -384,7 +706,6 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
 }
 
 void fmi2FreeInstance(fmi2Component c) {
-    static fmi2FreeInstanceTYPE *f = NULL;
     Wrap **p, *w = NULL;
     pthread_mutex_lock(&lock);
     for (p = &live; *p; p = &(*p)->next) {
@@ -399,89 +720,367 @@ void fmi2FreeInstance(fmi2Component c) {
         if (c) unknown("fmi2FreeInstance", c); /* NULL is allowed: nothing to free */
         return;
     }
-    if (!f) f = (fmi2FreeInstanceTYPE *)lookup("fmi2FreeInstance");
-    if (f) f(w->real);
+    while (w->states) {
+        free_real_state(w, w->states->real);
+        forget(w, w->states);
+    }
+    /* After fmi2Fatal pythonfmu's instance holds Python objects it released already:
+     * deleting it would release them again (heap corruption). It is left allocated. */
+    if (w->phase != FATAL_STATE) {
+        REAL(fmi2FreeInstance);
+        if (f_) f_(w->real);
+    }
     free(w);
 }
 
-FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]),
-        (w->real, on, n, cats))
-FORWARD(fmi2SetupExperiment,
-        (fmi2Component c, fmi2Boolean tol_on, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_on,
-         fmi2Real t1),
-        (w->real, tol_on, tol, t0, stop_on, t1))
-FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (w->real))
-FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (w->real))
-FORWARD(fmi2Terminate, (fmi2Component c), (w->real))
-FORWARD(fmi2Reset, (fmi2Component c), (w->real))
-FORWARD_OR(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-           (w->real, vr, n, v),
-           FILL(v, n, 0.0))
-FORWARD_OR(fmi2GetInteger,
-           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-           (w->real, vr, n, v),
-           FILL(v, n, 0))
-FORWARD_OR(fmi2GetBoolean,
-           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-           (w->real, vr, n, v),
-           FILL(v, n, fmi2False))
-FORWARD_OR(fmi2GetString,
-           (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-           (w->real, vr, n, v),
-           FILL(v, n, ""))
-FORWARD(fmi2SetReal,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2SetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2SetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
-        (w->real, vr, n, v))
-FORWARD(fmi2SetString,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
-        (w->real, vr, n, v))
-FORWARD_OR(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (w->real, s),
-           FILL(s, 1, NULL))
-FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (w->real, s))
-FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (w->real, s))
-FORWARD_OR(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n),
-           (w->real, s, n),
-           FILL(n, 1, 0))
-FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),
-        (w->real, s, b, n))
-FORWARD_OR(fmi2DeSerializeFMUstate,
-           (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s), (w->real, b, n, s),
-           FILL(s, 1, NULL))
-FORWARD_OR(fmi2GetDirectionalDerivative,
-           (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[],
-            size_t nz, const fmi2Real dv[], fmi2Real dz[]),
-           (w->real, u, nu, z, nz, dv, dz),
-           FILL(dz, nz, 0.0))
-FORWARD(fmi2SetRealInputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[],
-         const fmi2Real v[]),
-        (w->real, vr, n, o, v))
-FORWARD_OR(fmi2GetRealOutputDerivatives,
-           (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[],
-            fmi2Real v[]),
-           (w->real, vr, n, o, v),
-           FILL(v, n, 0.0))
-FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior),
-        (w->real, t, h, no_prior))
-FORWARD(fmi2CancelStep, (fmi2Component c), (w->real))
-FORWARD_OR(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v),
-           (w->real, k, v),
-           FILL(v, 1, fmi2Error))
-FORWARD_OR(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v),
-           (w->real, k, v),
-           FILL(v, 1, 0.0))
-FORWARD_OR(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v),
-           (w->real, k, v),
-           FILL(v, 1, 0))
-FORWARD_OR(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v),
-           (w->real, k, v),
-           FILL(v, 1, fmi2False))
-FORWARD_OR(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v),
-           (w->real, k, v),
-           FILL(v, 1, ""))
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                               const fmi2String cats[]) {
+    Wrap *w = admit(checked(c, "fmi2SetDebugLogging"), "fmi2SetDebugLogging", ANY);
+    if (!w) return fmi2Error;
+    if (null_array(w, "fmi2SetDebugLogging", cats, n, "the category array")) return fmi2Error;
+    for (size_t i = 0; i < n; i++) {
+        if (!cats[i]) {
+            refuse(w, "fmi2SetDebugLogging: category %zu is NULL", i);
+            return fmi2Error;
+        }
+    }
+    /* Handled here, not by pythonfmu: it would filter the errors the shim must see. */
+    w->debug = on == fmi2True;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tol_on, fmi2Real tol, fmi2Real t0,
+                               fmi2Boolean stop_on, fmi2Real t1) {
+    const char *call = "fmi2SetupExperiment";
+    Wrap *w = admit(checked(c, call), call, INSTANTIATED);
+    if (!w) return fmi2Error;
+    if (!isfinite(t0)) {
+        refuse(w, "%s: startTime = %g s is not finite", call, t0);
+        return fmi2Error;
+    }
+    if (stop_on && !(isfinite(t1) && t1 >= t0)) {
+        refuse(w, "%s: stopTime = %g s must be finite and >= startTime = %g s", call, t1, t0);
+        return fmi2Error;
+    }
+    if (tol_on && !(isfinite(tol) && tol > 0)) {
+        refuse(w, "%s: tolerance = %g must be finite and > 0", call, tol);
+        return fmi2Error;
+    }
+    REAL(fmi2SetupExperiment);
+    if (!f_) return fmi2Error;
+    return judged(w, call, f_(w->real, tol_on, tol, t0, stop_on, t1), 0);
+}
+
+#define SIMPLE(name, mask, next)                                      \
+    fmi2Status name(fmi2Component c) {                                \
+        Wrap *w = admit(checked(c, #name), #name, mask);              \
+        if (!w) return fmi2Error;                                     \
+        REAL(name);                                                   \
+        if (!f_) return fmi2Error;                                    \
+        return judged(w, #name, f_(w->real), next);                   \
+    }
+SIMPLE(fmi2EnterInitializationMode, INSTANTIATED, INIT_MODE)
+SIMPLE(fmi2ExitInitializationMode, INIT_MODE, STEP_COMPLETE)
+SIMPLE(fmi2Terminate, TERMINABLE, TERMINATED)
+SIMPLE(fmi2Reset, ANY, INSTANTIATED)
+
+#define FILL(v, n, value)                                                  \
+    do {                                                                   \
+        if (v)                                                             \
+            for (size_t i_ = 0; i_ < (size_t)(n); i_++) (v)[i_] = (value); \
+    } while (0)
+
+/* Getters: outputs are defined (0 or "") even when the call is refused: some hosts
+ * (ecos) ignore the status and read them, e.g. strlen() a string. */
+#define GETTER(name, ctype, kind, zero)                                                     \
+    fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, ctype v[]) { \
+        Wrap *w = admit(checked(c, #name), #name, GETTABLE);                               \
+        if (!w || bad_refs(w, #name, vr, n, kind, 0) ||                                    \
+            null_array(w, #name, v, n, "the value array")) {                               \
+            FILL(v, n, zero);                                                              \
+            return fmi2Error;                                                              \
+        }                                                                                  \
+        if (n == 0) return fmi2OK;                                                         \
+        REAL(name);                                                                        \
+        if (!f_) {                                                                         \
+            FILL(v, n, zero);                                                              \
+            return fmi2Error;                                                              \
+        }                                                                                  \
+        return judged(w, #name, f_(w->real, vr, n, v), 0);                                 \
+    }
+GETTER(fmi2GetReal, fmi2Real, 'R', 0.0)
+GETTER(fmi2GetInteger, fmi2Integer, 'I', 0)
+GETTER(fmi2GetBoolean, fmi2Boolean, 'B', fmi2False)
+GETTER(fmi2GetString, fmi2String, 'S', "")
+
+#define SETTER(name, ctype, kind, extra)                                                          \
+    fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, const ctype v[]) { \
+        Wrap *w = admit(checked(c, #name), #name, SETTABLE);                                     \
+        if (!w || bad_refs(w, #name, vr, n, kind, 1) ||                                          \
+            null_array(w, #name, v, n, "the value array"))                                       \
+            return fmi2Error;                                                                    \
+        extra;                                                                                   \
+        if (n == 0) return fmi2OK;                                                               \
+        REAL(name);                                                                              \
+        if (!f_) return fmi2Error;                                                               \
+        return judged(w, #name, f_(w->real, vr, n, v), 0);                                       \
+    }
+SETTER(fmi2SetReal, fmi2Real, 'R', (void)0)
+SETTER(fmi2SetInteger, fmi2Integer, 'I', (void)0)
+SETTER(fmi2SetBoolean, fmi2Boolean, 'B', (void)0)
+SETTER(fmi2SetString, fmi2String, 'S', {
+    for (size_t i = 0; i < n; i++) {
+        const char *who = nvars > (int)vr[i] ? vname[vr[i]] : "?";
+        if (!v[i]) {
+            refuse(w, "fmi2SetString: the value for %s is NULL", who);
+            return fmi2Error;
+        }
+        long at = bad_utf8(v[i]);
+        if (at >= 0) {
+            refuse(w, "fmi2SetString: the value for %s is not valid UTF-8 (byte 0x%02x at "
+                      "offset %ld)", who, (unsigned char)v[i][at], at);
+            return fmi2Error;
+        }
+    }
+})
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    const char *call = "fmi2GetFMUstate";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    if (!w) return fmi2Error;
+    if (!s) {
+        refuse(w, "%s: the FMUstate pointer is NULL", call);
+        return fmi2Error;
+    }
+    Saved *old = NULL;
+    if (*s && !(old = unknown_state(w, call, *s))) return fmi2Error;
+    REAL(fmi2GetFMUstate);
+    if (!f_) return fmi2Error;
+    void *state = NULL;
+    fmi2Status st = judged(w, call, f_(w->real, &state), 0);
+    if (st > fmi2Warning || !state) {
+        if (state && st != fmi2Fatal) free_real_state(w, state);
+        return st > fmi2Warning ? st : fmi2Error;
+    }
+    if (old) { /* update the state the host passed in, as the standard allows */
+        free_real_state(w, old->real);
+        old->real = state;
+        old->phase = w->phase;
+        return st;
+    }
+    Saved *n = calloc(1, sizeof(Saved));
+    if (!n) {
+        free_real_state(w, state);
+        refuse(w, "%s: out of memory", call);
+        return fmi2Error;
+    }
+    n->real = state;
+    n->phase = w->phase;
+    n->next = w->states;
+    w->states = n;
+    *s = (fmi2FMUstate)n;
+    return st;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
+    const char *call = "fmi2SetFMUstate";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    Saved *p;
+    if (!w || !(p = unknown_state(w, call, s))) return fmi2Error;
+    REAL(fmi2SetFMUstate);
+    if (!f_) return fmi2Error;
+    return judged(w, call, f_(w->real, p->real), p->phase); /* the machine state too */
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    const char *call = "fmi2FreeFMUstate";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    Saved *p;
+    if (!w) return fmi2Error;
+    if (!s || !*s) return fmi2OK; /* nothing to free */
+    if (!(p = unknown_state(w, call, *s))) return fmi2Error;
+    free_real_state(w, p->real);
+    forget(w, p);
+    *s = NULL; /* pythonfmu leaves it: a second free would release the object twice */
+    return fmi2OK;
+}
+
+/* Size of the pythonfmu bytes of p (fmi2Error logged on failure). */
+static fmi2Status real_size(Wrap *w, const char *call, Saved *p, size_t *n) {
+    REAL(fmi2SerializedFMUstateSize);
+    if (!f_) return fmi2Error;
+    *n = 0;
+    return judged(w, call, f_(w->real, p->real, n), 0);
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size) {
+    const char *call = "fmi2SerializedFMUstateSize";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    Saved *p;
+    size_t n;
+    if (size) *size = 0;
+    if (!w || !(p = unknown_state(w, call, s))) return fmi2Error;
+    if (!size) {
+        refuse(w, "%s: the size pointer is NULL", call);
+        return fmi2Error;
+    }
+    fmi2Status st = real_size(w, call, p, &n);
+    if (st <= fmi2Warning) *size = n + sizeof(Header);
+    return st;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[],
+                                 size_t size) {
+    const char *call = "fmi2SerializeFMUstate";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    Saved *p;
+    size_t n;
+    if (!w || !(p = unknown_state(w, call, s))) return fmi2Error;
+    if (!bytes) {
+        refuse(w, "%s: the byte array is NULL", call);
+        return fmi2Error;
+    }
+    fmi2Status st = real_size(w, call, p, &n);
+    if (st > fmi2Warning) return st;
+    if (size != n + sizeof(Header)) {
+        refuse(w, "%s: the byte array has %zu bytes; the state needs %zu "
+                  "(fmi2SerializedFMUstateSize)", call, size, n + sizeof(Header));
+        return fmi2Error;
+    }
+    REAL(fmi2SerializeFMUstate);
+    if (!f_) return fmi2Error;
+    st = judged(w, call, f_(w->real, p->real, bytes + sizeof(Header), n), 0);
+    if (st > fmi2Warning) return st;
+    Header h;
+    memcpy(h.magic, MAGIC, sizeof MAGIC);
+    h.guid_hash = fnv1a(guid_text, strlen(guid_text));
+    h.phase = (unsigned long long)p->phase;
+    h.length = n;
+    h.hash = fnv1a(bytes + sizeof(Header), n);
+    memcpy(bytes, &h, sizeof h);
+    return st;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
+                                   fmi2FMUstate *s) {
+    const char *call = "fmi2DeSerializeFMUstate";
+    Wrap *w = admit(checked(c, call), call, ANY);
+    if (!w) return fmi2Error;
+    if (!s || (!bytes && size)) {
+        refuse(w, "%s: %s is NULL", call, s ? "the byte array" : "the FMUstate pointer");
+        return fmi2Error;
+    }
+    Header h;
+    const char *why = NULL;
+    if (size < sizeof h) {
+        why = "too short for a state of this FMU";
+    } else {
+        memcpy(&h, bytes, sizeof h);
+        if (memcmp(h.magic, MAGIC, sizeof MAGIC) != 0) why = "not a state serialized by an ehss FMU";
+        else if (h.guid_hash != fnv1a(guid_text, strlen(guid_text)))
+            why = "serialized by another FMU (GUID differs)";
+        else if (h.length != size - sizeof h) why = "truncated or padded (length differs)";
+        else if (h.hash != fnv1a(bytes + sizeof h, size - sizeof h)) why = "corrupted (checksum)";
+        else if (!(h.phase & ANY) || (h.phase & (h.phase - 1))) why = "corrupted (machine state)";
+    }
+    if (why) {
+        refuse(w, "%s: %zu bytes rejected: %s", call, size, why);
+        return fmi2Error;
+    }
+    REAL(fmi2DeSerializeFMUstate);
+    if (!f_) return fmi2Error;
+    void *state = NULL;
+    fmi2Status st = judged(w, call, f_(w->real, bytes + sizeof h, size - sizeof h, &state), 0);
+    if (st > fmi2Warning || !state) return st > fmi2Warning ? st : fmi2Error;
+    Saved *n = calloc(1, sizeof(Saved));
+    if (!n) {
+        free_real_state(w, state);
+        return fmi2Error;
+    }
+    n->real = state;
+    n->phase = (int)h.phase;
+    n->next = w->states;
+    w->states = n;
+    *s = (fmi2FMUstate)n;
+    return st;
+}
+
+/* Not provided (modelDescription.xml says so): refused without reaching pythonfmu. */
+static fmi2Status unsupported(fmi2Component c, const char *call) {
+    Wrap *w = checked(c, call);
+    if (w) refuse(w, "%s: not supported by this FMU", call);
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                        const fmi2ValueReference z[], size_t nz,
+                                        const fmi2Real dv[], fmi2Real dz[]) {
+    (void)u, (void)nu, (void)z, (void)dv;
+    FILL(dz, nz, 0.0);
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer o[], const fmi2Real v[]) {
+    (void)vr, (void)n, (void)o, (void)v;
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                        const fmi2Integer o[], fmi2Real v[]) {
+    (void)vr, (void)o;
+    FILL(v, n, 0.0);
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior) {
+    const char *call = "fmi2DoStep";
+    Wrap *w = admit(checked(c, call), call, STEP_COMPLETE);
+    if (!w) return fmi2Error;
+    /* A caller error, refused before it reaches Python: the instance stays usable. */
+    if (!isfinite(t)) {
+        refuse(w, "%s: currentCommunicationPoint = %g s is not finite", call, t);
+        return fmi2Error;
+    }
+    if (!(isfinite(h) && h > 0.0)) {
+        refuse(w, "%s: communicationStepSize = %g s must be > 0 and finite", call, h);
+        return fmi2Error;
+    }
+    REAL(fmi2DoStep);
+    if (!f_) return fmi2Error;
+    fmi2Status st = judged(w, call, f_(w->real, t, h, no_prior), STEP_COMPLETE);
+    if (st == fmi2Discard) w->phase = STEP_FAILED;
+    return st;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    Wrap *w = admit(checked(c, "fmi2CancelStep"), "fmi2CancelStep", ANY);
+    if (w) /* no step is ever in progress when the host regains control */
+        refuse(w, "fmi2CancelStep: not allowed in state %s (allowed in: stepInProgress, "
+                  "which this FMU never enters: fmi2DoStep returns when the step is done)",
+               phase_name(w->phase));
+    return fmi2Error;
+}
+
+/* Status queries: pythonfmu answers fmi2LastSuccessfulTime; the rest it refuses. */
+#define STATUS(name, ctype, zero)                                             \
+    fmi2Status name(fmi2Component c, const fmi2StatusKind k, ctype *v) {     \
+        if (v) *v = zero;                                                    \
+        Wrap *w = admit(checked(c, #name), #name, STATUS_QUERY);             \
+        if (!w) return fmi2Error;                                            \
+        if (!v) {                                                            \
+            refuse(w, "%s: the value pointer is NULL", #name);               \
+            return fmi2Error;                                                \
+        }                                                                    \
+        REAL(name);                                                          \
+        if (!f_) return fmi2Error;                                           \
+        int before = w->phase; /* a refused query changes no state */       \
+        fmi2Status st = judged(w, #name, f_(w->real, k, v), 0);              \
+        if (st == fmi2Error) w->phase = before;                              \
+        return st;                                                           \
+    }
+STATUS(fmi2GetStatus, fmi2Status, fmi2Error)
+STATUS(fmi2GetRealStatus, fmi2Real, 0.0)
+STATUS(fmi2GetIntegerStatus, fmi2Integer, 0)
+STATUS(fmi2GetBooleanStatus, fmi2Boolean, fmi2False)
+STATUS(fmi2GetStringStatus, fmi2String, "")
