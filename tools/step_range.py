@@ -12,12 +12,12 @@ steps ``h`` and classifies each run:
 * otherwise **degraded** (bounded, but tracking clearly worse than designed).
 
 Per algorithm it prints the contiguous range of grid steps around 1 ms that are stable
-for every reference, and the smallest grid step above it from which some reference
-diverges (every larger grid step checked diverges too, or the table says so). The
+for every reference, the smallest grid step above it at which some reference diverges
+and the largest such step below it (None if none does). The
 result is the table ``STEP_RANGES`` in ``ehss_fmu/control/step_range.py``; the
 controller FMU checks it at its first ``fmi2DoStep``. Reproduce with::
 
-    PYTHONPATH=. python3 tools/step_range.py            # all algorithms, ~6 min on one core
+    PYTHONPATH=. python3 tools/step_range.py            # all algorithms, ~8 min on one core
     PYTHONPATH=. python3 tools/step_range.py pid smc    # a subset
 """
 
@@ -56,8 +56,9 @@ def classify(algorithm: str, reference: str, h: float, mu_design: float | None) 
     return "stable", mu, worst
 
 
-def measure(algorithm: str) -> tuple[tuple[float, float], float | None]:
-    """((lowest, highest) stable step [s], smallest diverging step above it [s] or None)."""
+def measure(algorithm: str) -> tuple[float, float, float | None, float | None]:
+    """(lowest and highest stable step, smallest diverging step above the stable range,
+    largest diverging step below it) [s]; None where no grid step diverges."""
     verdicts: dict[float, list[str]] = {h: [] for h in GRID}
     for reference in REFERENCES:
         _, mu_design, _ = classify(algorithm, reference, STEP_SIZE, None)
@@ -73,16 +74,17 @@ def measure(algorithm: str) -> tuple[tuple[float, float], float | None]:
         lo -= 1
     while hi + 1 < len(GRID) and ok[hi + 1]:
         hi += 1
-    diverging = [h for h in GRID[hi + 1 :] if "diverges" in verdicts[h]]
-    return (GRID[lo], GRID[hi]), (diverging[0] if diverging else None)
+    above = [h for h in GRID[hi + 1 :] if "diverges" in verdicts[h]]
+    below = [h for h in GRID[:lo] if "diverges" in verdicts[h]]
+    return GRID[lo], GRID[hi], (above[0] if above else None), (below[-1] if below else None)
 
 
 def main(argv: list[str]) -> int:
     """Measure the algorithms named in ``argv`` (default: all) and print the table."""
     table = {name: measure(name) for name in (argv or ALGORITHMS)}
     print("\nSTEP_RANGES = {")
-    for name, ((lo, hi), div) in table.items():
-        print(f'    "{name}": StepRange({lo!r}, {hi!r}, {div!r}),')
+    for name, (lo, hi, above, below) in table.items():
+        print(f'    "{name}": StepRange({lo!r}, {hi!r}, {above!r}, {below!r}),')
     print("}")
     return 0
 

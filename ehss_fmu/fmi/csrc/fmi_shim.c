@@ -307,34 +307,59 @@ static void load_variables(const char *dir) {
         note("no %s: value references are not checked", path);
         return;
     }
-    vkind = calloc(MAX_VARS, 1);
-    vcaus = calloc(MAX_VARS, 1);
-    vvar = calloc(MAX_VARS, 1);
-    vname = calloc(MAX_VARS, sizeof(char *));
-    if (!vkind || !vcaus || !vvar || !vname) {
-        fclose(f);
-        return;
-    }
+    /* Two passes: the arrays are as long as the largest value reference needs (a host may
+     * unload and reload the shim per instance: no fixed-size tables). */
     int n = 0;
-    while (fgets(line, sizeof line, f)) {
-        line[strcspn(line, "\r\n")] = '\0';
-        if (strncmp(line, "guid=", 5) == 0) {
-            snprintf(guid_text, sizeof guid_text, "%.255s", line + 5);
-            continue;
+    for (int pass = 0; pass < 2; pass++) {
+        rewind(f);
+        while (fgets(line, sizeof line, f)) {
+            line[strcspn(line, "\r\n")] = '\0';
+            if (strncmp(line, "guid=", 5) == 0) {
+                snprintf(guid_text, sizeof guid_text, "%.255s", line + 5);
+                continue;
+            }
+            unsigned vr;
+            char kind, caus[32], var[32], name[512];
+            if (sscanf(line, "%u %c %31s %31s %511s", &vr, &kind, caus, var, name) != 5) continue;
+            if (vr >= MAX_VARS) continue;
+            if (pass == 0) {
+                if ((int)vr + 1 > n) n = (int)vr + 1;
+                continue;
+            }
+            vkind[vr] = kind;
+            vcaus[vr] = caus[0]; /* p(arameter) i(nput) o(utput) l(ocal) c(alculated) ... */
+            vvar[vr] = var[0];   /* f(ixed) t(unable) c(ontinuous) d(iscrete) ... */
+            free(vname[vr]);
+            vname[vr] = strdup(name);
         }
-        unsigned vr;
-        char kind, caus[32], var[32], name[512];
-        if (sscanf(line, "%u %c %31s %31s %511s", &vr, &kind, caus, var, name) != 5) continue;
-        if (vr >= MAX_VARS) continue;
-        vkind[vr] = kind;
-        vcaus[vr] = caus[0]; /* p(arameter) i(nput) o(utput) l(ocal) c(alculated) ... */
-        vvar[vr] = var[0];   /* f(ixed) t(unable) c(ontinuous) d(iscrete) ... */
-        vname[vr] = strdup(name);
-        if ((int)vr + 1 > n) n = (int)vr + 1;
+        if (pass == 0) {
+            vkind = calloc(n + 1, 1);
+            vcaus = calloc(n + 1, 1);
+            vvar = calloc(n + 1, 1);
+            vname = calloc(n + 1, sizeof(char *));
+            if (!vkind || !vcaus || !vvar || !vname) break;
+        } else {
+            nvars = n;
+        }
     }
     fclose(f);
-    nvars = n;
 }
+
+/* The table, when the host unloads the shim. */
+__attribute__((destructor)) static void unload_variables(void) {
+    if (vname)
+        for (int i = 0; i < nvars; i++) free(vname[i]);
+    free(vname);
+    free(vkind);
+    free(vcaus);
+    free(vvar);
+    vname = NULL;
+    vkind = vcaus = vvar = NULL;
+    nvars = -1;
+}
+
+static void release_retired(void);
+__attribute__((destructor)) static void unload_retired(void) { release_retired(); }
 
 /* FNV-1a, 64 bit: the integrity check of serialized states. */
 static unsigned long long fnv1a(const void *data, size_t n) {
@@ -419,6 +444,28 @@ typedef struct Wrap {
 } Wrap;
 
 static Wrap *live = NULL; /* every instance this shim made and has not freed */
+
+/* Freed instances and states stay allocated for the next QUARANTINE frees, so that a host
+ * calling with a pointer it has just freed gets fmi2Error, not a new object that malloc
+ * happened to put at the same address. */
+#define QUARANTINE 128
+static void *retired[QUARANTINE];
+static int retired_next = 0;
+
+static void release_retired(void) {
+    for (int i = 0; i < QUARANTINE; i++) {
+        free(retired[i]);
+        retired[i] = NULL;
+    }
+}
+
+static void retire(void *p) {
+    pthread_mutex_lock(&lock);
+    free(retired[retired_next]);
+    retired[retired_next] = p;
+    retired_next = (retired_next + 1) % QUARANTINE;
+    pthread_mutex_unlock(&lock);
+}
 
 /* Report a call with a component this shim did not make (once: a host that ignored a
  * failed fmi2Instantiate may go on calling with NULL). */
@@ -627,7 +674,7 @@ static void forget(Wrap *w, Saved *s) {
             break;
         }
     }
-    free(s);
+    retire(s);
 }
 
 /* Free a pythonfmu state (never after fmi2Fatal: pythonfmu then holds freed objects). */
@@ -730,7 +777,7 @@ void fmi2FreeInstance(fmi2Component c) {
         REAL(fmi2FreeInstance);
         if (f_) f_(w->real);
     }
-    free(w);
+    retire(w);
 }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
@@ -970,6 +1017,8 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
         refuse(w, "%s: %s is NULL", call, s ? "the byte array" : "the FMUstate pointer");
         return fmi2Error;
     }
+    Saved *old = NULL;
+    if (*s && !(old = unknown_state(w, call, *s))) return fmi2Error;
     Header h;
     const char *why = NULL;
     if (size < sizeof h) {
@@ -992,6 +1041,12 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     void *state = NULL;
     fmi2Status st = judged(w, call, f_(w->real, bytes + sizeof h, size - sizeof h, &state), 0);
     if (st > fmi2Warning || !state) return st > fmi2Warning ? st : fmi2Error;
+    if (old) { /* overwrite the state the host passed in, as the standard allows */
+        free_real_state(w, old->real);
+        old->real = state;
+        old->phase = (int)h.phase;
+        return st;
+    }
     Saved *n = calloc(1, sizeof(Saved));
     if (!n) {
         free_real_state(w, state);
