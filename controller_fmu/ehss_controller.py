@@ -52,7 +52,7 @@ class EhssController(EhssSlave):
             self.values["u"] = 0.0
             jet = self._reference_jet(self.start_time, None)
             self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
-        except Exception as exc:  # noqa: BLE001 - any exception would be fmi2Fatal
+        except Exception as exc:
             # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
             # log the error and refuse to step instead.
             self.log_error(f"controller: {exc}")
@@ -100,7 +100,7 @@ class EhssController(EhssSlave):
             return False
         try:
             return self._do_step(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001 - any exception would be fmi2Fatal
+        except Exception as exc:
             self.log_error(f"controller: {exc} (at t = {current_time:g} s)")
             return False
 

@@ -29,7 +29,7 @@ class EhssPlant(EhssSlave):
             model = PlantModel(groups["params"], groups["disturbance"], groups["solver"])
             self.plant = Plant(model, groups["initial"])  # validates everything
             self._publish()
-        except Exception as exc:  # noqa: BLE001 - see above
+        except Exception as exc:
             self.log_error(f"plant: {exc}")
             self.plant = None
 
@@ -46,7 +46,7 @@ class EhssPlant(EhssSlave):
         try:  # the core checks the inputs (a non-finite one is a ValueError)
             self.plant.step(current_time, step_size, self.values["u"], self.values["F_ext"])
             self._publish()
-        except Exception as exc:  # noqa: BLE001 - see above
+        except Exception as exc:
             self.log_error(f"plant: {exc}")
             return False
         return True

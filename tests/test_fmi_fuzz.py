@@ -85,7 +85,7 @@ STEPS_H = st.one_of(
     st.just(1e-3),
     st.sampled_from(
         [5e-4, 2e-3, 1e-2, 0.0, -0.0, -1e-3, math.nan, math.inf, -math.inf, 1e300, 5e-324, 1e-7]
-    ),  # fmt: skip
+    ),
 )
 
 
@@ -201,6 +201,7 @@ class FmiCalls(RuleBasedStateMachine):
             md = read_model_description(str(self.folder / f"{fmu}.fmu"))
             self.vars[fmu] = {v.name: v for v in md.modelVariables}
         self.next_slot = 0
+        self.stale: list[Instance] = []  # freed instances: their pointers are stale
         self.blobs: list[tuple[Instance, bytes, State]] = []
 
     def teardown(self):
@@ -277,9 +278,9 @@ class FmiCalls(RuleBasedStateMachine):
     def free_instance(self, inst):
         self.child("free_instance", inst.index)
         inst.freed = True
-        self.stale = getattr(self, "stale", []) + [inst]
+        self.stale.append(inst)
 
-    @precondition(lambda self: getattr(self, "stale", None))
+    @precondition(lambda self: self.stale)
     @rule(data=st.data())
     def call_freed_instance(self, data):
         inst = data.draw(st.sampled_from(self.stale))
@@ -371,7 +372,7 @@ class FmiCalls(RuleBasedStateMachine):
 
     @rule(inst=instances, call=st.sampled_from(["fmi2CancelStep"]))
     def cancel_step(self, inst, call):
-        status, _, log = self.child("simple", inst.index, call)
+        status, _, _ = self.child("simple", inst.index, call)
         assert status == ERROR
 
     @rule(inst=instances, kind=st.sampled_from([0, 1, 2, 3, 99]))
