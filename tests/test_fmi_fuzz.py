@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import pickle
+import random
 import select
 import struct
 import subprocess
@@ -541,3 +542,52 @@ def test_random_fmi_call_sequences_never_crash(fmu_dir: Path) -> None:
     print(f"{EXAMPLES} examples, {sum(COUNTS.values())} FMI calls; per call -> status:")
     for key, n in sorted(COUNTS.items()):
         print(f"  {key}: {n}")
+
+
+def stress(folder: Path, seed: int, n: int = 300) -> Counter:
+    """The issue's stress loop: get/set/free FMU states (twice, after a free, after a
+    reset), calls before initialisation, reset and terminate, in a seeded random order
+    on plant instances in one child host. Returns the statuses; raises if the host dies.
+    """
+    rng = random.Random(seed)
+    child = Child(folder)
+    statuses: Counter = Counter()
+    live: list[int] = []
+    slot = 0
+    for _ in range(n):
+        if not live or rng.random() < 0.05:
+            _, index, _ = child("instantiate", "plant", b"p", 1, True)
+            live.append(index)
+        i = rng.choice(live)
+        op = rng.choice(
+            ["init", "step", "get", "get", "set", "free", "free", "serialize", "reset",
+             "terminate", "free_instance"]
+        )  # fmt: skip
+        if op == "init":
+            for call in ("fmi2SetupExperiment", "fmi2EnterInitializationMode",
+                         "fmi2ExitInitializationMode"):  # fmt: skip
+                args = (0, 0.0, 0.0, 0, 0.0) if call == "fmi2SetupExperiment" else ()
+                statuses[child("simple", i, call, *args)[0]] += 1
+        elif op == "step":
+            statuses[child("simple", i, "fmi2DoStep", 0.0, 1e-3, 1)[0]] += 1
+        elif op == "get":
+            statuses[child("get_state", i, slot)[0]] += 1
+            slot += 1
+        elif op in ("set", "free", "serialize") and slot:
+            which = rng.randrange(slot)  # any state made so far: live, freed, foreign
+            call = {"set": "set_state", "free": "free_state", "serialize": "serialize"}[op]
+            extra = (0,) if op == "serialize" else ()
+            statuses[child(call, i, which, *extra)[0]] += 1
+        elif op in ("reset", "terminate"):
+            statuses[child("simple", i, "fmi2Reset" if op == "reset" else "fmi2Terminate")[0]] += 1
+        elif op == "free_instance" and len(live) > 1:
+            child("free_instance", i)
+            live.remove(i)
+    child.close()
+    return statuses
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_state_function_stress_loop_survives(fmu_dir: Path, seed: int) -> None:
+    statuses = stress(fmu_dir, seed)
+    assert statuses[OK] > 0 and statuses[ERROR] > 0  # both legal and refused calls ran
