@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .control.gains import ALGORITHMS
+from .cosim.crosscheck import write_artefacts
 from .cosim.validate import validate
 from .experiment import ORDERS, STOP_TIME
 from .fmi.build import build_command
@@ -70,6 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--via", default="fmu", choices=("fmu", "core"))
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
     p.add_argument("folder", nargs="?", type=Path, default=DEFAULT_OUT)
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="folder with <model>_in.csv, _ref.csv, _ref.opt to cross-check against "
+        "(default: those beside the FMUs)",
+    )
     p = sub.add_parser("generate", help="regenerate ssp/ and the README tables from the core")
     p.add_argument("--root", type=Path, default=Path("."))
     p.add_argument("--check", action="store_true", help="only report stale files")
@@ -80,7 +88,11 @@ def main(argv: list[str] | None = None) -> int:
                 "note: --link-libpython is a no-op: every build runs in native hosts",
                 file=sys.stderr,
             )
-        return build_command(args.out)
+        code = build_command(args.out)
+        if code == 0:  # the cross-check artefacts beside each FMU (docs/robustness.md)
+            for name, files in write_artefacts(args.out).items():
+                print(f"{name:10s} " + " ".join(str(p) for p in files.values()))
+        return code
     if args.command == "run":
         overrides = dict(parse_assignment(s) for s in args.set)
         return run_main_job(
@@ -93,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             args.order,
         )
     if args.command == "validate":
-        return validate(args.folder)
+        return validate(args.folder, reference=args.reference)
     if args.command == "compare":
         return compare_command(
             args.out,

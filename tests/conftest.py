@@ -9,9 +9,12 @@ from ehss_fmu.model.plant import paper_plant as uncertain_plant  # noqa: F401 - 
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory: pytest.TempPathFactory):
-    """Build plant.fmu, controller.fmu and ehss.ssp once per test session."""
+    """Build what ``ehss build`` builds once per test session: plant.fmu, controller.fmu,
+    ehss.ssp and the cross-check files beside each FMU."""
+    from ehss_fmu.cosim.crosscheck import write_artefacts
     from ehss_fmu.fmi.build import build_all
 
     out = tmp_path_factory.mktemp("build")
     build_all(out)
+    write_artefacts(out)
     return out

@@ -1,7 +1,9 @@
 """``ehss validate``: what a user's CI runs on built FMUs; exit status 1 on any finding.
 
 fmpy's ``validate_fmu`` on both FMUs, the SSD against the SSP 1.0 schema, a short run
-of the SSP through our master, and the C host check (both FMUs in a native host).
+of the SSP through our master, the cross-check of each FMU alone against its
+``<model>_ref.csv`` (:mod:`ehss_fmu.cosim.crosscheck`; the files beside the FMUs, or a
+kept reference folder) and the C host check (both FMUs in a native host).
 """
 
 from __future__ import annotations
@@ -15,13 +17,17 @@ from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
 from ..fmi.native import compiler, run_c_host
+from .crosscheck import crosscheck
 from .master import MasterError, run_ssp
 
 DEFAULT_OUT = Path("build")
 
 
-def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
-    """validate_fmu on both FMUs, the SSD schema check and a short run; 0 if all pass."""
+def validate(
+    folder: Path = DEFAULT_OUT, smoke_time: float = 0.05, reference: Path | None = None
+) -> int:
+    """validate_fmu on both FMUs, the SSD schema check, a short run and the cross-check
+    against the artefacts in ``reference`` (default: beside the FMUs); 0 if all pass."""
     problems: list[str] = []
     for name in ("plant", "controller"):
         path = folder / f"{name}.fmu"
@@ -48,6 +54,7 @@ def validate(folder: Path = DEFAULT_OUT, smoke_time: float = 0.05) -> int:
             problems.append(f"{ssp}: {exc}")
     else:
         problems.append(f"{ssp}: missing (run 'ehss build --out {folder}')")
+    problems += crosscheck(folder, reference)
     if not problems:
         problems += native_host_check(folder)
     for p in problems:
