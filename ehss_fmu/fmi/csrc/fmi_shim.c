@@ -877,7 +877,8 @@ SETTER(fmi2SetInteger, fmi2Integer, 'I', (void)0)
 SETTER(fmi2SetBoolean, fmi2Boolean, 'B', (void)0)
 SETTER(fmi2SetString, fmi2String, 'S', {
     for (size_t i = 0; i < n; i++) {
-        const char *who = nvars > (int)vr[i] ? vname[vr[i]] : "?";
+        int known = nvars >= 0 && vr[i] < (fmi2ValueReference)nvars && vname[vr[i]];
+        const char *who = known ? vname[vr[i]] : "?";
         if (!v[i]) {
             refuse(w, "fmi2SetString: the value for %s is NULL", who);
             return fmi2Error;
