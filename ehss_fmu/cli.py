@@ -116,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         help="folder with <model>_in.csv, _ref.csv, _ref.opt to cross-check against "
         "(default: those beside the FMUs)",
     )
-    p = sub.add_parser("generate", help="regenerate ssp/ and the docs' variable tables from the core")
+    p = sub.add_parser(
+        "generate", help="regenerate ssp/ and the docs' variable tables from the core"
+    )
     p.add_argument("--root", type=Path, default=Path("."))
     p.add_argument("--check", action="store_true", help="only report stale files")
     args = parser.parse_args(argv)
