@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ehss_fmu.model.params import PAPER_DISTURBANCE, InitialState, PlantParams, SolverParams
-from ehss_fmu.model.plant import Plant, PlantModel, inverse_dynamics, rhs, valve_opening
+from ehss_fmu.loop import constraint_stress, simulate
+from ehss_fmu.model.params import PAPER_DISTURBANCE, InitialState, PlantParams
+from ehss_fmu.model.plant import (
+    Plant,
+    PlantModel,
+    inverse_dynamics,
+    plant_step,
+    rhs,
+    substeps,
+    valve_opening,
+)
 from ehss_fmu.signals import SIGNALS, make_reference
 
 
@@ -88,19 +97,66 @@ def test_plant_step_rejects_nan_input() -> None:
         plant.step(0.0, 1e-3, 0.0, float("inf"))
 
 
-def test_substeps_converge_at_fourth_order() -> None:
-    """Halving the substep cuts the error ~16x: the integrator is what it claims."""
-    errors = []
-    exact_model = PlantModel(solver=SolverParams(h_max=1e-6))
-    exact = Plant(exact_model)
-    for h_max in (4e-4, 2e-4):
-        plant = Plant(PlantModel(solver=SolverParams(h_max=h_max)))
-        exact.reset()
+def test_substeps_converge_at_eighth_order() -> None:
+    """Quartering the substep cuts the error by ~4^8: the integrator is what it claims."""
+    model = PlantModel()
+    h = 4e-3
+
+    def run(n: int) -> float:
+        state = (0.0, 0.0, 0.0)
         for k in range(20):
-            plant.step(k * 2e-3, 2e-3, 3.0)
-            exact.step(k * 2e-3, 2e-3, 3.0)
-        errors.append(abs(plant.state[2] - exact.state[2]))
-    assert 8.0 < errors[0] / errors[1] < 32.0
+            state = plant_step(k * h, state, h, 3.0, 0.0, model, n=n)
+        return state[2]
+
+    exact = run(128)
+    ratio = abs(run(2) - exact) / abs(run(8) - exact)
+    assert 4.0**7 < ratio < 4.0**10
+
+
+def test_substeps_follow_the_stiffness() -> None:
+    """One substep on the nominal operating point, many near the supply pressure."""
+    model = PlantModel()
+    p = model.params
+    assert substeps(0.0, (0.0, 0.0, 0.0), 1e-3, 0.5, 0.0, model) == 1
+    near_supply = (0.0, 0.0, 0.999 * (p.p_s - p.p_r))
+    assert substeps(0.0, near_supply, 1e-3, 10.0, 0.0, model) > 20
+
+
+def radau_replay(model: PlantModel, u: np.ndarray, x0: np.ndarray, h: float) -> np.ndarray:
+    """The plant driven by the held commands ``u``, integrated by scipy's Radau."""
+    states = [x0]
+    for k in range(len(u) - 1):
+        x_v = valve_opening(float(u[k]), model.params)
+        sol = solve_ivp(
+            lambda tt, x, x_v=x_v: rhs(tt, x[0], x[1], x[2], x_v, 0.0, model),
+            (k * h, (k + 1) * h),
+            states[-1],
+            method="Radau",
+            rtol=1e-10,
+            atol=[1e-13, 1e-11, 1e-2],
+        )
+        assert sol.success
+        states.append(sol.y[:, -1])
+    return np.array(states)
+
+
+@pytest.mark.parametrize("scenario", [*SIGNALS, "stress"])
+def test_closed_loop_plant_matches_radau(scenario: str) -> None:
+    """NDO-ANC's closed loop on every reference and in the constraint stress scenario:
+    the plant's trajectory equals Radau's, driven by the same commands, to 1e-6 of range."""
+    t_end = 0.3
+    if scenario == "stress":
+        run = constraint_stress("ndo_anc", t_end)
+        model = PlantModel(disturbance=PAPER_DISTURBANCE)
+    else:
+        run = simulate("ndo_anc", scenario, t_end)
+        model = PlantModel()
+    assert run.error is None
+    ours = np.column_stack([run.data["plant.y"], run.data["plant.v"], run.data["plant.p_L"]])
+    theirs = radau_replay(model, run.data["plant.u"], ours[0], 1e-3)
+    span = theirs.max(axis=0) - theirs.min(axis=0)
+    rel = np.max(np.abs(ours - theirs), axis=0) / span
+    assert np.all(rel < 1e-6), f"max error / range per state (y, v, p_L): {rel}"
 
 
 @pytest.mark.parametrize("name", list(SIGNALS))

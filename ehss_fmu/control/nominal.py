@@ -14,9 +14,7 @@ use it to compensate the Jacobi master's one-sample delay.
 
 from __future__ import annotations
 
-import math
-
-from ..model.hydraulics import sroot
+from ..model.hydraulics import flow_gain, orifice_root, pressure_gain
 from ..model.params import PlantParams, SolverParams
 
 
@@ -27,9 +25,10 @@ class NominalModel:
 
     def __init__(self, p: PlantParams, dp_reg: float = SolverParams().dp_reg):
         self.p = p
-        self.th1 = 4.0 * p.beta_e * p.A**2 / (p.m * p.V_t)
-        self.th2 = 4.0 * p.beta_e * p.C_t / p.V_t
-        self.b = 4.0 * p.beta_e * p.A * p.C_d * p.w * p.k_v / (p.m * p.V_t * math.sqrt(p.rho))
+        k_p = pressure_gain(p)
+        self.th1 = k_p * p.A**2 / p.m
+        self.th2 = k_p * p.C_t
+        self.b = k_p * p.A * flow_gain(p) * p.k_v / p.m
         self.dp_reg = dp_reg
         self.p_to_x3 = p.A / p.m
         self.x3_to_p = p.m / p.A
@@ -46,7 +45,8 @@ class NominalModel:
     def g3(self, x3: float, sign: float) -> float:
         """Input gain b sroot(p_s - p_r - sgn(u) p_L) [m/(s3 V)] for a command of ``sign``."""
         p_L = self.x3_to_p * x3
-        return self.b * sroot(self.dp_supply - (p_L if sign >= 0.0 else -p_L), self.dp_reg)
+        direction = 1.0 if sign >= 0.0 else -1.0
+        return self.b * orifice_root(p_L, direction, self.dp_supply, self.dp_reg)
 
     def derivatives(
         self, x1: float, x2: float, x3: float, u: float, D: tuple[float, float, float]

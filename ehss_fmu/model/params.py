@@ -119,7 +119,12 @@ class SolverParams(ParamSet):
     """Settings of the plant's internal fixed-step integrator."""
 
     h_max: float = param(
-        1.0e-4, "s", "h_max", "largest RK4 substep inside one communication step", lo=1e-7, hi=1e-2
+        1.0e-3,
+        "s",
+        "h_max",
+        "largest integrator substep (more where the state needs them)",
+        lo=1e-7,
+        hi=1e-2,
     )
     dp_reg: float = param(
         1.0e4,

@@ -7,12 +7,20 @@ State ``(y, v, p_L)`` [m, m/s, Pa]; inputs ``u`` [V] (valve command) and ``F_ext
     Q_L = C_d w x_v sroot(p_s - p_r - sgn(x_v) p_L) / sqrt(rho),   x_v = k_v sat(u, u_max)
     f_d(t) = F_d0 + F_da sin(2 pi f_F t),   Q_d(t) = Q_d0 + Q_da sin(2 pi f_Q t)
 
-``sroot(dp) = dp / (dp^2 + dp_reg^2)^(1/4)`` is the orifice root regularised near a zero
-pressure drop: it equals ``sign(dp) sqrt(|dp|)`` to a relative ``(dp_reg/dp)^2 / 4`` and
-has the finite slope ``1/sqrt(dp_reg)`` at zero (no NaN for ``p_L`` beyond the supply,
-no infinite gain). The integrator is classical RK4 with the input held over each
-communication step, split into at least ``ceil(h / h_max)`` equal substeps, and into more
-where the orifice or the friction law makes the step stiff (:func:`substeps`).
+The orifice law and the pressure gain 4 beta_e/V_t are those of
+:mod:`ehss_fmu.model.hydraulics`. The integrator is DOP853 (8th order, 12 stages,
+:mod:`ehss_fmu.model.dop853`) with the input held over each communication step ``h``,
+split into ``n`` equal substeps chosen from the state (:func:`make_substeps`)::
+
+    n = max(ceil(h / h_max), ceil(h rho / Z), band),
+    rho = omega_0 + k_p (k_q |x_v| sroot'(dp_near) + C_t) + (B + F_c / v_s) / m
+
+``omega_0 = sqrt((K + k_p A^2) / m)`` bounds the hydraulic mode, the second term is the
+pressure mode's own rate at the smallest drop ``dp_near`` the current pressure rate can
+reach within the step (1e5 1/s near the supply), the third the friction's; ``Z`` keeps
+``rho dt`` where the 8th-order error of the hydraulic mode, excited afresh by every new
+input, stays below 1e-7 of the range (checked against Radau on every reference).
+``band`` resolves a crossing of the friction's tanh band ``|v| < v_s``.
 """
 
 from __future__ import annotations
@@ -22,7 +30,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .hydraulics import load_flow, sroot_slope, valve_opening
+from .dop853 import dop853_substep
+from .hydraulics import (
+    flow_gain,
+    load_flow,
+    orifice_root,
+    pressure_gain,
+    sroot_slope,
+    valve_opening,
+)
 from .params import (
     PAPER_DISTURBANCE,
     DisturbanceParams,
@@ -50,17 +66,30 @@ class PlantModel:
         self.solver.validate()
 
     def __getstate__(self) -> dict:
-        # The compiled right-hand side is a closure: rebuilt on demand, never pickled.
-        return {k: v for k, v in self.__dict__.items() if k != "_rhs"}
+        # The compiled closures are rebuilt on demand, never pickled.
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+    def _cached(self, name: str, factory):
+        f = self.__dict__.get(name)
+        if f is None:
+            f = factory(self)
+            object.__setattr__(self, name, f)  # a cache on a frozen dataclass
+        return f
 
     @property
     def rhs(self):
         """The compiled right-hand side ``f(t, y, v, p_L, x_v, F_ext / m)`` (cached)."""
-        f = self.__dict__.get("_rhs")
-        if f is None:
-            f = make_rhs(self)
-            object.__setattr__(self, "_rhs", f)  # a cache on a frozen dataclass
-        return f
+        return self._cached("_rhs", make_rhs)
+
+    @property
+    def substeps(self):
+        """The compiled substep count ``count(h, x_v, v, p_L, dv_dt, dp_dt)`` (cached)."""
+        return self._cached("_substeps", make_substeps)
+
+    @property
+    def advance(self):
+        """The compiled step ``advance(t, state, h, u, F_ext, n=None)`` (cached)."""
+        return self._cached("_advance", make_advance)
 
 
 def make_rhs(model: PlantModel):
@@ -71,11 +100,11 @@ def make_rhs(model: PlantModel):
     Fc_m, inv_vs = d.F_c / p.m, 1.0 / d.v_s
     Fd0_m, Fda_m, wF = d.F_d0 / p.m, d.F_da / p.m, TWO_PI * d.f_F
     Qd0, Qda, wQ = d.Q_d0, d.Q_da, TWO_PI * d.f_Q
-    gain = 4.0 * p.beta_e / p.V_t
+    gain = pressure_gain(p)
     A, C_t, dp_supply = p.A, p.C_t, p.p_s - p.p_r
-    orifice = p.C_d * p.w / math.sqrt(p.rho)
-    reg2 = model.solver.dp_reg**2
-    sin, tanh, sqrt = math.sin, math.tanh, math.sqrt
+    k_q = flow_gain(p)
+    dp_reg = model.solver.dp_reg
+    sin, tanh = math.sin, math.tanh
 
     def f(
         t: float, y: float, v: float, p_L: float, x_v: float, F_ext_m: float
@@ -85,8 +114,8 @@ def make_rhs(model: PlantModel):
             acc -= Fda_m * sin(wF * t)
         if Fc_m:
             acc -= Fc_m * tanh(v * inv_vs)
-        dp = dp_supply - (p_L if x_v >= 0.0 else -p_L)
-        flow = orifice * x_v * dp / sqrt(sqrt(dp * dp + reg2)) - A * v - C_t * p_L + Qd0
+        root = orifice_root(p_L, 1.0 if x_v >= 0.0 else -1.0, dp_supply, dp_reg)
+        flow = k_q * x_v * root - A * v - C_t * p_L + Qd0
         if Qda:
             flow += Qda * sin(wQ * t)
         return v, acc, gain * flow
@@ -105,82 +134,103 @@ def rhs(
     return model.rhs(t, y, v, p_L, x_v, F_ext / model.params.m)
 
 
-#: Largest |lambda| dt an RK4 substep may take on the stiff orifice and friction modes.
-STIFF_STEP = 0.4
+#: Largest rho dt of a DOP853 substep (rho: the rate bound of the module docstring).
+#: Calibrated against Radau: every reference and the stress scenario stay below 2e-8
+#: of their range (the bar is 1e-6); 2.0 would give 4e-8 on arctan_sine.
+STIFF_STEP = 1.5
+#: Largest change of v within a substep inside the friction's tanh band [v_s].
+BAND_STEP = 0.25
 MAX_SUBSTEPS = 2000
+
+
+def make_substeps(model: PlantModel):
+    """``count(h, x_v, v, p_L, dv_dt, dp_dt) -> n`` of ``model`` (module docstring)."""
+    p = model.params
+    d = model.disturbance
+    h_max = model.solver.h_max
+    dp_reg = model.solver.dp_reg
+    dp_supply = p.p_s - p.p_r
+    k_p = pressure_gain(p)
+    k_pq = k_p * flow_gain(p)
+    # The rates that do not depend on the state: hydraulic/spring mode, damping, friction.
+    base = math.sqrt((p.K + k_p * p.A * p.A) / p.m) + (p.B + d.F_c / d.v_s) / p.m + k_p * p.C_t
+    band = 3.0 * d.v_s if d.F_c else -1.0
+    band_dv = BAND_STEP * d.v_s
+    ceil = math.ceil
+
+    def count(h: float, x_v: float, v: float, p_L: float, dv_dt: float, dp_dt: float) -> int:
+        n = ceil(h / h_max - 1e-9)
+        # The smallest metering drop the current pressure rate can reach within the step.
+        drop = dp_supply - (p_L if x_v >= 0.0 else -p_L)
+        near = abs(drop) - abs(dp_dt) * h
+        rate = base + k_pq * abs(x_v) * sroot_slope(near if near > 0.0 else 0.0, dp_reg)
+        n = max(n, ceil(h * rate / STIFF_STEP))
+        if abs(v) - abs(dv_dt) * h < band:  # may cross the tanh band within the step
+            n = max(n, ceil(abs(dv_dt) * h / band_dv))
+        return max(1, min(n, MAX_SUBSTEPS))
+
+    return count
+
+
+def make_advance(model: PlantModel):
+    """``advance(t, state, h, u, F_ext, n=None)`` of ``model``: one communication step.
+
+    ``n`` forces the substep count (convergence tests); by default
+    :func:`make_substeps` chooses it from the state.
+    """
+    p = model.params
+    f = model.rhs
+    count = model.substeps
+    inv_m = 1.0 / p.m
+    u_max, k_v = p.u_max, p.k_v
+
+    def advance(
+        t: float, state: tuple[float, float, float], h: float, u: float, F_ext: float, n=None
+    ) -> tuple[float, float, float]:
+        x_v = k_v * (u_max if u > u_max else (-u_max if u < -u_max else u))  # valve_opening
+        F = F_ext * inv_m
+        y, v, p_L = state
+        k1 = f(t, y, v, p_L, x_v, F)  # also the first stage of the first substep
+        if n is None:
+            n = count(h, x_v, v, p_L, k1[1], k1[2])
+        dt = h / n
+        y, v, p_L = dop853_substep(f, t, y, v, p_L, dt, x_v, F, k1)
+        for i in range(1, n):
+            ti = t + i * dt
+            y, v, p_L = dop853_substep(f, ti, y, v, p_L, dt, x_v, F, f(ti, y, v, p_L, x_v, F))
+        return y, v, p_L
+
+    return advance
 
 
 def substeps(
     t: float,
     state: tuple[float, float, float],
     h: float,
-    x_v: float,
+    u: float,
     F_ext: float,
     model: PlantModel,
 ) -> int:
-    """Number of RK4 substeps for one communication step of ``h`` [s].
-
-    At least ``ceil(h / h_max)``; more where the flow law is stiff: near a zero pressure
-    drop across an open orifice (the load pressure approaching supply) the pressure
-    mode's rate 4 beta_e/V_t C_d w |x_v| sroot'(dp)/sqrt(rho) reaches 1e5 1/s. The drop
-    is taken at its smallest value the current pressure rate can reach within the step,
-    so a pressure heading for the supply is caught before it gets there. Likewise a
-    velocity that may cross the friction's tanh band within the step gets substeps that
-    move it by less than v_s/2 each.
-    """
-    p = model.params
-    n = math.ceil(h / model.solver.h_max - 1e-9)
-    _, dv_dt, dp_dt = rhs(t, state[0], state[1], state[2], x_v, F_ext, model)
-    p_L = state[2]
-    dp = p.p_s - p.p_r - (p_L if x_v >= 0.0 else -p_L)
-    dp_near = max(abs(dp) - abs(dp_dt) * h, 0.0)
-    gain = 4.0 * p.beta_e / p.V_t
-    lam = (
-        gain
-        * (p.C_d * p.w * abs(x_v) / math.sqrt(p.rho))
-        * sroot_slope(dp_near, model.solver.dp_reg)
-        + gain * p.C_t
-    )
-    n = max(n, math.ceil(h * lam / STIFF_STEP))
-    d = model.disturbance
-    if d.F_c:
-        n = max(n, math.ceil(h * d.F_c / (d.v_s * p.m) / STIFF_STEP))
-        # Crossing the tanh band |v| < v_s: resolve it with substeps of < v_s / 2 each.
-        if abs(state[1]) - abs(dv_dt) * h < 3.0 * d.v_s:
-            n = max(n, math.ceil(abs(dv_dt) * h / (0.5 * d.v_s)))
-    return max(1, min(n, MAX_SUBSTEPS))
+    """Number of DOP853 substeps the step from ``t`` over ``h`` [s] takes."""
+    x_v = valve_opening(u, model.params)
+    d = rhs(t, state[0], state[1], state[2], x_v, F_ext, model)
+    return model.substeps(h, x_v, state[1], state[2], d[1], d[2])
 
 
-def rk4_step(
+def plant_step(
     t: float,
     state: tuple[float, float, float],
     h: float,
     u: float,
     F_ext: float,
     model: PlantModel,
+    n: int | None = None,
 ) -> tuple[float, float, float]:
     """Advance ``state`` from ``t`` to ``t + h`` [s] with ``u`` [V] and ``F_ext`` [N] held.
 
-    Uses ``ceil(h / h_max)`` classical RK4 substeps of equal length.
+    ``n`` equal DOP853 substeps; by default chosen from the state (module docstring).
     """
-    x_v = valve_opening(u, model.params)
-    n = substeps(t, state, h, x_v, F_ext, model)
-    dt = h / n
-    half = 0.5 * dt
-    sixth = dt / 6.0
-    f = model.rhs
-    F = F_ext / model.params.m
-    y, v, p_L = state
-    for i in range(n):
-        ti = t + i * dt
-        a1, b1, c1 = f(ti, y, v, p_L, x_v, F)
-        a2, b2, c2 = f(ti + half, y + half * a1, v + half * b1, p_L + half * c1, x_v, F)
-        a3, b3, c3 = f(ti + half, y + half * a2, v + half * b2, p_L + half * c2, x_v, F)
-        a4, b4, c4 = f(ti + dt, y + dt * a3, v + dt * b3, p_L + dt * c3, x_v, F)
-        y += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        v += sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        p_L += sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-    return y, v, p_L
+    return model.advance(t, state, h, u, F_ext, n)
 
 
 class Plant:
@@ -222,7 +272,7 @@ class Plant:
             raise ValueError(f"plant input u = {u!r} V at t = {t:g} s is not finite")
         if not math.isfinite(F_ext):
             raise ValueError(f"plant input F_ext = {F_ext!r} N at t = {t:g} s is not finite")
-        new = rk4_step(t, self.state, h, u, F_ext, self.model)
+        new = self.model.advance(t, self.state, h, u, F_ext)
         if not all(math.isfinite(x) for x in new):
             raise FloatingPointError(
                 f"plant state became non-finite at t = {t + h:g} s (from {self.state})"
@@ -251,10 +301,9 @@ def inverse_dynamics(
     y, v, a, j = jets.T
     p_L = (p.m * a + p.K * y + p.B * v) / p.A
     dp_L = (p.m * j + p.K * v + p.B * a) / p.A
-    Q_L = p.V_t / (4.0 * p.beta_e) * dp_L + p.A * v + p.C_t * p_L
-    dp = p.p_s - p.p_r - np.where(Q_L >= 0.0, p_L, -p_L)
-    root = dp / np.sqrt(np.sqrt(dp * dp + dp_reg * dp_reg))
-    x_v = Q_L * math.sqrt(p.rho) / (p.C_d * p.w * root)
+    Q_L = dp_L / pressure_gain(p) + p.A * v + p.C_t * p_L
+    root = orifice_root(p_L, np.where(Q_L >= 0.0, 1.0, -1.0), p.p_s - p.p_r, dp_reg)
+    x_v = Q_L / (flow_gain(p) * root)
     return {"u": x_v / p.k_v, "p_L": p_L, "Q_L": Q_L}
 
 
