@@ -19,7 +19,17 @@ class EhssController(EhssSlave):
     """NDO-ANC (or a baseline: anc, bc, smc, pid) position controller of the EHSS."""
 
     description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
-    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready")
+    STATE_ATTRS = (
+        "controller",
+        "reference",
+        "h",
+        "ddy_prev",
+        "start_time",
+        "groups",
+        "ready",
+        "next_jet",
+        "publishes_internals",
+    )
 
     def __init__(self, **kwargs):
         super().__init__(controller_table(), **kwargs)
@@ -30,6 +40,10 @@ class EhssController(EhssSlave):
         self.start_time = 0.0
         self.groups: dict = {}
         self.ready = False  # parameters accepted in exit_initialization_mode
+        # (t, jet) of the built-in reference at the end of the last step: the next step
+        # starts there, so the jet is evaluated once per step.
+        self.next_jet: tuple[float, tuple] | None = None
+        self.publishes_internals = False  # the controller's internals are the FMU's
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -54,6 +68,7 @@ class EhssController(EhssSlave):
         self.groups = groups
         self.ready = True
         self.controller = None  # built at the first do_step, with its step size
+        self.next_jet = None
         self.values["u"] = 0.0
         jet = self._reference_jet(self.start_time, None)
         self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
@@ -86,6 +101,9 @@ class EhssController(EhssSlave):
         if self.controller is None:
             self.h = step_size
             self.controller = self._build(step_size)
+            self.publishes_internals = self.controller.INTERNALS == BACKSTEPPING_INTERNALS
+            if not self.publishes_internals:
+                values.update(dict.fromkeys(BACKSTEPPING_INTERNALS, 0.0))
         elif not math.isclose(step_size, self.h, rel_tol=1e-9):
             self.log_error(
                 f"controller: communication step {step_size!r} s differs from the first step "
@@ -97,7 +115,12 @@ class EhssController(EhssSlave):
         if problem:
             self.log_error(f"controller: {problem}")
             return False
-        jet = self._reference_jet(current_time, step_size)
+        cached = self.next_jet
+        # The master's t_k = t_0 + k h may differ from t_k-1 + h in the last bit.
+        if cached is not None and abs(cached[0] - current_time) <= 1e-9 * step_size:
+            jet = cached[1]
+        else:
+            jet = self._reference_jet(current_time, step_size)
         self.ddy_prev = values["ddy_ref"]
         meas = (values["y"], values["v"], values["p_L"])
         u = self.controller.step(current_time, meas, jet)
@@ -106,9 +129,11 @@ class EhssController(EhssSlave):
             return False
         values["u"] = u
         values["e"] = meas[0] - jet[0]
-        internals = self.controller.internals()
-        for name in BACKSTEPPING_INTERNALS:
-            values[name] = internals.get(name, 0.0)
-        nxt = self._reference_jet(current_time + step_size, step_size)
+        if self.publishes_internals:
+            values.update(self.controller.internals())
+        t_next = current_time + step_size
+        nxt = self._reference_jet(t_next, step_size)
+        if self.reference is not None:  # not an external one: it depends on the next inputs
+            self.next_jet = (t_next, nxt)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

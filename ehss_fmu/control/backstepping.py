@@ -183,14 +183,16 @@ class Backstepping(Controller):
         k = (g.k_1, g.k_2, g.k_3)
         if self.use_nn:
             c_y, c_v, c3 = self.scales
-            normalised = (x1 / c_y, x2 / c_v, x3 / c3)
+            # Phi'Phi of the inputs (x1), (x1, x2), (x1, x2, x3): prefixes of one product.
+            phis = self.rbf.phi_sq_prefixes((x1 / c_y, x2 / c_v, x3 / c3))
+        else:
+            phis = [0.0, 0.0, 0.0]
         M1 = self.maps[0]
         target = M1.to_s(reference[0])  # s_d, then beta_1, beta_2
         d_target = M1.mu(reference[0]) * reference[1]  # ds_d/dt, then q2_1, q2_2
         z = [0.0, 0.0, 0.0]
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]
-        phis = [0.0, 0.0, 0.0]
         betas, q1s, q2s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
         for i in range(3):
             M = self.maps[i]
@@ -201,7 +203,6 @@ class Backstepping(Controller):
             if i:  # cancel the coupling from step i - 1
                 a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
             if self.use_nn:
-                phis[i] = self.rbf.phi_sq(normalised[: i + 1])
                 a -= self.laws[i].term(mu, z_i, phis[i])
             z[i], mus[i] = z_i, mu
             if i < 2:

@@ -212,8 +212,20 @@ class RBFNetwork:
         k = self._k
         exp = math.exp
         for x in inputs:
-            total *= sum(exp(-k * (x - c) * (x - c)) for c in self.centres)
+            total *= sum([exp(-k * (x - c) * (x - c)) for c in self.centres])
         return total
+
+    def phi_sq_prefixes(self, inputs: tuple[float, ...]) -> list[float]:
+        """[phi_sq(inputs[:1]), phi_sq(inputs[:2]), ...]: each factor computed once."""
+        out = []
+        total = 1.0
+        k = self._k
+        exp = math.exp
+        centres = self.centres
+        for x in inputs:
+            total *= sum([exp(-k * (x - c) * (x - c)) for c in centres])
+            out.append(total)
+        return out
 
     def basis(self, inputs: tuple[float, ...]) -> np.ndarray:
         """The full basis vector Phi(X) (for tests and inspection; not on the hot path)."""

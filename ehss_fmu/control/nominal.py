@@ -66,13 +66,30 @@ class NominalModel:
         h: float,
         substeps: int = 4,
     ) -> tuple[float, float, float]:
-        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay)."""
+        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay).
+
+        The same arithmetic as :meth:`derivatives`, inlined (the controllers' hot path).
+        """
         x1, x2, x3 = x
+        D1, D2, D3 = D
         dt = h / substeps
+        half = 0.5 * dt
+        p = self.p
+        K, B, m = p.K, p.B, p.m
+        th1, th2, b = self.th1, self.th2, self.b
+        to_p, dp_supply, dp_reg = self.x3_to_p, self.dp_supply, self.dp_reg
+        direction = 1.0 if u >= 0.0 else -1.0  # u is held: one metering edge throughout
         for _ in range(substeps):
-            a = self.derivatives(x1, x2, x3, u, D)
-            b = self.derivatives(x1 + dt * a[0], x2 + dt * a[1], x3 + dt * a[2], u, D)
-            x1 += 0.5 * dt * (a[0] + b[0])
-            x2 += 0.5 * dt * (a[1] + b[1])
-            x3 += 0.5 * dt * (a[2] + b[2])
+            a1 = x2 + D1
+            a2 = x3 + -(K * x1 + B * x2) / m + D2
+            g = b * orifice_root(to_p * x3, direction, dp_supply, dp_reg)
+            a3 = -th1 * x2 - th2 * x3 + g * u + D3
+            y1, y2, y3 = x1 + dt * a1, x2 + dt * a2, x3 + dt * a3
+            b1 = y2 + D1
+            b2 = y3 + -(K * y1 + B * y2) / m + D2
+            g = b * orifice_root(to_p * y3, direction, dp_supply, dp_reg)
+            b3 = -th1 * y2 - th2 * y3 + g * u + D3
+            x1 += half * (a1 + b1)
+            x2 += half * (a2 + b2)
+            x3 += half * (a3 + b3)
         return x1, x2, x3

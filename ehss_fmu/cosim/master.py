@@ -13,11 +13,14 @@ Stepping (communication points t_k = t_0 + k h):
 * ``gauss_seidel``: components step one after another in ``sequence`` (default: the
   SSD's element order), each reading the outputs its predecessors just produced.
 
-Recorded at t_k: every connector of every component, as ``component.connector``:
-outputs as they are at t_k, inputs as the values used for the step from t_k.
-Gets and sets are batched per component. An FMU that fails a step (fmi2Discard,
-fmi2Error, fmi2Fatal) stops the run: the samples recorded so far are kept in the
-result, whose ``error`` names the component, the time and the FMU's own log messages.
+Recorded at t_k: what the caller names in ``record`` (default: every connector of every
+component), as ``component.variable``: outputs as they are at t_k, inputs as the values
+used for the step from t_k. Every connection is exchanged whatever is recorded. Gets
+and sets are batched per component into buffers allocated once (the FMI calls write
+and read them in place; the recorder copies each buffer into its row). An FMU that
+fails a step (fmi2Discard, fmi2Error, fmi2Fatal) stops the run: the samples recorded so
+far are kept in the result, whose ``error`` names the component, the time and the FMU's
+own log messages.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import shutil
 import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
-from ctypes import byref
+from ctypes import byref, c_double, c_uint
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
@@ -41,6 +44,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2True,
 )
 from fmpy.logging import addLoggerProxy
 from fmpy.ssp.ssd import read_ssd, read_ssv
@@ -208,8 +212,9 @@ def run_ssp(
     order: str = "jacobi",
     sequence: Iterable[str] | None = None,
     progress: Callable[[float], None] | None = None,
+    record: Iterable[str] | None = None,
 ) -> RunResult:
-    """Run the system of an ``.ssp`` package and return every connector's time series.
+    """Run the system of an ``.ssp`` package and return the recorded time series.
 
     The stages: load the SSD and the FMUs, bind the parameters (SSD bindings, then
     ``parameter_files``, then ``overrides``), check connections and values, initialise,
@@ -233,6 +238,9 @@ def run_ssp(
         Component order for Gauss-Seidel (default: the SSD's element order).
     progress : callable, optional
         Called with the fraction done (0..1) every ~2 % of the run.
+    record : iterable of str, optional
+        The Real variables to record, as ``component.variable`` (default: every
+        connector, in SSD order). Connections are exchanged either way.
 
     Raises
     ------
@@ -253,7 +261,7 @@ def run_ssp(
         components = _load(ssp, ssd, workdir, sink)
         values = _bind(ssd, components, parameter_files, overrides)
         links = _check(ssd, components, values)
-        columns = _columns(ssd, components)
+        columns = _columns(ssd, components) if record is None else _named(components, record)
         _initialise(components, values, callbacks, t0, t0 + n_steps * h, sink)
         return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
     finally:
@@ -399,6 +407,23 @@ def _columns(ssd: Any, components: Mapping[str, _Component]) -> list[Column]:
     return columns
 
 
+def _named(components: Mapping[str, _Component], names: Iterable[str]) -> list[Column]:
+    """The columns of the Real variables ``names`` (``component.variable``), checked."""
+    columns: list[Column] = []
+    for key in names:
+        comp, _, var_name = key.partition(".")
+        if comp not in components or not var_name:
+            raise MasterError(
+                f"record {key!r} does not name a component ({', '.join(components)}) "
+                "as 'component.variable'"
+            )
+        var = components[comp].variable(var_name, "record")
+        if var.type != "Real":
+            raise MasterError(f"record {key!r} is {var.type}; only Real variables are recorded")
+        columns.append((comp, var_name, var.valueReference, var.causality))
+    return columns
+
+
 def _initialise(
     components: Mapping[str, _Component],
     values: Values,
@@ -428,13 +453,48 @@ def _call(comp: _Component, method: str, t: float, sink: list, *args: Any) -> No
     try:
         getattr(comp.fmu, method)(*args)
     except FMICallException as exc:
-        msgs = [m for (inst, status, m) in sink[before:] if status >= 2]
-        if "fatal" in str(exc):
-            comp.alive = False  # after fmi2Fatal the instance must not be touched again
-        detail = "; ".join(msgs) if msgs else "no log message"
-        raise MasterError(
-            f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}"
-        ) from exc
+        raise _failure(comp, t, exc, sink[before:]) from exc
+
+
+def _failure(
+    comp: _Component, t: float, exc: FMICallException, logged: list[tuple[str, int, str]]
+) -> MasterError:
+    """The MasterError for a failed FMI call of ``comp``, with what it logged meanwhile."""
+    msgs = [m for (_, status, m) in logged if status >= 2]
+    if "fatal" in str(exc):
+        comp.alive = False  # after fmi2Fatal the instance must not be touched again
+    detail = "; ".join(msgs) if msgs else "no log message"
+    return MasterError(f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}")
+
+
+class _Port:
+    """One component's batched I/O: value references and value buffers, allocated once."""
+
+    def __init__(self, comp: _Component, out_vrs: list[int], in_vrs: list[int]):
+        fmu = comp.fmu
+        self.comp = comp
+        self.fmu = fmu
+        self.handle = fmu.component
+        self.n_out, self.n_in = len(out_vrs), len(in_vrs)
+        self.out_vrs = (c_uint * self.n_out)(*out_vrs)
+        self.out = (c_double * self.n_out)()
+        self.in_vrs = (c_uint * self.n_in)(*in_vrs)
+        self.inp = (c_double * self.n_in)()
+        self.out_view = np.frombuffer(self.out, dtype=np.float64) if self.n_out else None
+        self.in_view = np.frombuffer(self.inp, dtype=np.float64) if self.n_in else None
+        #: (input slot, source port, source output slot) per connection into this one.
+        self.feeds: list[tuple[int, _Port, int]] = []
+
+    def read(self) -> None:
+        if self.n_out:
+            self.fmu.fmi2GetReal(self.handle, self.out_vrs, self.n_out, self.out)
+
+    def feed(self) -> None:
+        if self.n_in:
+            inp = self.inp
+            for slot, src, j in self.feeds:
+                inp[slot] = src.out[j]
+            self.fmu.fmi2SetReal(self.handle, self.in_vrs, self.n_in, inp)
 
 
 def _run(
@@ -454,90 +514,76 @@ def _run(
     unknown = [s for s in seq if s not in components]
     if unknown or sorted(seq) != sorted(names):
         raise MasterError(f"sequence {seq} must name each component once: {', '.join(names)}")
-    outputs = {
-        n: [vr for (c, _, vr, caus) in columns if c == n and caus == "output"] for n in names
-    }
+    # Outputs read each step: the recorded ones and the connections' sources.
+    out_vrs: dict[str, list[int]] = {n: [] for n in names}
+    for c, _, vr, caus in columns:
+        if caus == "output" and vr not in out_vrs[c]:
+            out_vrs[c].append(vr)
     for src, vr, _, _ in links:
-        if vr not in outputs[src]:
-            outputs[src].append(vr)
-    inputs_of: dict[str, list[tuple[str, int, int]]] = {n: [] for n in names}
+        if vr not in out_vrs[src]:
+            out_vrs[src].append(vr)
+    in_vrs: dict[str, list[int]] = {n: [] for n in names}
+    for _, _, dst, dvr in links:
+        in_vrs[dst].append(dvr)
+    ports = {n: _Port(components[n], out_vrs[n], in_vrs[n]) for n in names}
     for src, svr, dst, dvr in links:
-        inputs_of[dst].append((src, svr, dvr))
-    col_index = {(c, vr): i for i, (c, _, vr, _) in enumerate(columns)}
-    data = np.full((n_steps + 1, len(columns) + 1), np.nan)
-    current: dict[str, dict[int, float]] = {}
-
-    def read(name: str) -> None:
-        vrs = outputs[name]
-        current[name] = (
-            dict(zip(vrs, components[name].fmu.getReal(vrs), strict=True)) if vrs else {}
-        )
-
-    def feed(name: str, row: np.ndarray) -> None:
-        links_in = inputs_of[name]
-        if not links_in:
-            return
-        vrs = [dvr for (_, _, dvr) in links_in]
-        vals = [current[src][svr] for (src, svr, _) in links_in]
-        components[name].fmu.setReal(vrs, vals)
-        for vr, val in zip(vrs, vals, strict=True):
-            i = col_index.get((name, vr))
-            if i is not None:
-                row[i + 1] = val
-
-    def record_outputs(row: np.ndarray) -> None:
-        for (c, _, vr, caus), i in zip(columns, range(len(columns)), strict=True):
-            if caus == "output":
-                row[i + 1] = current[c][vr]
-
+        port = ports[dst]
+        port.feeds.append((in_vrs[dst].index(dvr), ports[src], out_vrs[src].index(svr)))
+    # Per-step copies of every buffer; the recorded columns are picked at the end.
+    outs = {n: np.full((n_steps + 1, ports[n].n_out), np.nan) for n in names}
+    ins = {n: np.full((n_steps + 1, ports[n].n_in), np.nan) for n in names}
+    times = t0 + h * np.arange(n_steps + 1)
     # Inputs no connection feeds keep the values set at initialisation: read them once.
     fed = {(dst, dvr) for (_, _, dst, dvr) in links}
-    unfed = [(i, c, vr) for i, (c, _, vr, caus) in enumerate(columns)
-             if caus == "input" and (c, vr) not in fed]  # fmt: skip
-    unfed_index: list[int] = []
-    unfed_values: list[float] = []
+    unfed: dict[tuple[str, int], float] = {}
     for c in names:
-        items = [(i, vr) for (i, cc, vr) in unfed if cc == c]
-        if items:
-            unfed_index += [i + 1 for i, _ in items]
-            unfed_values += components[c].fmu.getReal([vr for _, vr in items])
-
-    def record_unfed_inputs(row: np.ndarray) -> None:
-        row[unfed_index] = unfed_values
+        vrs = [vr for (cc, _, vr, caus) in columns if cc == c and caus == "input"]
+        vrs = [vr for vr in vrs if (c, vr) not in fed]
+        if vrs:
+            unfed.update(zip([(c, vr) for vr in vrs], components[c].fmu.getReal(vrs), strict=True))
 
     error = None
     k_done = -1
     next_report = 0.0
-    for name in names:
-        read(name)
+    port_list = [ports[n] for n in names]
+    seq_ports = [ports[n] for n in seq]
+    fed_ports = [p for p in port_list if p.n_in]
+    current = port_list[0]  # the component being called (for the error message)
+    for port in port_list:
+        port.read()
     for k in range(n_steps + 1):
         t = t0 + k * h
-        row = data[k]
-        row[0] = t
+        before = len(sink)
         try:
-            record_outputs(row)
-            if k == n_steps:
-                for name in names:
-                    feed(name, row)
-                record_unfed_inputs(row)
-                k_done = k
-                break
-            if order == "jacobi":
-                for name in names:
-                    feed(name, row)
-                record_unfed_inputs(row)
-                for name in names:
-                    _call(components[name], "doStep", t, sink, t, h)
-                for name in names:
-                    read(name)
+            for port in port_list:
+                if port.n_out:
+                    outs[port.comp.name][k] = port.out_view
+            if order == "jacobi" or k == n_steps:
+                for port in fed_ports:
+                    current = port
+                    port.feed()
+                    ins[port.comp.name][k] = port.in_view
+                if k == n_steps:
+                    k_done = k
+                    break
+                for port in port_list:
+                    current = port
+                    port.fmu.fmi2DoStep(port.handle, t, h, fmi2True)
+                for port in port_list:
+                    current = port
+                    port.read()
             else:
-                for name in seq:
-                    feed(name, row)
-                    _call(components[name], "doStep", t, sink, t, h)
-                    read(name)
-                record_unfed_inputs(row)
-        except MasterError as exc:
-            error = str(exc)
+                for port in seq_ports:
+                    current = port
+                    if port.n_in:
+                        port.feed()
+                        ins[port.comp.name][k] = port.in_view
+                    port.fmu.fmi2DoStep(port.handle, t, h, fmi2True)
+                    port.read()
+        except FMICallException as exc:
+            name = current.comp.name
+            logged = [m for m in sink[before:] if m[0] == name] or sink[before:]
+            error = str(_failure(current.comp, t, exc, logged))
             k_done = k - 1 if k > 0 else 0
             break
         k_done = k
@@ -546,7 +592,16 @@ def _run(
             next_report += 0.02
     if progress is not None and error is None:
         progress(1.0)
-    names_out = ["time"] + [f"{c}.{conn}" for (c, conn, _, _) in columns]
-    rows = data[: k_done + 1]
-    table = structured({name: rows[:, i] for i, name in enumerate(names_out)})
-    return RunResult(data=table, error=error, log=list(sink))
+    rows = slice(0, k_done + 1)
+    table: dict[str, np.ndarray] = {"time": times[rows]}
+    for c, conn, vr, caus in columns:
+        key = f"{c}.{conn}"
+        if caus == "output":
+            table[key] = outs[c][rows, out_vrs[c].index(vr)]
+        elif (c, vr) in fed:
+            table[key] = ins[c][rows, in_vrs[c].index(vr)]
+        elif (c, vr) in unfed:
+            table[key] = np.full(k_done + 1, unfed[(c, vr)])
+        else:  # a parameter or local: its value does not change during the run
+            table[key] = np.full(k_done + 1, components[c].fmu.getReal([vr])[0])
+    return RunResult(data=structured(table), error=error, log=list(sink))

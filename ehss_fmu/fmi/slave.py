@@ -7,6 +7,11 @@ the complete FMU state: pythonfmu saves only registered variables by default, ou
 hold the core objects (integrator state, observers, adaptive parameters, filters).
 A subclass sets ``STATE_ATTRS`` to the attributes that make up that state.
 
+pythonfmu's binary calls ``get_real(vrs)``/``set_real(vrs, values)`` by name with lists;
+the base class's versions loop over variable objects and call a getter/setter lambda
+per value. Ours index the ``values`` dict directly through a value reference -> name
+list (the same values, a fraction of the cost on the hot path of every step).
+
 pythonfmu picks the class with the longest inheritance chain in the slave script, so a
 subclass of :class:`EhssSlave` is found as the model class.
 """
@@ -74,6 +79,8 @@ class EhssSlave(Fmi2Slave):
     def __init__(self, table: list[Variable], **kwargs: Any):
         super().__init__(**kwargs)
         self.values: dict[str, Any] = {}
+        #: Value reference -> name for Real variables, None for the others.
+        self._real_names: list[str | None] = []
         for var in table:
             self._register(var)
 
@@ -90,7 +97,31 @@ class EhssSlave(Fmi2Slave):
         if var.causality == "output":
             # Outputs are computed in exit_initialization_mode: exact at t = 0.
             kwargs["initial"] = Fmi2Initial.exact
-        self.register_variable(_TYPES[var.type](var.name, **kwargs), nested=False)
+        scalar = _TYPES[var.type](var.name, **kwargs)
+        self.register_variable(scalar, nested=False)
+        names = self._real_names
+        names.extend([None] * (scalar.value_reference + 1 - len(names)))
+        names[scalar.value_reference] = var.name if var.type == "Real" else None
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        """Values of the Real variables ``vrs`` (fmi2GetReal); TypeError for another type."""
+        names = self._real_names
+        values = self.values
+        try:
+            return [values[names[vr]] for vr in vrs]
+        except (KeyError, IndexError, TypeError):
+            return super().get_real(vrs)  # raises the base class's error for a bad vr
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        """Set the Real variables ``vrs`` (fmi2SetReal); TypeError for another type."""
+        names = self._real_names
+        store = self.values
+        for vr, value in zip(vrs, values, strict=True):
+            name = names[vr] if 0 <= vr < len(names) else None
+            if name is None:
+                super().set_real([vr], [value])  # raises the base class's error
+            else:
+                store[name] = value
 
     def log_error(self, message: str) -> None:
         """Log ``message`` with status fmi2Error (the FMI shim then returns fmi2Error)."""
