@@ -1,23 +1,38 @@
-"""Benchmark: simulated seconds per wall second of four ways to run the same system.
+"""Benchmark: speed of every way to run the same system, step costs and plant accuracy.
 
 Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seconds.
-(a) the FMU system through our fmpy master (Jacobi), (b) the in-process core loop,
-(c) ``fmpy.ssp.simulate_ssp`` on the same ``.ssp`` with the parameter set passed
-explicitly (it ignores ParameterBindings), (d) libcosim on the same ``.ssp``.
-Each is run ``--repeat`` times in this one process; the best time counts. Prints the
-figures and their ratios. No targets: it measures.
+
+(a) the FMU pair through our fmpy master (``run_ssp`` with its defaults: every connector
+    recorded, the path of ``ehss run``), (b) the FMU pair in a plain fmpy loop (Jacobi,
+    reading the 4 connected outputs and y_d: 5 values per step), (c) the in-process
+    core loop, (d) libcosim on the same ``.ssp``, (e) ``fmpy.ssp.simulate_ssp`` on it
+    with the parameter sets passed explicitly (it ignores ParameterBindings). Each is
+    run ``--repeat`` times in this one process; the best time counts.
+
+Then the mean and p99 cost of one controller step (every algorithm, measurements of the
+closed loop) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
+accuracy: the closed loop's plant trajectory on every reference and in the constraint
+stress scenario against scipy's Radau (rtol 1e-10) driven by the same commands, as max
+error / range over (y, v, p_L). Prints the table and the ratios. No targets: it measures.
 
 Usage::
 
-    python bench/cosim.py [--stop 2] [--repeat 3] [--out build]
+    python bench/cosim.py [--stop 2] [--repeat 3] [--out build] [--accuracy-stop 0.5]
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
 import time
 import zipfile
+from datetime import datetime, timezone
 from pathlib import Path
+
+import numpy as np
+
+STEP = 1e-3
+REFERENCE = "arctan_sine"
 
 
 def best_of(fn, repeat: int) -> float:
@@ -33,36 +48,97 @@ def best_of(fn, repeat: int) -> float:
 def run_master(ssp: Path, stop: float) -> None:
     from ehss_fmu.cosim.master import run_ssp
 
-    result = simulate_ssp(ssp, stop_time=stop)
+    result = run_ssp(ssp, stop_time=stop)
     assert result.error is None, result.error
+
+
+def _parameters(ssp: Path) -> dict[str, dict[str, object]]:
+    """The nominal plant's and NDO-ANC's parameter sets of the package, per component."""
+    from ehss_fmu.cosim.master import read_parameter_file
+
+    out = {}
+    with zipfile.ZipFile(ssp) as zf:
+        sets = (("plant", "plant_nominal.ssv"), ("controller", "controller_ndo_anc.ssv"))
+        for comp, name in sets:
+            zf.extract(f"resources/{name}", ssp.parent / "bench_ssv")
+            out[comp] = read_parameter_file(ssp.parent / "bench_ssv" / "resources" / name)
+    return out
+
+
+def plain_fmpy_loop(ssp: Path, stop: float) -> None:
+    """The FMU pair in a hand-written fmpy loop: Jacobi, 5 values read per step."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    params = _parameters(ssp)
+    workdir = ssp.parent / "bench_fmus"
+    with zipfile.ZipFile(ssp) as zf:
+        for name in ("plant", "controller"):
+            zf.extract(f"resources/{name}.fmu", workdir)
+    fmus, vrs = {}, {}
+    for name in ("plant", "controller"):
+        path = str(workdir / "resources" / f"{name}.fmu")
+        md = read_model_description(path)
+        vrs[name] = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+        fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=extract(path),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0, stopTime=stop)
+        fmu.enterInitializationMode()
+        for key, value in params[name].items():
+            vr, kind = vrs[name][key]
+            {"Real": fmu.setReal, "Integer": fmu.setInteger, "String": fmu.setString}[kind](
+                [vr], [value]
+            )
+        fmu.exitInitializationMode()
+        fmus[name] = fmu
+    plant, ctrl = fmus["plant"], fmus["controller"]
+    p_out = [vrs["plant"][n][0] for n in ("y", "v", "p_L")]
+    c_in = [vrs["controller"][n][0] for n in ("y", "v", "p_L")]
+    c_out = [vrs["controller"][n][0] for n in ("u", "y_d")]
+    p_in = [vrs["plant"]["u"][0]]
+    n = round(stop / STEP)
+    log = np.empty((n + 1, 5))
+    x = plant.getReal(p_out)
+    u = ctrl.getReal(c_out)
+    for k in range(n + 1):
+        log[k, :3], log[k, 3:] = x, u
+        if k == n:
+            break
+        t = k * STEP
+        ctrl.setReal(c_in, x)
+        plant.setReal(p_in, u[:1])
+        ctrl.doStep(t, STEP)
+        plant.doStep(t, STEP)
+        x = plant.getReal(p_out)
+        u = ctrl.getReal(c_out)
+    for fmu in fmus.values():
+        fmu.terminate()
+        fmu.freeInstance()
 
 
 def run_core(stop: float) -> None:
     from ehss_fmu.loop import simulate
 
-    assert simulate("ndo_anc", "arctan_sine", stop).error is None
+    assert simulate("ndo_anc", REFERENCE, stop).error is None
 
 
-def run_fmpy(ssp: Path, stop: float) -> None:
+def run_fmpy_ssp(ssp: Path, stop: float) -> None:
     from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssv
+    from fmpy.ssp.ssd import Parameter, ParameterSet
 
     params = ParameterSet(name="explicit")
-    with zipfile.ZipFile(ssp) as zf:
-        for comp, name in (
-            ("plant", "plant_nominal.ssv"),
-            ("controller", "controller_ndo_anc.ssv"),
-        ):
-            zf.extract(f"resources/{name}", ssp.parent / "bench_ssv")
-            pset = read_ssv(str(ssp.parent / "bench_ssv" / "resources" / name))
-            for p in pset.parameters:
-                if p.type == "String":
-                    continue  # fmpy's set_value has no String branch; the defaults match
-                value = {"Real": float, "Integer": int}.get(p.type, str)(p.value)
-                params.parameters.append(
-                    Parameter(name=f"{comp}.{p.name}", type=p.type, value=value)
-                )
-    simulate_ssp(str(ssp), stop_time=stop, step_size=1e-3, parameter_set=params)
+    for comp, values in _parameters(ssp).items():
+        for name, value in values.items():
+            if isinstance(value, str):
+                continue  # fmpy's set_value has no String branch; the defaults match
+            kind = "Integer" if isinstance(value, int) else "Real"
+            params.parameters.append(Parameter(name=f"{comp}.{name}", type=kind, value=value))
+    simulate_ssp(str(ssp), stop_time=stop, step_size=STEP, parameter_set=params)
 
 
 def run_libcosim(ssp: Path, stop: float) -> None:
@@ -74,26 +150,91 @@ def run_libcosim(ssp: Path, stop: float) -> None:
     assert ex.simulate_until(target_time=round(stop * 1e9))
 
 
-def per_step_costs(n: int = 20000) -> None:
-    """Print the cost of one controller step per algorithm and of one plant step."""
+def _mean_p99(samples: list[float]) -> tuple[float, float]:
+    """(mean, 99th percentile) [us] of durations in seconds."""
+    arr = np.array(samples) * 1e6
+    return float(arr.mean()), float(np.percentile(arr, 99))
+
+
+def step_costs(stop: float, repeat: int) -> dict[str, tuple[float, float]]:
+    """Mean and p99 [us] of one controller step per algorithm and of one plant step.
+
+    Inputs are those of the closed loop (NDO-ANC on the benchmark reference); per
+    algorithm and for the plant, the pass with the smallest mean counts.
+    """
     from ehss_fmu.control import make_controller
     from ehss_fmu.control.gains import ALGORITHMS
+    from ehss_fmu.loop import simulate
+    from ehss_fmu.model.params import InitialState
     from ehss_fmu.model.plant import Plant
     from ehss_fmu.signals import make_reference
 
-    ref = make_reference("arctan_sine")
-    jets = [ref(k * 1e-3) for k in range(n)]
+    ref = make_reference(REFERENCE)
+    run = simulate("ndo_anc", ref, stop)
+    n = len(run.data)
+    meas = list(zip(run["plant.y"], run["plant.v"], run["plant.p_L"], strict=True))
+    commands = [float(u) for u in run["plant.u"]]
+    jets = [ref(k * STEP) for k in range(n)]
+    clock = time.perf_counter
+    out = {}
     for algorithm in ALGORITHMS:
-        ctrl = make_controller(algorithm)
-        t0 = time.perf_counter()
-        for k in range(n):
-            ctrl.step(k * 1e-3, (0.01, 0.1, 1e6), jets[k])
-        print(f"controller step {algorithm:8s} {(time.perf_counter() - t0) / n * 1e6:7.1f} us")
-    plant = Plant()
-    t0 = time.perf_counter()
-    for k in range(n):
-        plant.step(k * 1e-3, 1e-3, 0.5)
-    print(f"plant step (1 ms)        {(time.perf_counter() - t0) / n * 1e6:7.1f} us")
+        passes = []
+        for _ in range(repeat):
+            ctrl = make_controller(algorithm)
+            samples = []
+            for k in range(n):
+                t0 = clock()
+                ctrl.step(k * STEP, meas[k], jets[k])
+                samples.append(clock() - t0)
+            passes.append(_mean_p99(samples))
+        out[f"controller step {algorithm}"] = min(passes)
+    passes = []
+    for _ in range(repeat):
+        plant = Plant(initial=InitialState(y_0=float(run["plant.y"][0])))
+        samples = []
+        for k in range(n - 1):
+            t0 = clock()
+            plant.step(k * STEP, STEP, commands[k])
+            samples.append(clock() - t0)
+        passes.append(_mean_p99(samples))
+    out["plant step (1 ms)"] = min(passes)
+    return out
+
+
+def plant_accuracy(stop: float) -> dict[str, float]:
+    """Max error / range over (y, v, p_L) of the closed loop's plant against Radau."""
+    from scipy.integrate import solve_ivp
+
+    from ehss_fmu.loop import constraint_stress, simulate
+    from ehss_fmu.model.params import PAPER_DISTURBANCE
+    from ehss_fmu.model.plant import PlantModel, rhs, valve_opening
+    from ehss_fmu.signals import SIGNALS
+
+    out = {}
+    for scenario in [*SIGNALS, "stress"]:
+        if scenario == "stress":
+            run = constraint_stress("ndo_anc", stop)
+            model = PlantModel(disturbance=PAPER_DISTURBANCE)
+        else:
+            run = simulate("ndo_anc", scenario, stop)
+            model = PlantModel()
+        ours = np.column_stack([run["plant.y"], run["plant.v"], run["plant.p_L"]])
+        theirs = [ours[0]]
+        for k, u in enumerate(run["plant.u"][:-1]):
+            x_v = valve_opening(float(u), model.params)
+            sol = solve_ivp(
+                lambda tt, x, x_v=x_v, m=model: rhs(tt, x[0], x[1], x[2], x_v, 0.0, m),
+                (k * STEP, (k + 1) * STEP),
+                theirs[-1],
+                method="Radau",
+                rtol=1e-10,
+                atol=[1e-13, 1e-11, 1e-2],
+            )
+            theirs.append(sol.y[:, -1])
+        ref = np.array(theirs)
+        span = ref.max(axis=0) - ref.min(axis=0)
+        out[scenario] = float(np.max(np.max(np.abs(ours - ref), axis=0) / span))
+    return out
 
 
 def main() -> None:
@@ -102,33 +243,37 @@ def main() -> None:
     parser.add_argument("--stop", type=float, default=2.0)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("build"))
+    parser.add_argument("--accuracy-stop", type=float, default=0.5)
     args = parser.parse_args()
     from ehss_fmu.fmi.build import ensure_built
 
     ssp = ensure_built(args.out)["ssp"]
+    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    print(f"# {stamp}, {platform.node()}, {platform.processor() or platform.machine()}, ", end="")
+    print(f"Python {platform.python_version()}; {args.stop:g} s of {REFERENCE}, 1 ms steps")
     cases = {
-        "(a) FMUs via our master": lambda: run_master(ssp, args.stop),
-        "(b) in-process core loop": lambda: run_core(args.stop),
-        "(c) fmpy.ssp.simulate_ssp": lambda: run_fmpy(ssp, args.stop),
+        "(a) FMU pair, our master": lambda: run_master(ssp, args.stop),
+        "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, args.stop),
+        "(c) in-process core loop": lambda: run_core(args.stop),
         "(d) libcosim": lambda: run_libcosim(ssp, args.stop),
+        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(ssp, args.stop),
     }
     rates = {}
     for label, fn in cases.items():
         try:
             wall = best_of(fn, args.repeat)
         except Exception as exc:  # report, do not hide, a case that cannot run
-            print(f"{label:28s} failed: {exc}")
+            print(f"{label:34s} failed: {exc}")
             continue
         rates[label] = args.stop / wall
-        print(
-            f"{label:28s} {wall:8.3f} s wall for {args.stop:g} s"
-            f"  ->  {rates[label]:7.2f} x real time"
-        )
-    base = rates.get("(a) FMUs via our master")
+        print(f"{label:34s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time")
+    base = rates.get("(a) FMU pair, our master")
     if base:
-        print(
-            "ratios to (a):", ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items())
-        )
+        print("ratios to (a):", ", ".join(f"{k[:3]} {v / base:.2f}" for k, v in rates.items()))
+    for label, (mean, p99) in step_costs(args.stop, args.repeat).items():
+        print(f"{label:34s} mean {mean:6.1f} us   p99 {p99:6.1f} us")
+    for scenario, rel in plant_accuracy(args.accuracy_stop).items():
+        print(f"plant vs Radau, {scenario:18s} max error / range {rel:.2e}")
 
 
 if __name__ == "__main__":

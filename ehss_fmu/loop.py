@@ -78,21 +78,24 @@ def simulate(
     n = round(t_end / h)
     names = controller.INTERNALS
     t_arr = np.arange(n + 1) * h
-    out = np.full((n + 1, 6), np.nan)
-    internals = np.full((n + 1, len(names)), np.nan)
+    # Rows as Python tuples/lists, one array at the end: numpy scalars on the hot path
+    # (a numpy time, row assignments) cost more than the arithmetic they carry.
+    rows: list[tuple[float, ...]] = []
+    internal_rows: list[list[float]] = []
     u_prev = 0.0
     error = None
     k_done = n
+    jacobi = order == "jacobi"
     for k in range(n + 1):
-        t = t_arr[k]
+        t = k * h  # the same double as t_arr[k], as a float
         x = plant_block.state
         r = ref(t)
         u_k = controller.step(t, x, r)
-        u_apply = u_prev if order == "jacobi" else u_k
-        out[k] = (x[0], x[1], x[2], u_apply, r[0], r[1])
+        u_apply = u_prev if jacobi else u_k
+        rows.append((x[0], x[1], x[2], u_apply, r[0], r[1]))
         if names:
             d = controller.internals()
-            internals[k] = [d[name] for name in names]
+            internal_rows.append([d[name] for name in names])
         u_prev = u_k
         if k == n:
             break
@@ -103,16 +106,18 @@ def simulate(
             k_done = k
             break
     sl = slice(0, k_done + 1)
+    out = np.array(rows)[sl]
+    internals = np.array(internal_rows).reshape(len(internal_rows), len(names))[sl]
     columns = {
         "time": t_arr[sl],
-        "plant.u": out[sl, 3],
-        "plant.y": out[sl, 0],
-        "plant.v": out[sl, 1],
-        "plant.p_L": out[sl, 2],
-        "controller.y_d": out[sl, 4],
-        "controller.dy_d": out[sl, 5],
+        "plant.u": out[:, 3],
+        "plant.y": out[:, 0],
+        "plant.v": out[:, 1],
+        "plant.p_L": out[:, 2],
+        "controller.y_d": out[:, 4],
+        "controller.dy_d": out[:, 5],
     }
-    columns.update({f"controller.{name}": internals[sl, i] for i, name in enumerate(names)})
+    columns.update({f"controller.{name}": internals[:, i] for i, name in enumerate(names)})
     return RunResult(structured(columns), error=error, bounds=bounds.as_tuple())
 
 

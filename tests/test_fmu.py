@@ -90,6 +90,42 @@ def test_gauss_seidel_master_equals_core_gauss_seidel(fmu_dir: Path) -> None:
     assert np.max(np.abs(result["plant.y"] - core.y)) <= 1e-9 * np.max(np.abs(core.y))
 
 
+def test_recording_a_subset_keeps_the_exchange(fmu_dir: Path) -> None:
+    """``record`` picks the columns; every connection is still exchanged (same values)."""
+    full = run_ssp(fmu_dir / "ehss.ssp", stop_time=0.1)
+    names = ["plant.y", "controller.e", "plant.u"]
+    part = run_ssp(fmu_dir / "ehss.ssp", stop_time=0.1, record=names)
+    assert part.names == ("time", *names)
+    for name in ("time", *names):
+        assert np.array_equal(part[name], full[name]), name
+    with pytest.raises(MasterError, match="no variable 'yy'"):
+        run_ssp(fmu_dir / "ehss.ssp", stop_time=0.01, record=["plant.yy"])
+    with pytest.raises(MasterError, match="only Real"):
+        run_ssp(fmu_dir / "ehss.ssp", stop_time=0.01, record=["controller.algorithm"])
+
+
+def test_slave_get_set_real_equal_pythonfmu_s() -> None:
+    """The slaves' direct get_real/set_real equal pythonfmu's getter/setter loop."""
+    from pythonfmu import Fmi2Slave, Real
+
+    from controller_fmu.ehss_controller import EhssController
+    from plant_fmu.ehss_plant import EhssPlant
+
+    for cls in (EhssPlant, EhssController):
+        slave = cls(instance_name="probe", resources=str(ROOT))
+        reals = [vr for vr, var in slave.vars.items() if isinstance(var, Real)]
+        others = [vr for vr in slave.vars if vr not in reals]
+        assert slave.get_real(reals) == Fmi2Slave.get_real(slave, reals)
+        values = [float(i) + 0.5 for i in range(len(reals))]
+        slave.set_real(reals, values)
+        assert Fmi2Slave.get_real(slave, reals) == values
+        for vr in others[:2]:
+            with pytest.raises(TypeError):
+                slave.get_real([vr])
+            with pytest.raises(TypeError):
+                slave.set_real([vr], [1.0])
+
+
 def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
     exe = Path(sys.executable).with_name("fmpy")
     fmpy_cli = str(exe) if exe.exists() else shutil.which("fmpy")
