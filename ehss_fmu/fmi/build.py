@@ -30,11 +30,11 @@ from pathlib import Path
 from pythonfmu.builder import FmuBuilder
 
 from ..control import backstepping
-from ..model import plant
+from ..model import kernel, plant
 from . import ssp
 from .controller_variables import controller_table
 from .metadata import documentation_html, postprocess_fmu
-from .native import SHIM_SOURCE, compiler, install_shim
+from .native import SHIM_SOURCE, compile_kernel, compiler, install_shim
 from .plant_variables import plant_table
 from .variables import Variable
 
@@ -114,6 +114,8 @@ def _core_copy(name: str, package: str, tmp: Path) -> Path:
         target = dest / source.relative_to(PACKAGE_DIR)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(source, target)
+        if source.name == "kernel.py" and source.parent.name == "model":
+            compile_kernel(target.parent)  # the plant's compiled step, where gcc exists
     return dest
 
 
@@ -181,7 +183,7 @@ def pack_ssp(
 def source_stamp(link_libpython: bool = False) -> str:
     """Hash of everything that goes into the FMUs (core, slave scripts, shim)."""
     digest = hashlib.sha256(f"link_libpython={link_libpython}".encode())
-    paths = [*sorted(PACKAGE_DIR.rglob("*.py")), SHIM_SOURCE]
+    paths = [*sorted(PACKAGE_DIR.rglob("*.py")), SHIM_SOURCE, *kernel.SOURCES]
     paths += [slave_script(name) for name in FMU_NAMES]
     for path in paths:
         digest.update(str(path.relative_to(path.parents[1])).encode())
@@ -202,12 +204,17 @@ def is_current(out: Path) -> bool:
 def build_all(out: Path | str = "build", link_libpython: bool = False) -> dict[str, Path]:
     """Build both FMUs and the SSP into ``out``; returns their paths.
 
-    Where a C compiler exists, each FMU's linux64 binary gets the FMI shim (fmi2Error for
-    logged errors); ``link_libpython`` makes it load libpython as well, so non-Python
-    hosts need no LD_PRELOAD (see :mod:`ehss_fmu.fmi.native`; ties the FMUs to this
-    Python installation).
+    Where a C compiler exists, the plant's compiled step (:mod:`ehss_fmu.model.kernel`) is
+    built beside the package and into the plant FMU, and each FMU's linux64 binary gets
+    the FMI shim (fmi2Error for logged errors); ``link_libpython`` makes it load
+    libpython as well, so non-Python hosts need no LD_PRELOAD (see
+    :mod:`ehss_fmu.fmi.native`; ties the FMUs to this Python installation).
     """
     out = Path(out)
+    try:  # the in-process plant's kernel, beside the package's sources
+        compile_kernel(kernel.LIBRARY.parent)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        warnings.warn(f"plant kernel not built ({exc}): pure-Python plant", stacklevel=2)
     fmus = {name: build_fmu(name, out) for name in FMU_NAMES}
     if compiler() is not None:
         for fmu in fmus.values():

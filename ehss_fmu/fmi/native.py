@@ -67,6 +67,26 @@ def python_env() -> dict[str, str]:
     return env
 
 
+def compile_kernel(dest: Path) -> Path | None:
+    """Compile the plant kernel (:mod:`ehss_fmu.model.kernel`) into ``dest``; None without
+    a C compiler. No floating-point contraction: the kernel must round like the Python
+    path."""
+    from ..model import kernel
+
+    cc = compiler()
+    if cc is None:
+        return None
+    dest.mkdir(parents=True, exist_ok=True)
+    target = dest / kernel.LIBRARY.name
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off",
+         f'-DEHSS_KERNEL_HASH="{kernel.source_hash()}"',
+         "-o", str(target), str(kernel.SOURCES[0]), "-lm"],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    return target
+
+
 def install_shim(fmu: Path, with_libpython: bool = False) -> None:
     """Put the FMI shim in front of the linux64 binary of ``fmu`` (in place).
 

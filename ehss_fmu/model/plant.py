@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import kernel
 from .dop853 import dop853_substep
 from .hydraulics import (
     flow_gain,
@@ -92,18 +93,56 @@ class PlantModel:
         return self._cached("_advance", make_advance)
 
 
-def make_rhs(model: PlantModel):
-    """The right-hand side of ``model`` with its constants bound (the hot path)."""
+def constants(model: PlantModel) -> dict[str, float]:
+    """The constants of the right-hand side, the substep rule and the step, by name.
+
+    One place for all three (and for the compiled kernel, which takes them in the order
+    of :data:`ehss_fmu.model.kernel.KERNEL_CONSTANTS`).
+    """
     p = model.params
     d = model.disturbance
-    A_m, K_m, B_m = p.A / p.m, p.K / p.m, p.B / p.m
-    Fc_m, inv_vs = d.F_c / p.m, 1.0 / d.v_s
-    Fd0_m, Fda_m, wF = d.F_d0 / p.m, d.F_da / p.m, TWO_PI * d.f_F
-    Qd0, Qda, wQ = d.Q_d0, d.Q_da, TWO_PI * d.f_Q
-    gain = pressure_gain(p)
-    A, C_t, dp_supply = p.A, p.C_t, p.p_s - p.p_r
-    k_q = flow_gain(p)
-    dp_reg = model.solver.dp_reg
+    k_p = pressure_gain(p)
+    # The rates that do not depend on the state: hydraulic/spring mode, damping,
+    # friction, leakage.
+    base = math.sqrt((p.K + k_p * p.A * p.A) / p.m) + (p.B + d.F_c / d.v_s) / p.m + k_p * p.C_t
+    return {
+        "A_m": p.A / p.m,
+        "K_m": p.K / p.m,
+        "B_m": p.B / p.m,
+        "Fc_m": d.F_c / p.m,
+        "inv_vs": 1.0 / d.v_s,
+        "Fd0_m": d.F_d0 / p.m,
+        "Fda_m": d.F_da / p.m,
+        "wF": TWO_PI * d.f_F,
+        "Qd0": d.Q_d0,
+        "Qda": d.Q_da,
+        "wQ": TWO_PI * d.f_Q,
+        "gain": k_p,
+        "A": p.A,
+        "C_t": p.C_t,
+        "dp_supply": p.p_s - p.p_r,
+        "k_q": flow_gain(p),
+        "dp_reg": model.solver.dp_reg,
+        "h_max": model.solver.h_max,
+        "k_pq": k_p * flow_gain(p),
+        "base": base,
+        "band": 3.0 * d.v_s if d.F_c else -1.0,
+        "band_dv": BAND_STEP * d.v_s,
+        "stiff_step": STIFF_STEP,
+        "max_substeps": float(MAX_SUBSTEPS),
+        "u_max": p.u_max,
+        "k_v": p.k_v,
+        "inv_m": 1.0 / p.m,
+    }
+
+
+def make_rhs(model: PlantModel):
+    """The right-hand side of ``model`` with its constants bound (the hot path)."""
+    c = constants(model)
+    A_m, K_m, B_m, Fc_m, inv_vs = c["A_m"], c["K_m"], c["B_m"], c["Fc_m"], c["inv_vs"]
+    Fd0_m, Fda_m, wF, Qd0, Qda, wQ = c["Fd0_m"], c["Fda_m"], c["wF"], c["Qd0"], c["Qda"], c["wQ"]
+    gain, A, C_t, dp_supply = c["gain"], c["A"], c["C_t"], c["dp_supply"]
+    k_q, dp_reg = c["k_q"], c["dp_reg"]
     sin, tanh = math.sin, math.tanh
 
     def f(
@@ -145,17 +184,9 @@ MAX_SUBSTEPS = 2000
 
 def make_substeps(model: PlantModel):
     """``count(h, x_v, v, p_L, dv_dt, dp_dt) -> n`` of ``model`` (module docstring)."""
-    p = model.params
-    d = model.disturbance
-    h_max = model.solver.h_max
-    dp_reg = model.solver.dp_reg
-    dp_supply = p.p_s - p.p_r
-    k_p = pressure_gain(p)
-    k_pq = k_p * flow_gain(p)
-    # The rates that do not depend on the state: hydraulic/spring mode, damping, friction.
-    base = math.sqrt((p.K + k_p * p.A * p.A) / p.m) + (p.B + d.F_c / d.v_s) / p.m + k_p * p.C_t
-    band = 3.0 * d.v_s if d.F_c else -1.0
-    band_dv = BAND_STEP * d.v_s
+    c = constants(model)
+    h_max, dp_reg, dp_supply, k_pq = c["h_max"], c["dp_reg"], c["dp_supply"], c["k_pq"]
+    base, band, band_dv = c["base"], c["band"], c["band_dv"]
     ceil = math.ceil
 
     def count(h: float, x_v: float, v: float, p_L: float, dv_dt: float, dp_dt: float) -> int:
@@ -172,17 +203,22 @@ def make_substeps(model: PlantModel):
     return count
 
 
-def make_advance(model: PlantModel):
+def make_advance(model: PlantModel, compiled: bool | None = None):
     """``advance(t, state, h, u, F_ext, n=None)`` of ``model``: one communication step.
 
     ``n`` forces the substep count (convergence tests); by default
-    :func:`make_substeps` chooses it from the state.
+    :func:`make_substeps` chooses it from the state. ``compiled``: use the C kernel
+    (:mod:`ehss_fmu.model.kernel`; None: where it is built and not switched off), else
+    the pure-Python path below; both give the same results to rounding.
     """
-    p = model.params
+    if compiled is None:
+        compiled = kernel.enabled()
+    if compiled:
+        return kernel.make_advance(constants(model))
+    c = constants(model)
     f = model.rhs
     count = model.substeps
-    inv_m = 1.0 / p.m
-    u_max, k_v = p.u_max, p.k_v
+    inv_m, u_max, k_v = c["inv_m"], c["u_max"], c["k_v"]
 
     def advance(
         t: float, state: tuple[float, float, float], h: float, u: float, F_ext: float, n=None
@@ -268,12 +304,13 @@ class Plant:
         Raises ``ValueError`` for a non-finite input and ``FloatingPointError`` if the
         state stops being finite (an unstable loop), so no NaN is ever returned.
         """
-        if not math.isfinite(u):
+        isfinite = math.isfinite
+        if not isfinite(u):
             raise ValueError(f"plant input u = {u!r} V at t = {t:g} s is not finite")
-        if not math.isfinite(F_ext):
+        if not isfinite(F_ext):
             raise ValueError(f"plant input F_ext = {F_ext!r} N at t = {t:g} s is not finite")
         new = self.model.advance(t, self.state, h, u, F_ext)
-        if not all(math.isfinite(x) for x in new):
+        if not (isfinite(new[0]) and isfinite(new[1]) and isfinite(new[2])):
             raise FloatingPointError(
                 f"plant state became non-finite at t = {t + h:g} s (from {self.state})"
             )

@@ -1,0 +1,98 @@
+"""The plant's step compiled: ``csrc/plant_kernel.c`` loaded with ctypes, if built.
+
+``ehss build`` compiles the kernel into this package (``_plant_kernel.so``) and into
+each plant FMU. Where it is missing (no compiler, another platform) or switched off
+(:func:`set_enabled`, or the environment variable ``EHSS_PURE_PYTHON=1``), the plant
+runs the pure-Python path of :func:`ehss_fmu.model.plant.make_advance`; the two agree
+to rounding (a test checks 1e-12 relative). The kernel repeats the Python arithmetic
+operand for operand (see the C source), so there is nothing to tune in one path only.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+LIBRARY = HERE / "_plant_kernel.so"
+SOURCES = (HERE / "csrc" / "plant_kernel.c", HERE / "csrc" / "dop853_tableau.h")
+#: The constants the kernel takes, in the order of the enum in ``plant_kernel.c``.
+KERNEL_CONSTANTS = (
+    "A_m", "K_m", "B_m", "Fc_m", "inv_vs", "Fd0_m", "Fda_m", "wF", "Qd0", "Qda", "wQ",
+    "gain", "A", "C_t", "dp_supply", "k_q", "dp_reg",
+    "h_max", "k_pq", "base", "band", "band_dv", "stiff_step", "max_substeps",
+    "u_max", "k_v", "inv_m",
+)  # fmt: skip
+
+_lib: ctypes.CDLL | None = None
+_switch = os.environ.get("EHSS_PURE_PYTHON", "") not in ("1", "true", "yes")
+
+
+def source_hash() -> str | None:
+    """SHA-256 of the kernel's C sources (None where they are not shipped, as in an FMU)."""
+    if not all(path.exists() for path in SOURCES):
+        return None
+    digest = hashlib.sha256()
+    for path in SOURCES:
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _load() -> ctypes.CDLL | None:
+    global _lib
+    if _lib is None and LIBRARY.exists():
+        try:
+            lib = ctypes.CDLL(str(LIBRARY))
+        except OSError:
+            return None
+        lib.ehss_plant_kernel_hash.restype = ctypes.c_char_p
+        expected = source_hash()
+        built = lib.ehss_plant_kernel_hash().decode()
+        if lib.ehss_plant_constant_count() != len(KERNEL_CONSTANTS) or (
+            expected is not None and built != expected
+        ):
+            return None  # built from other sources: stale, never trusted
+        fn = lib.ehss_plant_advance
+        fn.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.c_double, ctypes.c_double,
+                       ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                       ctypes.POINTER(ctypes.c_double)]  # fmt: skip
+        fn.restype = ctypes.c_int
+        _lib = lib
+    return _lib
+
+
+def available() -> bool:
+    """True if the compiled kernel is built and loads."""
+    return _load() is not None
+
+
+def enabled() -> bool:
+    """True if plants built from now on use the compiled kernel."""
+    return _switch and available()
+
+
+def set_enabled(on: bool) -> None:
+    """Switch the kernel on (where available) or off for plants built from now on."""
+    global _switch
+    _switch = bool(on)
+
+
+def make_advance(constants: dict[str, float]):
+    """``advance(t, state, h, u, F_ext, n=None)`` on the kernel, for these constants."""
+    lib = _load()
+    if lib is None:
+        raise RuntimeError(f"the plant kernel {LIBRARY} is not built")
+    fn = lib.ehss_plant_advance
+    c = (ctypes.c_double * len(KERNEL_CONSTANTS))(*[constants[k] for k in KERNEL_CONSTANTS])
+    buf = (ctypes.c_double * 3)()
+
+    def advance(
+        t: float, state: tuple[float, float, float], h: float, u: float, F_ext: float, n=None
+    ) -> tuple[float, float, float]:
+        buf[0], buf[1], buf[2] = state
+        fn(c, t, h, u, F_ext, 0 if n is None else n, buf)
+        return buf[0], buf[1], buf[2]
+
+    return advance
