@@ -15,6 +15,11 @@ accuracy: the closed loop's plant trajectory on every reference and in the const
 stress scenario against scipy's Radau (rtol 1e-10) driven by the same commands, as max
 error / range over (y, v, p_L). Prints the table and the ratios. No targets: it measures.
 
+The speeds and step costs are printed for both paths of the plant: its compiled step
+(``[C]``, :mod:`ehss_fmu.model.kernel`, as ``ehss build`` makes it) and the pure-Python
+fallback (``[py]``, measured in a child process with ``EHSS_PURE_PYTHON=1``: an FMU's
+core is imported once per process, so the switch must precede the first FMU).
+
 Usage::
 
     python bench/cosim.py [--stop 2] [--repeat 3] [--out build] [--accuracy-stop 0.5]
@@ -23,7 +28,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import subprocess
+import sys
 import time
 import zipfile
 from datetime import datetime, timezone
@@ -172,8 +180,10 @@ def step_costs(stop: float, repeat: int) -> dict[str, tuple[float, float]]:
     ref = make_reference(REFERENCE)
     run = simulate("ndo_anc", ref, stop)
     n = len(run.data)
-    meas = list(zip(run["plant.y"], run["plant.v"], run["plant.p_L"], strict=True))
-    commands = [float(u) for u in run["plant.u"]]
+    # Python floats, as an FMU receives them (numpy scalars would slow the arithmetic).
+    columns = (run["plant.y"].tolist(), run["plant.v"].tolist(), run["plant.p_L"].tolist())
+    meas = list(zip(*columns, strict=True))
+    commands = run["plant.u"].tolist()
     jets = [ref(k * STEP) for k in range(n)]
     clock = time.perf_counter
     out = {}
@@ -237,6 +247,33 @@ def plant_accuracy(stop: float) -> dict[str, float]:
     return out
 
 
+def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
+    """Print the speed of every case, their ratios and the step costs."""
+    cases = {
+        "(a) FMU pair, our master": lambda: run_master(ssp, stop),
+        "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, stop),
+        "(c) in-process core loop": lambda: run_core(stop),
+        "(d) libcosim": lambda: run_libcosim(ssp, stop),
+        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(ssp, stop),
+    }
+    rates = {}
+    for label, fn in cases.items():
+        name = f"{label} [{tag}]"
+        try:
+            wall = best_of(fn, repeat)
+        except Exception as exc:  # report, do not hide, a case that cannot run
+            print(f"{name:40s} failed: {exc}", flush=True)
+            continue
+        rates[label] = stop / wall
+        print(f"{name:40s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time", flush=True)
+    base = rates.get("(a) FMU pair, our master")
+    if base:
+        ratios = ", ".join(f"{k[:3]} {v / base:.2f}" for k, v in rates.items())
+        print(f"ratios to (a) [{tag}]: {ratios}", flush=True)
+    for label, (mean, p99) in step_costs(stop, repeat).items():
+        print(f"{label + f' [{tag}]':40s} mean {mean:6.1f} us   p99 {p99:6.1f} us", flush=True)
+
+
 def main() -> None:
     """Measure and print."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -244,34 +281,27 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("build"))
     parser.add_argument("--accuracy-stop", type=float, default=0.5)
+    parser.add_argument("--only-python", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     from ehss_fmu.fmi.build import ensure_built
+    from ehss_fmu.model import kernel
 
     ssp = ensure_built(args.out)["ssp"]
+    if args.only_python:  # the child of the run below
+        measure(ssp, args.stop, args.repeat, "py")
+        return
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(f"# {stamp}, {platform.node()}, {platform.processor() or platform.machine()}, ", end="")
-    print(f"Python {platform.python_version()}; {args.stop:g} s of {REFERENCE}, 1 ms steps")
-    cases = {
-        "(a) FMU pair, our master": lambda: run_master(ssp, args.stop),
-        "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, args.stop),
-        "(c) in-process core loop": lambda: run_core(args.stop),
-        "(d) libcosim": lambda: run_libcosim(ssp, args.stop),
-        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(ssp, args.stop),
-    }
-    rates = {}
-    for label, fn in cases.items():
-        try:
-            wall = best_of(fn, args.repeat)
-        except Exception as exc:  # report, do not hide, a case that cannot run
-            print(f"{label:34s} failed: {exc}")
-            continue
-        rates[label] = args.stop / wall
-        print(f"{label:34s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time")
-    base = rates.get("(a) FMU pair, our master")
-    if base:
-        print("ratios to (a):", ", ".join(f"{k[:3]} {v / base:.2f}" for k, v in rates.items()))
-    for label, (mean, p99) in step_costs(args.stop, args.repeat).items():
-        print(f"{label:34s} mean {mean:6.1f} us   p99 {p99:6.1f} us")
+    print(f"{os.cpu_count()} CPUs, Python {platform.python_version()}; ", end="")
+    print(f"{args.stop:g} s of {REFERENCE}, 1 ms steps, best of {args.repeat}", flush=True)
+    if kernel.available():
+        measure(ssp, args.stop, args.repeat, "C")
+        child = [sys.executable, __file__, "--only-python", "--stop", str(args.stop)]
+        child += ["--repeat", str(args.repeat), "--out", str(args.out)]
+        subprocess.run(child, check=True, env={**os.environ, "EHSS_PURE_PYTHON": "1"})
+    else:
+        print("plant kernel not built (no C compiler): the pure-Python path only")
+        measure(ssp, args.stop, args.repeat, "py")
     for scenario, rel in plant_accuracy(args.accuracy_stop).items():
         print(f"plant vs Radau, {scenario:18s} max error / range {rel:.2e}")
 

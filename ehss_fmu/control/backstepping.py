@@ -181,54 +181,63 @@ class Backstepping(Controller):
         x = (x1, x2, x3)
         f = (0.0, f2, f3)
         k = (g.k_1, g.k_2, g.k_3)
-        if self.use_nn:
+        maps, filters, lam, knee = self.maps, self.filters, self.lam, self.knee
+        use_nn = self.use_nn
+        laws = self.laws if use_nn else ()
+        if use_nn:
             c_y, c_v, c3 = self.scales
             # Phi'Phi of the inputs (x1), (x1, x2), (x1, x2, x3): prefixes of one product.
             phis = self.rbf.phi_sq_prefixes((x1 / c_y, x2 / c_v, x3 / c3))
         else:
             phis = [0.0, 0.0, 0.0]
-        M1 = self.maps[0]
+        M1 = maps[0]
         target = M1.to_s(reference[0])  # s_d, then beta_1, beta_2
         d_target = M1.mu(reference[0]) * reference[1]  # ds_d/dt, then q2_1, q2_2
         z = [0.0, 0.0, 0.0]
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]
         betas, q1s, q2s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+        coupling = g.coupling
         for i in range(3):
-            M = self.maps[i]
+            M = maps[i]
             mu = M.mu(x[i])
             z_i = M.to_s(x[i]) - target
             h_i = M.divided_difference(target, z_i)
             a = -f[i] - D[i] + d_target / mu - k[i] * h_i * z_i
             if i:  # cancel the coupling from step i - 1
-                a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
-            if self.use_nn:
-                a -= self.laws[i].term(mu, z_i, phis[i])
+                a -= coupling * mus[i - 1] * h_i * z[i - 1] / mu
+            if use_nn:
+                a -= laws[i].term(mu, z_i, phis[i])
             z[i], mus[i] = z_i, mu
             if i < 2:
                 alpha[i] = a
-                nxt = self.maps[i + 1]
-                beta = nxt.to_s(nxt.saturate(a, self.lam, self.knee))
-                filt = self.filters[i]
+                nxt = maps[i + 1]
+                beta = nxt.to_s(nxt.saturate(a, lam, knee))
+                filt = filters[i]
                 filt.start(beta)
-                betas[i], q1s[i], q2s[i] = beta, filt.q1, filt.q2
-                target, d_target = beta, filt.q2
+                q2 = filt.q2
+                betas[i], q1s[i], q2s[i] = beta, filt.q1, q2
+                target, d_target = beta, q2
             else:
                 alpha[i] = a / model.g3(x3, a)
         if self.constrained:
-            u = self.maps[3].saturate(alpha[2], self.lam, self.knee)
+            u = maps[3].saturate(alpha[2], lam, knee)
         else:
             u = clip(alpha[2], -self.bounds.c_u, self.bounds.c_u)
 
         # Advance the dynamic parts to the next sample (inputs held).
-        if self.use_nn:
+        if use_nn:
             for i in range(3):
-                self.laws[i].update(mus[i], z[i], phis[i])
-        self.filters[0].update(betas[0])
-        self.filters[1].update(betas[1])
-        self.u_history[1] = self.u_history[0]
-        self.u_history[0] = u
-        theta = tuple(law.theta for law in self.laws) if self.use_nn else (0.0, 0.0, 0.0)
+                laws[i].update(mus[i], z[i], phis[i])
+        filters[0].update(betas[0])
+        filters[1].update(betas[1])
+        history = self.u_history
+        history[1] = history[0]
+        history[0] = u
+        if use_nn:
+            theta = (laws[0].theta, laws[1].theta, laws[2].theta)
+        else:
+            theta = (0.0, 0.0, 0.0)
         self._last = {
             "z_1": z[0], "z_2": z[1], "z_3": z[2],
             "alpha_1": alpha[0], "alpha_2": alpha[1], "alpha_3": alpha[2],
