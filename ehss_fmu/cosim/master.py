@@ -45,6 +45,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
     fmi2True,
+    fmi2Warning,
 )
 from fmpy.logging import addLoggerProxy
 from fmpy.ssp.ssd import read_ssd, read_ssv
@@ -467,14 +468,37 @@ def _failure(
     return MasterError(f"component {comp.name!r} at t = {t:g} s: {exc} FMU says: {detail}")
 
 
+def _raw(fmu: FMU2Slave, name: str) -> Callable[..., Any]:
+    """The FMI function ``name`` of ``fmu`` as a bare ctypes call that raises
+    FMICallException on a status above fmi2Warning, as fmpy's wrapper does.
+
+    fmpy's own wrapper (logging hooks, a dict lookup per call) is used where its table
+    of loaded functions (``_functions``, fmpy 0.3) is not there.
+    """
+    functions = getattr(fmu, "_functions", None)
+    f = functions.get(name) if isinstance(functions, dict) else None
+    if f is None or getattr(fmu, "fmiCallLogger", None) is not None:
+        return getattr(fmu, name)
+
+    def call(*args: Any) -> int:
+        status = f(*args)
+        if status > fmi2Warning:
+            raise FMICallException(function=name, status=status)
+        return status
+
+    return call
+
+
 class _Port:
     """One component's batched I/O: value references and value buffers, allocated once."""
 
     def __init__(self, comp: _Component, out_vrs: list[int], in_vrs: list[int]):
         fmu = comp.fmu
         self.comp = comp
-        self.fmu = fmu
         self.handle = fmu.component
+        self.get_real = _raw(fmu, "fmi2GetReal")
+        self.set_real = _raw(fmu, "fmi2SetReal")
+        self.do_step = _raw(fmu, "fmi2DoStep")
         self.n_out, self.n_in = len(out_vrs), len(in_vrs)
         self.out_vrs = (c_uint * self.n_out)(*out_vrs)
         self.out = (c_double * self.n_out)()
@@ -487,14 +511,17 @@ class _Port:
 
     def read(self) -> None:
         if self.n_out:
-            self.fmu.fmi2GetReal(self.handle, self.out_vrs, self.n_out, self.out)
+            self.get_real(self.handle, self.out_vrs, self.n_out, self.out)
 
     def feed(self) -> None:
         if self.n_in:
             inp = self.inp
             for slot, src, j in self.feeds:
                 inp[slot] = src.out[j]
-            self.fmu.fmi2SetReal(self.handle, self.in_vrs, self.n_in, inp)
+            self.set_real(self.handle, self.in_vrs, self.n_in, inp)
+
+    def step(self, t: float, h: float) -> None:
+        self.do_step(self.handle, t, h, fmi2True)
 
 
 def _run(
@@ -568,7 +595,7 @@ def _run(
                     break
                 for port in port_list:
                     current = port
-                    port.fmu.fmi2DoStep(port.handle, t, h, fmi2True)
+                    port.step(t, h)
                 for port in port_list:
                     current = port
                     port.read()
@@ -578,7 +605,7 @@ def _run(
                     if port.n_in:
                         port.feed()
                         ins[port.comp.name][k] = port.in_view
-                    port.fmu.fmi2DoStep(port.handle, t, h, fmi2True)
+                    port.step(t, h)
                     port.read()
         except FMICallException as exc:
             name = current.comp.name
