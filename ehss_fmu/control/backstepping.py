@@ -234,20 +234,24 @@ class Backstepping(Controller):
         history = self.u_history
         history[1] = history[0]
         history[0] = u
+        # In place: no dict per step (callers copy the values they keep).
+        last = self._last
+        last["z_1"], last["z_2"], last["z_3"] = z
+        last["alpha_1"], last["alpha_2"], last["alpha_3"] = alpha
+        last["beta_1"], last["beta_2"] = betas
+        last["q1_1"], last["q2_1"], last["q1_2"], last["q2_2"] = q1s[0], q2s[0], q1s[1], q2s[1]
+        last["Dhat_1"], last["Dhat_2"], last["Dhat_3"] = D
         if use_nn:
-            theta = (laws[0].theta, laws[1].theta, laws[2].theta)
-        else:
-            theta = (0.0, 0.0, 0.0)
-        self._last = {
-            "z_1": z[0], "z_2": z[1], "z_3": z[2],
-            "alpha_1": alpha[0], "alpha_2": alpha[1], "alpha_3": alpha[2],
-            "beta_1": betas[0], "beta_2": betas[1],
-            "q1_1": q1s[0], "q2_1": q2s[0], "q1_2": q1s[1], "q2_2": q2s[1],
-            "Dhat_1": D[0], "Dhat_2": D[1], "Dhat_3": D[2],
-            "theta_1": theta[0], "theta_2": theta[1], "theta_3": theta[2],
-        }  # fmt: skip
+            last["theta_1"], last["theta_2"], last["theta_3"] = (
+                laws[0].theta,
+                laws[1].theta,
+                laws[2].theta,
+            )
         return u
 
     def internals(self) -> dict[str, float]:
-        """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters."""
+        """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters.
+
+        The same dict, updated by every step: copy what you keep.
+        """
         return self._last

@@ -223,7 +223,10 @@ class RBFNetwork:
         exp = math.exp
         centres = self.centres
         for x in inputs:
-            total *= sum([exp(-k * (x - c) * (x - c)) for c in centres])
+            acc = 0.0  # a plain running sum (no list per dimension on the hot path)
+            for c in centres:
+                acc += exp(-k * (x - c) * (x - c))
+            total *= acc
             out.append(total)
         return out
 
