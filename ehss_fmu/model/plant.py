@@ -19,7 +19,7 @@ split into ``n`` equal substeps chosen from the state (:func:`make_substeps`)::
 pressure mode's own rate at the smallest drop ``dp_near`` the current pressure rate can
 reach within the step (1e5 1/s near the supply), the third the friction's; ``Z`` keeps
 ``rho dt`` where the 8th-order error of the hydraulic mode, excited afresh by every new
-input, stays below 1e-7 of the range (checked against Radau on every reference).
+input, stays below 5e-8 of the range (checked against Radau on every reference).
 ``band`` resolves a crossing of the friction's tanh band ``|v| < v_s``.
 """
 
@@ -174,9 +174,10 @@ def rhs(
 
 
 #: Largest rho dt of a DOP853 substep (rho: the rate bound of the module docstring).
-#: Calibrated against Radau: every reference and the stress scenario stay below 2e-8
-#: of their range (the bar is 1e-6); 2.0 would give 4e-8 on arctan_sine.
-STIFF_STEP = 1.5
+#: Calibrated against Radau: every reference and the stress scenario stay below 5e-8
+#: of their range (the bar is 1e-6). 2.2 takes one substep at 1 ms up to arctan_sine's
+#: peak orifice rate; 1.0 would be 100x more accurate there at 1.6x the substeps.
+STIFF_STEP = 2.2
 #: Largest change of v within a substep inside the friction's tanh band [v_s].
 BAND_STEP = 0.25
 MAX_SUBSTEPS = 2000
