@@ -291,8 +291,11 @@ def main() -> None:
     parser.add_argument("--only-python", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     from ehss_fmu.fmi.build import ensure_built
-    from ehss_fmu.model import kernel
 
+    try:
+        from ehss_fmu.model import kernel
+    except ImportError:  # a checkout from before the kernel: it measures the same way
+        kernel = None
     ssp = ensure_built(args.out)["ssp"]
     if args.only_python:  # the child of the run below
         measure(ssp, args.stop, args.repeat, "py")
@@ -301,7 +304,7 @@ def main() -> None:
     print(f"# {stamp}, {platform.node()}, {platform.processor() or platform.machine()}, ", end="")
     print(f"{os.cpu_count()} CPUs, Python {platform.python_version()}; ", end="")
     print(f"{args.stop:g} s of {REFERENCE}, 1 ms steps, best of {args.repeat}", flush=True)
-    if kernel.available():
+    if kernel is not None and kernel.available():
         measure(ssp, args.stop, args.repeat, "C")
         child = [sys.executable, __file__, "--only-python", "--stop", str(args.stop)]
         child += ["--repeat", str(args.repeat), "--out", str(args.out)]

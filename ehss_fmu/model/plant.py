@@ -21,6 +21,10 @@ reach within the step (1e5 1/s near the supply), the third the friction's; ``Z``
 ``rho dt`` where the 8th-order error of the hydraulic mode, excited afresh by every new
 input, stays below 5e-8 of the range (checked against Radau on every reference).
 ``band`` resolves a crossing of the friction's tanh band ``|v| < v_s``.
+
+Where ``ehss build`` compiled it, the same step runs in C (:mod:`ehss_fmu.model.kernel`,
+operand for operand the code below, so the two agree to rounding); elsewhere, or with
+``EHSS_PURE_PYTHON=1``, the pure-Python code runs.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..scalar import clip
 from . import kernel
 from .dop853 import dop853_substep
 from .hydraulics import (
@@ -224,7 +229,7 @@ def make_advance(model: PlantModel, compiled: bool | None = None):
     def advance(
         t: float, state: tuple[float, float, float], h: float, u: float, F_ext: float, n=None
     ) -> tuple[float, float, float]:
-        x_v = k_v * (u_max if u > u_max else (-u_max if u < -u_max else u))  # valve_opening
+        x_v = k_v * clip(u, -u_max, u_max)  # valve_opening, without the attribute lookups
         F = F_ext * inv_m
         y, v, p_L = state
         k1 = f(t, y, v, p_L, x_v, F)  # also the first stage of the first substep
