@@ -110,11 +110,15 @@ class EhssController(EhssSlave):
                 f"{self.h!r} s; the sampled design needs a fixed step",
             )
             return False
-        inputs = MEASURED + (EXTERNAL if self.reference is None else ())
-        problem = first_non_finite(values, inputs, current_time)
-        if problem:
-            self.log_error(f"controller: {problem}")
-            return False
+        meas = (values["y"], values["v"], values["p_L"])
+        isfinite = math.isfinite
+        finite = isfinite(meas[0]) and isfinite(meas[1]) and isfinite(meas[2])
+        if not finite or self.reference is None:  # the slow path names the first bad input
+            inputs = MEASURED + (EXTERNAL if self.reference is None else ())
+            problem = first_non_finite(values, inputs, current_time)
+            if problem:
+                self.log_error(f"controller: {problem}")
+                return False
         cached = self.next_jet
         # The master's t_k = t_0 + k h may differ from t_k-1 + h in the last bit.
         if cached is not None and abs(cached[0] - current_time) <= 1e-9 * step_size:
@@ -122,7 +126,6 @@ class EhssController(EhssSlave):
         else:
             jet = self._reference_jet(current_time, step_size)
         self.ddy_prev = values["ddy_ref"]
-        meas = (values["y"], values["v"], values["p_L"])
         u = self.controller.step(current_time, meas, jet)
         if not math.isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")

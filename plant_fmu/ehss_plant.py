@@ -36,9 +36,9 @@ class EhssPlant(EhssSlave):
 
     def _publish(self) -> None:
         assert self.plant is not None
-        y, vel, p_L = self.plant.state
-        x_v, Q_L = self.plant.flow(self.values["u"])
-        self.values.update(y=y, v=vel, p_L=p_L, x_v=x_v, Q_L=Q_L)
+        values = self.values
+        values["y"], values["v"], values["p_L"] = self.plant.state
+        values["x_v"], values["Q_L"] = self.plant.flow(values["u"])
 
     def do_step(self, current_time, step_size):
         if self.plant is None:
