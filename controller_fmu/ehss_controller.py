@@ -20,7 +20,16 @@ class EhssController(EhssSlave):
     """NDO-ANC (or a baseline: anc, bc, smc, pid) position controller of the EHSS."""
 
     description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
-    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready")
+    STATE_ATTRS = (
+        "controller",
+        "reference",
+        "h",
+        "ddy_prev",
+        "start_time",
+        "groups",
+        "ready",
+        "next_jet",
+    )
 
     def __init__(self, **kwargs):
         super().__init__(controller_table(), **kwargs)
@@ -31,6 +40,9 @@ class EhssController(EhssSlave):
         self.start_time = 0.0
         self.groups: dict = {}
         self.ready = False  # parameters accepted in exit_initialization_mode
+        # (t, jet) of the built-in reference at the end of the last step: the next step
+        # starts there, so the jet is evaluated once per step.
+        self.next_jet: tuple[float, tuple] | None = None
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -49,6 +61,7 @@ class EhssController(EhssSlave):
                 self.reference = make_reference(config.reference, **ref_params.__dict__)
             self.groups = groups
             self.controller = None  # built at the first do_step, with its step size
+            self.next_jet = None
             self.values["u"] = 0.0
             jet = self._reference_jet(self.start_time, None)
             self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
@@ -115,14 +128,22 @@ class EhssController(EhssSlave):
                 f"{self.h!r} s; the sampled design needs a fixed step",
             )
             return False
-        inputs = MEASURED + (EXTERNAL if self.reference is None else ())
-        problem = first_non_finite(values, inputs, current_time)
-        if problem:
-            self.log_error(f"controller: {problem}")
-            return False
-        jet = self._reference_jet(current_time, step_size)
-        self.ddy_prev = values["ddy_ref"]
         meas = (values["y"], values["v"], values["p_L"])
+        isfinite = math.isfinite
+        finite = isfinite(meas[0]) and isfinite(meas[1]) and isfinite(meas[2])
+        if not finite or self.reference is None:  # the slow path names the first bad input
+            inputs = MEASURED + (EXTERNAL if self.reference is None else ())
+            problem = first_non_finite(values, inputs, current_time)
+            if problem:
+                self.log_error(f"controller: {problem}")
+                return False
+        cached = self.next_jet
+        # The master's t_k = t_0 + k h may differ from t_k-1 + h in the last bit.
+        if cached is not None and abs(cached[0] - current_time) <= 1e-9 * step_size:
+            jet = cached[1]
+        else:
+            jet = self._reference_jet(current_time, step_size)
+        self.ddy_prev = values["ddy_ref"]
         u = self.controller.step(current_time, meas, jet)
         if not math.isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
@@ -130,6 +151,9 @@ class EhssController(EhssSlave):
         values["u"] = u
         values["e"] = meas[0] - jet[0]
         values.update(self.controller.internals())
-        nxt = self._reference_jet(current_time + step_size, step_size)
+        t_next = current_time + step_size
+        nxt = self._reference_jet(t_next, step_size)
+        if self.reference is not None:  # not an external one: it depends on the next inputs
+            self.next_jet = (t_next, nxt)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

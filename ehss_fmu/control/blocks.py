@@ -212,8 +212,23 @@ class RBFNetwork:
         k = self._k
         exp = math.exp
         for x in inputs:
-            total *= sum(exp(-k * (x - c) * (x - c)) for c in self.centres)
+            total *= sum([exp(-k * (x - c) * (x - c)) for c in self.centres])
         return total
+
+    def phi_sq_prefixes(self, inputs: tuple[float, ...]) -> list[float]:
+        """[phi_sq(inputs[:1]), phi_sq(inputs[:2]), ...]: each factor computed once."""
+        out = []
+        total = 1.0
+        k = self._k
+        exp = math.exp
+        centres = self.centres
+        for x in inputs:
+            acc = 0.0  # a plain running sum (no list per dimension on the hot path)
+            for c in centres:
+                acc += exp(-k * (x - c) * (x - c))
+            total *= acc
+            out.append(total)
+        return out
 
     def basis(self, inputs: tuple[float, ...]) -> np.ndarray:
         """The full basis vector Phi(X) (for tests and inspection; not on the hot path)."""

@@ -14,9 +14,7 @@ use it to compensate the Jacobi master's one-sample delay.
 
 from __future__ import annotations
 
-import math
-
-from ..model.hydraulics import sroot
+from ..model.hydraulics import flow_gain, orifice_root, pressure_gain
 from ..model.params import PlantParams, SolverParams
 
 
@@ -27,9 +25,10 @@ class NominalModel:
 
     def __init__(self, p: PlantParams, dp_reg: float = SolverParams().dp_reg):
         self.p = p
-        self.th1 = 4.0 * p.beta_e * p.A**2 / (p.m * p.V_t)
-        self.th2 = 4.0 * p.beta_e * p.C_t / p.V_t
-        self.b = 4.0 * p.beta_e * p.A * p.C_d * p.w * p.k_v / (p.m * p.V_t * math.sqrt(p.rho))
+        k_p = pressure_gain(p)
+        self.th1 = k_p * p.A**2 / p.m
+        self.th2 = k_p * p.C_t
+        self.b = k_p * p.A * flow_gain(p) * p.k_v / p.m
         self.dp_reg = dp_reg
         self.p_to_x3 = p.A / p.m
         self.x3_to_p = p.m / p.A
@@ -46,7 +45,8 @@ class NominalModel:
     def g3(self, x3: float, sign: float) -> float:
         """Input gain b sroot(p_s - p_r - sgn(u) p_L) [m/(s3 V)] for a command of ``sign``."""
         p_L = self.x3_to_p * x3
-        return self.b * sroot(self.dp_supply - (p_L if sign >= 0.0 else -p_L), self.dp_reg)
+        direction = 1.0 if sign >= 0.0 else -1.0
+        return self.b * orifice_root(p_L, direction, self.dp_supply, self.dp_reg)
 
     def derivatives(
         self, x1: float, x2: float, x3: float, u: float, D: tuple[float, float, float]
@@ -66,13 +66,30 @@ class NominalModel:
         h: float,
         substeps: int = 4,
     ) -> tuple[float, float, float]:
-        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay)."""
+        """State after ``h`` [s] with ``u`` [V] held (Heun substeps; compensates the delay).
+
+        The same arithmetic as :meth:`derivatives`, inlined (the controllers' hot path).
+        """
         x1, x2, x3 = x
+        D1, D2, D3 = D
         dt = h / substeps
+        half = 0.5 * dt
+        p = self.p
+        K, B, m = p.K, p.B, p.m
+        th1, th2, b = self.th1, self.th2, self.b
+        to_p, dp_supply, dp_reg = self.x3_to_p, self.dp_supply, self.dp_reg
+        direction = 1.0 if u >= 0.0 else -1.0  # u is held: one metering edge throughout
         for _ in range(substeps):
-            a = self.derivatives(x1, x2, x3, u, D)
-            b = self.derivatives(x1 + dt * a[0], x2 + dt * a[1], x3 + dt * a[2], u, D)
-            x1 += 0.5 * dt * (a[0] + b[0])
-            x2 += 0.5 * dt * (a[1] + b[1])
-            x3 += 0.5 * dt * (a[2] + b[2])
+            a1 = x2 + D1
+            a2 = x3 + -(K * x1 + B * x2) / m + D2
+            g = b * orifice_root(to_p * x3, direction, dp_supply, dp_reg)
+            a3 = -th1 * x2 - th2 * x3 + g * u + D3
+            y1, y2, y3 = x1 + dt * a1, x2 + dt * a2, x3 + dt * a3
+            b1 = y2 + D1
+            b2 = y3 + -(K * y1 + B * y2) / m + D2
+            g = b * orifice_root(to_p * y3, direction, dp_supply, dp_reg)
+            b3 = -th1 * y2 - th2 * y3 + g * u + D3
+            x1 += half * (a1 + b1)
+            x2 += half * (a2 + b2)
+            x3 += half * (a3 + b3)
         return x1, x2, x3

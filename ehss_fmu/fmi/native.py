@@ -24,7 +24,10 @@ import zipfile
 from pathlib import Path
 
 import fmpy
+import numpy  # the core's one dependency: where it lives goes on the list
 from fmpy import extract, read_model_description
+
+from ..model import kernel
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 SHIM_SOURCE = CSRC / "fmi_shim.c"
@@ -75,10 +78,26 @@ def build_libpython() -> str:
         return ""
 
 
+def compile_kernel(dest: Path) -> Path | None:
+    """Compile the plant kernel (:mod:`ehss_fmu.model.kernel`) into ``dest``; None without
+    a C compiler. No floating-point contraction: the kernel must round like the Python
+    path."""
+    cc = compiler()
+    if cc is None:
+        return None
+    dest.mkdir(parents=True, exist_ok=True)
+    target = dest / kernel.LIBRARY.name
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off",
+         f'-DEHSS_KERNEL_HASH="{kernel.source_hash()}"',
+         "-o", str(target), str(kernel.SOURCES[0]), "-lm"],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    return target
+
+
 def site_packages() -> list[str]:
     """The build environment's package folders (a virtual environment's included)."""
-    import numpy  # the core's one dependency: where it lives must be on the list
-
     paths = sysconfig.get_paths()
     found = [paths["purelib"], paths["platlib"], str(Path(numpy.__file__).resolve().parents[1])]
     return [p for i, p in enumerate(found) if p not in found[:i] and Path(p).is_dir()]
