@@ -47,13 +47,14 @@ def test_kernel_agrees_with_python_on_random_states(built) -> None:
 @pytest.mark.parametrize("reference", ["arctan_sine", "quasi_sine"])
 def test_closed_loop_same_with_and_without_kernel(built, reference: str) -> None:
     runs = []
+    previous = kernel.enabled()  # the fixture built it: this is the switch's state
     for on in (True, False):
         kernel.set_enabled(on)
         try:
             plant = PlantModel(disturbance=PAPER_DISTURBANCE)
             runs.append(simulate("ndo_anc", reference, 0.5, plant=plant))
         finally:
-            kernel.set_enabled(True)
+            kernel.set_enabled(previous)
     for name in ("plant.y", "plant.v", "plant.p_L", "plant.u"):
         a, b = runs[0][name], runs[1][name]
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b))), name
