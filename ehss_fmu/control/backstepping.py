@@ -28,6 +28,8 @@ and the command already on its way, and on the reference shifted by its Taylor s
 
 from __future__ import annotations
 
+import math
+
 from ..model.params import PlantParams
 from ..scalar import clip
 from ..signals import shift_jet
@@ -106,9 +108,17 @@ class Backstepping(Controller):
                 for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u)
             )
             self.lam, self.knee = gains.lam, gains.knee
+            self.nn_gain_cap = gains.nn_cap / h
+            self.rho = (gains.rho_1, gains.rho_2, gains.rho_3)
+            # The barriers keep each state inside its bounds less the mapping margin.
+            self._band = tuple(
+                (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
+            )
         else:
             self.maps = tuple(IdentityMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
             self.lam = self.knee = 1.0
+            self.nn_gain_cap = math.inf
+            self.rho = (0.0, 0.0, 0.0)
         self.scales = (bounds.c_y, bounds.c_v, c3)
         # Published z_i, beta_i, q1_i, q2_i are dimensionless for every member: the map's
         # coordinates s for ndo_anc, x / c (the state over its bound) for bc and anc.
@@ -166,6 +176,28 @@ class Backstepping(Controller):
         n = self.ndos
         return n[0].update(x1, mean_1), n[1].update(x2, mean_2), n[2].update(x3, mean_3)
 
+    def _barrier(
+        self, i: int, x_i: float, drift: float, value: float, gain_pos: float, gain_neg: float
+    ) -> float:
+        """``value`` clamped so that x_i one sample after it acts stays inside its band.
+
+        dx_i/dt = drift + gain * value (gain_pos for value >= 0, gain_neg below), Euler
+        over h: the next sample keeps b_hi - x_i shrinking by at most the fraction rho_i
+        (and likewise towards b_lo), the zero-order-hold barrier condition
+        h(x_(k+1)) >= (1 - rho_i) h(x_k) with h = b_hi - x_i and h = x_i - b_lo.
+        """
+        lo, hi = self._band[i]
+        r = self.rho[i] / self.h
+        v_hi = r * (hi - x_i) - drift
+        v_lo = r * (lo - x_i) - drift
+        v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
+        v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
+        if value > v_hi:
+            value = v_hi
+        if value < v_lo:
+            value = v_lo
+        return value
+
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
         """One sample of the backstepping law; returns u [V]."""
         g = self.gains
@@ -207,12 +239,15 @@ class Backstepping(Controller):
                 a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
             if self.use_nn:
                 phis[i] = self.rbf.phi_sq(normalised[: i + 1])
-                a -= self.laws[i].term(mu, z_i, phis[i])
+                a -= self.laws[i].term(mu, z_i, phis[i], self.nn_gain_cap)
             z[i], mus[i] = z_i, mu
             if i < 2:
                 alpha[i] = a
                 nxt = self.maps[i + 1]
-                beta = nxt.to_s(nxt.saturate(a, self.lam, self.knee))
+                a_sat = nxt.saturate(a, self.lam, self.knee)
+                if self.rho[i]:
+                    a_sat = self._barrier(i, x[i], f[i] + D[i], a_sat, 1.0, 1.0)
+                beta = nxt.to_s(a_sat)
                 filt = self.filters[i]
                 filt.start(beta)
                 betas[i], q1s[i], q2s[i] = beta, filt.q1, filt.q2
@@ -221,6 +256,9 @@ class Backstepping(Controller):
                 alpha[i] = a / model.g3(x3, a)
         if self.constrained:
             u = self.maps[3].saturate(alpha[2], self.lam, self.knee)
+            if self.rho[2]:
+                u = self._barrier(2, x3, f3 + D[2], u, model.g3(x3, 1.0), model.g3(x3, -1.0))
+                u = clip(u, -self.lam * self.maps[3].c_a, self.lam * self.maps[3].c_b)
         else:
             u = clip(alpha[2], -self.bounds.c_u, self.bounds.c_u)
 

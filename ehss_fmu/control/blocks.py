@@ -235,9 +235,19 @@ class MLPAdaptiveLaw:
         self._gain = gamma * (-math.expm1(-rate * h) / rate if rate > 0.0 else h)
         self.theta = theta_0
 
-    def term(self, mu: float, z: float, phi_sq: float) -> float:
-        """The NN compensation mu z theta_hat Phi'Phi / (2 a^2) used in a virtual control."""
-        return mu * z * self.theta * phi_sq / (2.0 * self.a * self.a)
+    def term(self, mu: float, z: float, phi_sq: float, gain_cap: float = math.inf) -> float:
+        """The NN compensation mu z theta_hat Phi'Phi / (2 a^2) used in a virtual control.
+
+        Its gain on z in the map's coordinates is G = mu^2 theta_hat Phi'Phi / (2 a^2)
+        [1/s] (dz/dt gets -G z); ``gain_cap`` [1/s] caps G, keeping the term's direction:
+        a sampled loop with G h > 2 is unstable, and near a bound both mu and the
+        adaptation input (mu z)^2 grow without limit.
+        """
+        w = self.theta * phi_sq / (2.0 * self.a * self.a)
+        gain = mu * mu * w
+        if gain > gain_cap:
+            return gain_cap * z / mu
+        return mu * z * w
 
     def update(self, mu: float, z: float, phi_sq: float) -> float:
         """Advance theta_hat over one sample with the current (mu, z, Phi'Phi) held."""

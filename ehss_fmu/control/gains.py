@@ -158,6 +158,42 @@ class NDOANCGains(ANCGains):
         lo=0.0,
         hi=0.5,
     )
+    nn_cap: float = param(
+        0.1,
+        "1",
+        "",
+        "the NN term's gain in the map's coordinates is capped at nn_cap / h (sampled-loop "
+        "stability near a bound)",
+        lo=0.0,
+        lo_open=True,
+    )
+    rho_1: float = param(
+        0.0,
+        "1",
+        "rho_1",
+        "one-sample barrier on y: alpha_1 keeps c_y - y shrinking by at most this fraction "
+        "per sample (0 = off)",
+        lo=0.0,
+        hi=1.0,
+    )
+    rho_2: float = param(
+        0.0,
+        "1",
+        "rho_2",
+        "one-sample barrier on v: alpha_2 keeps c_v - v shrinking by at most this fraction "
+        "per sample (0 = off)",
+        lo=0.0,
+        hi=1.0,
+    )
+    rho_3: float = param(
+        0.5,
+        "1",
+        "rho_3",
+        "one-sample barrier on p_L: u keeps c_p - p_L shrinking by at most this fraction "
+        "per sample (0 = off)",
+        lo=0.0,
+        hi=1.0,
+    )
     knee: float = param(
         0.7,
         "1",
