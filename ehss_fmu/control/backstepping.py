@@ -43,6 +43,7 @@ from .blocks import (
     SecondOrderFilter,
 )
 from .gains import ANCGains, BCGains, Bounds, NDOANCGains
+from .governor import ReferenceGovernor
 from .nominal import NominalModel
 
 BACKSTEPPING_INTERNALS = (
@@ -107,7 +108,9 @@ class Backstepping(Controller):
                 ConstraintMap(c, margin=gains.margin)
                 for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u)
             )
-            self.lam, self.knee = gains.lam, gains.knee
+            # Saturation levels of alpha_1 (in c_v), alpha_2 (in c_3) and u (in c_u).
+            self.lams = (gains.lam_v, gains.lam, gains.lam_u)
+            self.knee = gains.knee
             self.nn_gain_cap = gains.nn_cap / h
             self.rho = (gains.rho_1, gains.rho_2, gains.rho_3)
             # The barriers keep each state inside its bounds less the mapping margin.
@@ -116,7 +119,8 @@ class Backstepping(Controller):
             )
         else:
             self.maps = tuple(IdentityMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
-            self.lam = self.knee = 1.0
+            self.lams = (1.0, 1.0, 1.0)
+            self.knee = 1.0
             self.nn_gain_cap = math.inf
             self.rho = (0.0, 0.0, 0.0)
         self.scales = (bounds.c_y, bounds.c_v, c3)
@@ -150,6 +154,11 @@ class Backstepping(Controller):
                 DisturbanceObserver(g.kappa_2, h),
                 DisturbanceObserver(g.kappa_3, h),
             )
+        self.governor = None
+        if self.constrained and g.omega_g > 0.0:
+            # k_3 h < 1: the sampled innermost loop of the governor stays monotone.
+            w = min(g.omega_g, 0.9 / (6.0 * h))
+            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
@@ -198,6 +207,29 @@ class Backstepping(Controller):
             value = v_lo
         return value
 
+    def _govern(
+        self,
+        reference: Jet,
+        x1: float,
+        x2: float,
+        x3: float,
+        f2: float,
+        D: tuple[float, float, float],
+    ) -> Jet:
+        """The reference shaped by the governor into what the bounds allow."""
+        gov = self.governor
+        gov.start(reference, x1, x2, x3 + f2 + D[1])
+        fy, fv, fp = (1.0 - self.gains.margin), self.gains.gov, self.gains.gov
+        my, mv, mp = self.maps[:3]
+        r0, r1 = reference[0] + gov.d[0], reference[1] + gov.d[1]
+        accel = self.model.f2(r0, r1) + D[1]  # the acceleration at x3 = 0 along r
+        return gov.step(
+            reference,
+            (-fy * my.c_a, fy * my.c_b),
+            (-fv * mv.c_a, fv * mv.c_b),
+            (accel - fp * mp.c_a, accel + fp * mp.c_b),
+        )
+
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
         """One sample of the backstepping law; returns u [V]."""
         g = self.gains
@@ -208,6 +240,8 @@ class Backstepping(Controller):
         f3 = model.f3(x2, x3)
         D = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
+        if self.governor is not None:
+            reference = self._govern(reference, x1, x2, x3, f2, D)
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
@@ -244,7 +278,7 @@ class Backstepping(Controller):
             if i < 2:
                 alpha[i] = a
                 nxt = self.maps[i + 1]
-                a_sat = nxt.saturate(a, self.lam, self.knee)
+                a_sat = nxt.saturate(a, self.lams[i], self.knee)
                 if self.rho[i]:
                     a_sat = self._barrier(i, x[i], f[i] + D[i], a_sat, 1.0, 1.0)
                 beta = nxt.to_s(a_sat)
@@ -255,10 +289,11 @@ class Backstepping(Controller):
             else:
                 alpha[i] = a / model.g3(x3, a)
         if self.constrained:
-            u = self.maps[3].saturate(alpha[2], self.lam, self.knee)
+            u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
             if self.rho[2]:
                 u = self._barrier(2, x3, f3 + D[2], u, model.g3(x3, 1.0), model.g3(x3, -1.0))
-                u = clip(u, -self.lam * self.maps[3].c_a, self.lam * self.maps[3].c_b)
+                lam_u = self.lams[2]
+                u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
         else:
             u = clip(alpha[2], -self.bounds.c_u, self.bounds.c_u)
 

@@ -144,7 +144,27 @@ class NDOANCGains(ANCGains):
         0.95,
         "1",
         "lambda",
-        "virtual controls saturate at lam times the next bound",
+        "alpha_2 (the pressure demand) saturates at lam times c_p",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
+        hi_open=True,
+    )
+    lam_v: float = param(
+        0.99,
+        "1",
+        "lambda_v",
+        "alpha_1 (the velocity demand) saturates at lam_v times c_v",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
+        hi_open=True,
+    )
+    lam_u: float = param(
+        0.99,
+        "1",
+        "lambda_u",
+        "the command u saturates at lam_u times c_u",
         lo=0.0,
         hi=1.0,
         lo_open=True,
@@ -167,8 +187,23 @@ class NDOANCGains(ANCGains):
         lo=0.0,
         lo_open=True,
     )
+    omega_g: float = nonnegative(
+        150.0,
+        "rad/s",
+        "omega_g",
+        "reference governor bandwidth: loop gains omega_g, 3 omega_g, 6 omega_g (0 = no governor)",
+    )
+    gov: float = param(
+        0.97,
+        "1",
+        "",
+        "the governed reference keeps v and p_L inside gov times their bounds",
+        lo=0.0,
+        hi=1.0,
+        lo_open=True,
+    )
     rho_1: float = param(
-        0.0,
+        0.5,
         "1",
         "rho_1",
         "one-sample barrier on y: alpha_1 keeps c_y - y shrinking by at most this fraction "
@@ -177,7 +212,7 @@ class NDOANCGains(ANCGains):
         hi=1.0,
     )
     rho_2: float = param(
-        0.0,
+        0.5,
         "1",
         "rho_2",
         "one-sample barrier on v: alpha_2 keeps c_v - v shrinking by at most this fraction "
@@ -195,7 +230,7 @@ class NDOANCGains(ANCGains):
         hi=1.0,
     )
     knee: float = param(
-        0.7,
+        0.95,
         "1",
         "",
         "virtual controls pass unchanged up to knee * lam * bound",

@@ -1,0 +1,124 @@
+"""Reference governor: the reference shaped into the set the bounds allow (docs/constraints.md).
+
+The governor is a triple integrator r''' = j started on the plant's state (position,
+velocity, acceleration) that tracks the reference jet (y_d, y_d', y_d'', y_d''') through
+three nested saturated loops, one per bound::
+
+    y*    = clip(y_d, y_lo, y_hi)
+    v_cmd = clip(y_d' [y_d inside] + k_1 (y* - r),             v_lo', v_hi')
+    a_cmd = clip(dv_cmd/dt [v unsaturated] + k_2 (v_cmd - r'), a_lo, a_hi)
+    j     =      da_cmd/dt [a unsaturated] + k_3 (a_cmd - r'')
+    v_hi' = min(v_hi, sqrt(2 a_dec (y_hi - r))),   v_lo' = max(v_lo, -sqrt(2 a_acc (r - y_lo)))
+
+with the feed-forward derivatives dv_cmd/dt = y_d'' + k_1 (y_d' - r') and
+da_cmd/dt = y_d''' + k_1 (y_d'' - r'') + k_2 (dv_cmd/dt - r'') while nothing saturates.
+On a feasible reference started on the plant's state the loops are silent and r = y_d
+(to the cubic's truncation error per sample, corrected by the feedback); where a bound
+would be crossed, r follows the feasible part: position clipped into its band, velocity
+limited to what the available deceleration a_dec can stop before the position bound (the
+viability envelope), acceleration limited to what the pressure bound allows. The jerk is
+held over a sample. The governor's state is the deviation d = r - y_d (three
+derivatives), advanced as a cubic with d''' = j - y_d''' held: a silent governor then
+has d''' linear in d, and d = 0 stays exactly 0 (integrating r itself would add the
+cubic's truncation error of y_d at every sample).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .base import Jet
+
+#: Names of the limits the governor reports, in the order of the bounds they protect.
+LIMITS = ("c_y", "c_v", "c_p")
+
+
+class ReferenceGovernor:
+    """Nested saturated tracking of a reference jet inside state limits.
+
+    Parameters
+    ----------
+    k : tuple of float
+        Gains (k_1, k_2, k_3) [1/s] of the position, velocity and acceleration loops;
+        k_3 h < 1 keeps the sampled innermost loop monotone.
+    h : float
+        Sample period [s].
+    """
+
+    __slots__ = ("active", "d", "h", "k", "r", "started")
+
+    def __init__(self, k: tuple[float, float, float], h: float):
+        self.k = k
+        self.h = h
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state; the next :meth:`step` starts on the plant."""
+        self.r = (0.0, 0.0, 0.0)
+        self.d = (0.0, 0.0, 0.0)
+        self.started = False
+        self.active: tuple[bool, bool, bool] = (False, False, False)
+
+    def start(self, ref: Jet, position: float, velocity: float, acceleration: float) -> None:
+        """Start on the plant's state [m, m/s, m/s2] (``ref`` the reference jet then)."""
+        if not self.started:
+            self.d = (position - ref[0], velocity - ref[1], acceleration - ref[2])
+            self.started = True
+
+    def step(
+        self,
+        ref: Jet,
+        y_band: tuple[float, float],
+        v_band: tuple[float, float],
+        a_band: tuple[float, float],
+    ) -> Jet:
+        """The governed jet at this sample, then advance one sample.
+
+        Parameters
+        ----------
+        ref : Jet
+            The reference jet (m, m/s, m/s2, m/s3) at this sample.
+        y_band, v_band, a_band : tuple of float
+            (lower, upper) limits of position [m], velocity [m/s], acceleration [m/s2].
+
+        Returns
+        -------
+        Jet
+            (r, r', r'', r''') at this sample; ``active`` says which limits shaped it.
+        """
+        k1, k2, k3 = self.k
+        d0, d1, d2 = self.d
+        r0, r1, r2 = ref[0] + d0, ref[1] + d1, ref[2] + d2
+        self.r = (r0, r1, r2)
+        y_lo, y_hi = y_band
+        yd, yd1, yd2, yd3 = ref
+        inside = y_lo <= yd <= y_hi
+        y_star = yd if inside else (y_hi if yd > y_hi else y_lo)
+        a_lo, a_hi = a_band
+        # Viability: a velocity the available deceleration can stop before the bound.
+        v_hi = min(v_band[1], math.sqrt(2.0 * max(-a_lo, 0.0) * max(y_hi - r0, 0.0)))
+        v_lo = max(v_band[0], -math.sqrt(2.0 * max(a_hi, 0.0) * max(r0 - y_lo, 0.0)))
+        v_ff, dv_ff, ddv_ff = (yd1, yd2, yd3) if inside else (0.0, 0.0, 0.0)
+        v_cmd = v_ff + k1 * (y_star - r0)
+        dv_cmd = dv_ff + k1 * (v_ff - r1)
+        ddv_cmd = ddv_ff + k1 * (dv_ff - r2)
+        v_sat = not v_lo <= v_cmd <= v_hi
+        if v_sat:
+            v_cmd = v_hi if v_cmd > v_hi else v_lo
+            dv_cmd = ddv_cmd = 0.0
+        a_cmd = dv_cmd + k2 * (v_cmd - r1)
+        da_cmd = ddv_cmd + k2 * (dv_cmd - r2)
+        a_sat = not a_lo <= a_cmd <= a_hi
+        if a_sat:
+            a_cmd = a_hi if a_cmd > a_hi else a_lo
+            da_cmd = 0.0
+        j = da_cmd + k3 * (a_cmd - r2)
+        self.active = (not inside, v_sat, a_sat)
+        h = self.h
+        dj = j - yd3
+        self.d = (
+            d0 + h * (d1 + h * (d2 / 2.0 + h * dj / 6.0)),
+            d1 + h * (d2 + h * dj / 2.0),
+            d2 + h * dj,
+        )
+        return (r0, r1, r2, j)
