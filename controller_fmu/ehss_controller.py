@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from ehss_fmu.control import make_controller
-from ehss_fmu.fmi.controller_variables import controller_groups, controller_table
+from ehss_fmu.fmi.controller_variables import BOUND_INPUTS, controller_groups, controller_table
 from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
 from ehss_fmu.fmi.variables import build_group
 from ehss_fmu.signals import make_reference
@@ -18,7 +18,17 @@ class EhssController(EhssSlave):
     """NDO-ANC (or a baseline: anc, bc, smc, pid) position controller of the EHSS."""
 
     description = "EHSS position controller: NDO-ANC with PID, SMC, BC and ANC baselines"
-    STATE_ATTRS = ("controller", "reference", "h", "ddy_prev", "start_time", "groups", "ready")
+    STATE_ATTRS = (
+        "controller",
+        "reference",
+        "h",
+        "ddy_prev",
+        "start_time",
+        "groups",
+        "ready",
+        "bounds",
+        "warned",
+    )
 
     def __init__(self, **kwargs):
         super().__init__(controller_table(), **kwargs)
@@ -29,6 +39,8 @@ class EhssController(EhssSlave):
         self.start_time = 0.0
         self.groups: dict = {}
         self.ready = False  # parameters accepted in exit_initialization_mode
+        self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
+        self.warned: set[str] = set()  # bounds already reported as shaping the command
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -51,11 +63,49 @@ class EhssController(EhssSlave):
             self.log_error(f"controller: {exc}")
             return
         self.groups = groups
+        self.bounds = groups["bounds"]
+        self.warned = set()
         self.ready = True
         self.controller = None  # built at the first do_step, with its step size
         self.values["u"] = 0.0
         jet = self._reference_jet(self.start_time, None)
         self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
+
+    def _bounds_now(self, t: float):
+        """The bounds in force at ``t``: parameters, overridden by bound inputs > 0.
+
+        Returns (bounds, None) or (None, message) for a bad input value.
+        """
+        values = self.values
+        changes = {}
+        for name, (unit, param) in BOUND_INPUTS.items():
+            value = values[name]
+            if not (math.isfinite(value) and value >= 0.0):
+                return None, (
+                    f"input {name} = {value!r} {unit} at t = {t:g} s is not allowed; allowed "
+                    f"range [0, inf) (0 = the parameter {param})"
+                )
+            if value > 0.0:
+                changes[param] = float(value)
+        base = self.groups["bounds"]
+        return (base.replace(**changes) if changes else base), None
+
+    def _check_inside(self, meas, t: float) -> str | None:
+        """Message if a measured state lies on or outside its bounds (the initial state)."""
+        for name, value, (lo, hi), params in zip(
+            MEASURED,
+            meas,
+            self.bounds.intervals()[:3],
+            (("y_0", "c_y"), ("v_0", "c_v"), ("p_L0", "c_p")),
+            strict=True,
+        ):
+            if not lo < value < hi:
+                return (
+                    f"measured {name} = {value!r} at t = {t:g} s (the plant's initial state "
+                    f"{params[0]}) lies outside its bounds; allowed range ({lo:g}, {hi:g}) "
+                    f"(parameters {params[1]}, {params[1]}_lo)"
+                )
+        return None
 
     def _build(self, h: float):
         g = self.groups
@@ -96,10 +146,36 @@ class EhssController(EhssSlave):
         if problem:
             self.log_error(f"controller: {problem}")
             return False
+        bounds, problem = self._bounds_now(current_time)
+        if problem:
+            self.log_error(f"controller: {problem}")
+            return False
+        if bounds != self.bounds:
+            try:
+                bounds.validate()
+            except ValueError as exc:
+                self.log_error(f"controller: at t = {current_time:g} s: {exc}")
+                return False
+            self.bounds = bounds
+            self.controller.set_bounds(bounds)
         jet = self._reference_jet(current_time, step_size)
         self.ddy_prev = values["ddy_ref"]
         meas = (values["y"], values["v"], values["p_L"])
+        if current_time <= self.start_time + 0.5 * step_size:
+            problem = self._check_inside(meas, current_time)
+            if problem:
+                self.log_error(f"controller: {problem}")
+                return False
         u = self.controller.step(current_time, meas, jet)
+        for name in self.controller.shaped():
+            if name not in self.warned:
+                # Once per bound: the demand is infeasible, the feasible part is tracked.
+                self.warned.add(name)
+                self.log_warning(
+                    f"controller: at t = {current_time:g} s the reference needs more than the "
+                    f"bound {name} allows ({_describe(self.bounds, name)}); "
+                    f"{self.controller.name} tracks the feasible part (docs/constraints.md)"
+                )
         if not math.isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
@@ -109,3 +185,11 @@ class EhssController(EhssSlave):
         nxt = self._reference_jet(current_time + step_size, step_size)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True
+
+
+def _describe(bounds, name: str) -> str:
+    """'lower < x < upper' of the bound ``name`` (c_y, c_v, c_p or c_u)."""
+    index = ("c_y", "c_v", "c_p", "c_u").index(name)
+    lo, hi = bounds.intervals()[index]
+    x = ("y [m]", "v [m/s]", "p_L [Pa]", "u [V]")[index]
+    return f"{lo:g} < {x} < {hi:g}"

@@ -16,6 +16,7 @@ Recorded at t_k: the plant state x_k, the reference y_d(t_k), the command applie
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ def simulate(
     nominal: PlantParams | None = None,
     bounds: Bounds | None = None,
     start_on_reference: bool = True,
+    bound_schedule: Callable[[float], Bounds] | None = None,
 ) -> RunResult:
     """Run the sampled closed loop from t = 0 to ``t_end`` [s] with period ``h`` [s].
 
@@ -58,6 +60,9 @@ def simulate(
         (``start_on_reference``).
     order : {'jacobi', 'gauss_seidel'}
         Sampling order (module docstring).
+    bound_schedule : callable, optional
+        Time-varying bounds: t [s] -> :class:`Bounds`, handed to the controller at every
+        sample where it changes (as the controller FMU's bound inputs do).
 
     A run whose plant state stops being finite ends early; ``error`` then says why and
     the series hold the samples up to that point.
@@ -87,6 +92,11 @@ def simulate(
         t = t_arr[k]
         x = plant_block.state
         r = ref(t)
+        if bound_schedule is not None:
+            b = bound_schedule(t)
+            if b != bounds:
+                bounds = b
+                controller.set_bounds(b)
         u_k = controller.step(t, x, r)
         u_apply = u_prev if order == "jacobi" else u_k
         out[k] = (x[0], x[1], x[2], u_apply, r[0], r[1])

@@ -101,35 +101,49 @@ class Backstepping(Controller):
         self.sample_delay = sample_delay
         self.use_nn, self.use_ndo, self.constrained = nn, ndo, constrained
         self.name = name
-        c3 = self.model.p_to_x3 * bounds.c_p
-        if constrained:
+        self.set_bounds(bounds)
+        self.reset()
+
+    def set_bounds(self, bounds: Bounds) -> None:
+        """Take new bounds (constant, or the current value of time-varying ones).
+
+        The maps, saturation levels and barrier bands follow at once; observers, filters,
+        adaptive parameters and the governor keep their state.
+        """
+        gains = self.gains
+        self.bounds = bounds
+        p_to_x3 = self.model.p_to_x3
+        (y_lo, c_y), (v_lo, c_v), (p_lo, c_p), (u_lo, c_u) = bounds.intervals()
+        uppers = (c_y, c_v, p_to_x3 * c_p, c_u)
+        lowers = (-y_lo, -v_lo, -p_to_x3 * p_lo, -u_lo)
+        if self.constrained:
             assert isinstance(gains, NDOANCGains)
             self.maps = tuple(
-                ConstraintMap(c, margin=gains.margin)
-                for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u)
+                ConstraintMap(hi, lo, margin=gains.margin)
+                for hi, lo in zip(uppers, lowers, strict=True)
             )
             # Saturation levels of alpha_1 (in c_v), alpha_2 (in c_3) and u (in c_u).
             self.lams = (gains.lam_v, gains.lam, gains.lam_u)
             self.knee = gains.knee
-            self.nn_gain_cap = gains.nn_cap / h
+            self.nn_gain_cap = gains.nn_cap / self.h
             self.rho = (gains.rho_1, gains.rho_2, gains.rho_3)
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
                 (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
             )
         else:
-            self.maps = tuple(IdentityMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
+            self.maps = tuple(IdentityMap(c) for c in uppers)
             self.lams = (1.0, 1.0, 1.0)
             self.knee = 1.0
             self.nn_gain_cap = math.inf
             self.rho = (0.0, 0.0, 0.0)
-        self.scales = (bounds.c_y, bounds.c_v, c3)
+        self.u_range = (-lowers[3], uppers[3])
+        self.scales = uppers[:3]
         # Published z_i, beta_i, q1_i, q2_i are dimensionless for every member: the map's
         # coordinates s for ndo_anc, x / c (the state over its bound) for bc and anc.
         self._publish_scale = (
-            (1.0, 1.0, 1.0) if constrained else tuple(1.0 / c for c in self.scales)
+            (1.0, 1.0, 1.0) if self.constrained else tuple(1.0 / c for c in self.scales)
         )
-        self.reset()
 
     def reset(self) -> None:
         """Zero the observers, adaptive parameters and filters."""
@@ -160,6 +174,7 @@ class Backstepping(Controller):
             w = min(g.omega_g, 0.9 / (6.0 * h))
             self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
+        self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
 
@@ -295,7 +310,7 @@ class Backstepping(Controller):
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
         else:
-            u = clip(alpha[2], -self.bounds.c_u, self.bounds.c_u)
+            u = clip(alpha[2], self.u_range[0], self.u_range[1])
 
         # Advance the dynamic parts to the next sample (inputs held).
         if self.use_nn:
@@ -305,6 +320,16 @@ class Backstepping(Controller):
         self.filters[1].update(betas[1])
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u
+        if self.constrained:
+            gov = self.governor.active if self.governor is not None else (False,) * 3
+            lo, hi = self.u_range
+            lam_u = self.lams[2]
+            needs_u = not lam_u * lo <= alpha[2] <= lam_u * hi
+            self._shaped = tuple(
+                name
+                for name, on in zip(("c_y", "c_v", "c_p", "c_u"), (*gov, needs_u), strict=True)
+                if on
+            )
         theta = tuple(law.theta for law in self.laws) if self.use_nn else (0.0, 0.0, 0.0)
         w1, w2, w3 = self._publish_scale
         self._last = {
@@ -316,6 +341,11 @@ class Backstepping(Controller):
             "theta_1": theta[0], "theta_2": theta[1], "theta_3": theta[2],
         }  # fmt: skip
         return u
+
+    def shaped(self) -> tuple[str, ...]:
+        """Bounds that shaped the last command: the governor's active limits (c_y, c_v,
+        c_p) and c_u when the unsaturated command alpha_3 lay beyond lam_u c_u."""
+        return self._shaped
 
     def internals(self) -> dict[str, float]:
         """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters.

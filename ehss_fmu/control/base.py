@@ -9,6 +9,11 @@ by the controller FMU and recorded by the in-process loop). Measurements are
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: gains imports nothing from here
+    from .gains import Bounds
+
 Measurements = tuple[float, float, float]
 Jet = tuple[float, float, float, float]
 
@@ -34,3 +39,13 @@ class Controller:
     def internals(self) -> dict[str, float]:
         """Named internal signals of the last step (for plots and tests)."""
         return {}
+
+    def set_bounds(self, bounds: Bounds) -> None:
+        """Take new bounds (the current value of time-varying ones); here only u's range."""
+        self.bounds = bounds
+        self.u_range = bounds.intervals()[3]
+
+    def shaped(self) -> tuple[str, ...]:
+        """Bounds (``c_y``, ``c_v``, ``c_p``, ``c_u``) that shaped the last command because
+        the reference, or what it needs, lay outside them (the feasible part was tracked)."""
+        return ()

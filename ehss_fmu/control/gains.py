@@ -4,36 +4,83 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..model.params import InitialState
 from ..parameters import ParamSet, nonnegative, param, positive, redefault
+
+_LOWER = "magnitude of the lower {what} bound, {x} > -{name}_lo (0 = -{name}, symmetric)"
 
 
 @dataclass(frozen=True)
 class Bounds(ParamSet):
-    """Full-state constraints |y| < c_y, |v| < c_v, |p_L| < c_p, |u| < c_u."""
+    """Full-state constraints -c_y_lo < y < c_y, -c_v_lo < v < c_v, -c_p_lo < p_L < c_p,
+    -c_u_lo < u < c_u; a lower magnitude of 0 means the symmetric bound (|y| < c_y ...).
+    """
 
-    c_y: float = positive(0.1, "m", "c_1", "position bound")
-    c_v: float = positive(5.0, "m/s", "c_2", "velocity bound")
-    c_p: float = positive(18.0e6, "Pa", "c_3 m/A", "load pressure bound")
-    c_u: float = positive(10.0, "V", "c_4", "control input bound")
+    c_y: float = positive(0.1, "m", "c_1", "position bound (upper; both sides if c_y_lo = 0)")
+    c_v: float = positive(5.0, "m/s", "c_2", "velocity bound (upper; both sides if c_v_lo = 0)")
+    c_p: float = positive(
+        18.0e6, "Pa", "c_3 m/A", "load pressure bound (upper; both sides if c_p_lo = 0)"
+    )
+    c_u: float = positive(10.0, "V", "c_4", "control input bound (upper; both sides if c_u_lo = 0)")
+    c_y_lo: float = nonnegative(0.0, "m", "", _LOWER.format(what="position", x="y", name="c_y"))
+    c_v_lo: float = nonnegative(0.0, "m/s", "", _LOWER.format(what="velocity", x="v", name="c_v"))
+    c_p_lo: float = nonnegative(
+        0.0, "Pa", "", _LOWER.format(what="load pressure", x="p_L", name="c_p")
+    )
+    c_u_lo: float = nonnegative(0.0, "V", "", _LOWER.format(what="input", x="u", name="c_u"))
 
     def as_tuple(self) -> tuple[float, float, float, float]:
-        """(c_y, c_v, c_p, c_u)."""
+        """The upper bounds (c_y, c_v, c_p, c_u)."""
         return (self.c_y, self.c_v, self.c_p, self.c_u)
+
+    def lower(self) -> tuple[float, float, float, float]:
+        """Magnitudes of the lower bounds (c_y_lo or c_y, ...)."""
+        return tuple(  # type: ignore[return-value]
+            lo if lo > 0.0 else hi
+            for lo, hi in zip(
+                (self.c_y_lo, self.c_v_lo, self.c_p_lo, self.c_u_lo), self.as_tuple(), strict=True
+            )
+        )
+
+    def intervals(self) -> tuple[tuple[float, float], ...]:
+        """((lower, upper) of y [m], v [m/s], p_L [Pa], u [V]), lower < 0 < upper."""
+        return tuple((-lo, hi) for lo, hi in zip(self.lower(), self.as_tuple(), strict=True))
+
+    @property
+    def symmetric(self) -> bool:
+        """True if every lower bound mirrors its upper bound."""
+        return self.lower() == self.as_tuple()
 
 
 def check_initial_state(initial: InitialState, bounds: Bounds, prefix: str = "") -> None:
     """Raise ``ValueError`` if the initial state lies on or outside the state bounds."""
-    for name, value, bound in (
-        ("y_0", initial.y_0, bounds.c_y),
-        ("v_0", initial.v_0, bounds.c_v),
-        ("p_L0", initial.p_L0, bounds.c_p),
+    for name, value, (lo, hi) in zip(
+        ("y_0", "v_0", "p_L0"),
+        (initial.y_0, initial.v_0, initial.p_L0),
+        bounds.intervals()[:3],
+        strict=True,
     ):
-        if abs(value) >= bound:
+        if not lo < value < hi:
             raise ValueError(
                 f"{prefix}{name} = {value!r} lies outside the state bound; allowed range "
-                f"(-{bound:g}, {bound:g})"
+                f"({lo:g}, {hi:g})"
             )
+
+
+def bound_margins(y, v, p_L, u, bounds: Bounds) -> dict[str, float]:
+    """Largest x / x_max or x / x_min over a run for y, v, p_L, u (< 1 means inside).
+
+    ``y, v, p_L, u`` are arrays [m, m/s, Pa, V]; asymmetric bounds count each side.
+    """
+    out = {}
+    for name, x, (lo, hi) in zip(
+        ("y", "v", "p_L", "u"), (y, v, p_L, u), bounds.intervals(), strict=True
+    ):
+        x = np.asarray(x, dtype=float)
+        out[name] = float(max(np.max(x) / hi, np.min(x) / lo))
+    return out
 
 
 # --------------------------------------------------------------------------- controllers

@@ -20,6 +20,7 @@ class PID(Controller):
 
     def __init__(self, gains: PIDGains, bounds: Bounds, h: float):
         self.gains, self.bounds, self.h = gains, bounds, h
+        self.u_range = bounds.intervals()[3]
         self.reset()
 
     def reset(self) -> None:
@@ -38,7 +39,7 @@ class PID(Controller):
             self.derivative = (g.T_f * self.derivative + g.k_d * (e - self.e_prev)) / (g.T_f + h)
         self.e_prev = e
         raw = g.k_p * e + self.integral + self.derivative
-        u = clip(raw, -self.bounds.c_u, self.bounds.c_u)
+        u = clip(raw, *self.u_range)
         self.integral += h * (g.k_i * e + g.k_aw * (u - raw))
         self._last = {"pid.e": e, "pid.integral": self.integral, "pid.derivative": self.derivative}
         return u

@@ -27,6 +27,7 @@ class SlidingMode(Controller):
         self, gains: SMCGains, nominal: PlantParams, bounds: Bounds, h: float, sample_delay: int = 1
     ):
         self.gains, self.model, self.bounds, self.h = gains, NominalModel(nominal), bounds, h
+        self.u_range = bounds.intervals()[3]
         self.sample_delay = sample_delay
         self.reset()
 
@@ -53,7 +54,7 @@ class SlidingMode(Controller):
         df2 = -(plant.K * vel + plant.B * acc) / plant.m  # d f2 / dt
         num = reference[3] - df2 - model.f3(vel, x3) - 2.0 * lam * dde - lam * lam * de
         num -= g.k_s * S + g.eta * clip(S / g.phi, -1.0, 1.0)
-        u = clip(num / model.g3(x3, num), -self.bounds.c_u, self.bounds.c_u)
+        u = clip(num / model.g3(x3, num), *self.u_range)
         self.u_prev = u
         self._last = {"smc.S": S, "smc.e": e, "smc.de": de, "smc.dde": dde}
         return u

@@ -34,6 +34,26 @@ CONTROLLER_INPUTS = [
     io_variable("dy_ref", "input", "m/s", "its first derivative"),
     io_variable("ddy_ref", "input", "m/s2", "its second derivative"),
 ]
+#: Time-varying bounds: input -> (unit, the parameter it overrides while > 0).
+BOUND_INPUTS: dict[str, tuple[str, str]] = {
+    "c_y_t": ("m", "c_y"),
+    "c_v_t": ("m/s", "c_v"),
+    "c_p_t": ("Pa", "c_p"),
+    "c_u_t": ("V", "c_u"),
+    "c_y_lo_t": ("m", "c_y_lo"),
+    "c_v_lo_t": ("m/s", "c_v_lo"),
+    "c_p_lo_t": ("Pa", "c_p_lo"),
+    "c_u_lo_t": ("V", "c_u_lo"),
+}
+CONTROLLER_INPUTS += [
+    io_variable(
+        name,
+        "input",
+        unit,
+        f"time-varying {param} for a master to connect (0 = the parameter {param})",
+    )
+    for name, (unit, param) in BOUND_INPUTS.items()
+]
 
 _COORDINATES = "(ndo_anc: constraint-map coordinates; bc, anc: the state over its bound)"
 #: Output -> (unit, description) of every controller internal, per algorithm family.

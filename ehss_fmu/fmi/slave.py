@@ -96,6 +96,10 @@ class EhssSlave(Fmi2Slave):
         """Log ``message`` with status fmi2Error (the FMI shim then returns fmi2Error)."""
         self.log(message, Fmi2Status.error)
 
+    def log_warning(self, message: str) -> None:
+        """Log ``message`` with status fmi2Warning (the call itself still succeeds)."""
+        self.log(message, Fmi2Status.warning)
+
     # ------------------------------------------------------------ complete FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
         """A deep copy of the variables and core objects (fmi2GetFMUstate)."""
