@@ -145,3 +145,40 @@ def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> 
         initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
         bounds=STRESS_BOUNDS,
     )
+
+
+#: The bounds a constraint case tightens, in the order of :meth:`Bounds.as_tuple`.
+BOUND_NAMES = ("c_y", "c_v", "c_p", "c_u")
+
+
+def reference_needs(
+    reference: str,
+    plant: PlantModel | None = None,
+    order: str = "jacobi",
+    t_end: float = 1.0,
+    steady: float = 0.3,
+) -> tuple[float, float, float, float]:
+    """What ``reference`` needs on ``plant``: (max|y_d| [m], max|dy_d| [m/s], max|p_L| [Pa],
+    max|u| [V]).
+
+    Position and velocity from the reference over [0, t_end]; pressure and input from a
+    slack-bound NDO-ANC run, over t >= ``steady`` [s] (the start-up from rest with a
+    velocity jump needs an unbounded acceleration: it is not part of the reference).
+    """
+    r = simulate("ndo_anc", reference, t_end, plant=plant, order=order)
+    late = r.t >= steady
+    return (
+        float(np.max(np.abs(r.y_d))),
+        float(np.max(np.abs(r.dy_d))),
+        float(np.max(np.abs(r.p_L[late]))),
+        float(np.max(np.abs(r.u[late]))),
+    )
+
+
+def tightened(needs: tuple[float, ...], bound: str, factor: float) -> Bounds:
+    """Default bounds with ``bound`` (a name of :data:`BOUND_NAMES`, or ``all``) set to
+    ``factor`` times what the reference needs."""
+    names = BOUND_NAMES if bound == "all" else (bound,)
+    if not set(names) <= set(BOUND_NAMES):
+        raise ValueError(f"bound = {bound!r} is unknown; allowed: {', '.join(BOUND_NAMES)}, all")
+    return Bounds().replace(**{n: factor * needs[BOUND_NAMES.index(n)] for n in names})

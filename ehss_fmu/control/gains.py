@@ -268,7 +268,7 @@ class NDOANCGains(ANCGains):
         hi=1.0,
     )
     rho_3: float = param(
-        0.5,
+        0.8,
         "1",
         "rho_3",
         "one-sample barrier on p_L: u keeps c_p - p_L shrinking by at most this fraction "

@@ -1,0 +1,160 @@
+"""Constraints that hold when they bind (docs/constraints.md): tight, infeasible,
+asymmetric and time-varying bounds under NDO-ANC, in-process."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from conftest import uncertain_plant
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ehss_fmu.control import make_controller
+from ehss_fmu.control.gains import Bounds, bound_margins
+from ehss_fmu.experiment import sample_delay
+from ehss_fmu.loop import BOUND_NAMES, reference_needs, simulate, tightened
+from ehss_fmu.signals import SIGNALS
+
+T_END = 1.0
+STEADY = 0.5
+ORDERS = ("jacobi", "gauss_seidel")
+
+
+@functools.cache
+def slack(reference: str, seed: int, order: str, t_end: float = T_END):
+    """(needs, steady mean error [m]) of the slack-bound run on plant ``seed``."""
+    needs = reference_needs(reference, uncertain_plant(seed), order, t_end)
+    r = simulate("ndo_anc", reference, t_end, plant=uncertain_plant(seed), order=order)
+    return needs, r.indices(min(STEADY, t_end / 2)).mu_e
+
+
+def tight_run(reference: str, bound: str, factor: float, seed: int, order: str, t_end=T_END):
+    needs, mu_slack = slack(reference, seed, order, t_end)
+    bounds = tightened(needs, bound, factor)
+    controller = make_controller("ndo_anc", bounds=bounds, sample_delay=sample_delay(order))
+    r = simulate(controller, reference, t_end, plant=uncertain_plant(seed), order=order)
+    return r, bounds, mu_slack
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("bound", BOUND_NAMES)
+@pytest.mark.parametrize("reference", list(SIGNALS))
+def test_a_tight_bound_holds_and_tracking_survives(reference, bound, order) -> None:
+    """Each bound at 1.05x and 1.01x what the reference needs, two +-10 % plants with
+    disturbances: no sample of y, v, p_L, u reaches its bound; at 1.05x the mean error
+    is at most twice the slack-bound error; at 1.01x the loop stays bounded."""
+    for seed in (0, 1):
+        for factor in (1.05, 1.01):
+            r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order)
+            assert r.error is None
+            margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+            assert max(margins.values()) < 1.0, (seed, factor, margins)
+            mu = r.indices(STEADY).mu_e
+            if factor >= 1.05:
+                assert mu <= 2.0 * mu_slack, (seed, factor, mu, mu_slack)
+            else:
+                assert mu < 0.1 * np.max(np.abs(r.y_d)), (seed, factor, mu)
+
+
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    reference=st.sampled_from(sorted(SIGNALS)),
+    bound=st.sampled_from(BOUND_NAMES),
+    factor=st.floats(1.01, 3.0),
+    seed=st.integers(0, 999),
+    order=st.sampled_from(ORDERS),
+)
+def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed, order):
+    """Random reference, bound, factor in [1.01, 3] and plant: every sample inside."""
+    r, bounds, _ = tight_run(reference, bound, factor, seed, order, t_end=0.6)
+    assert r.error is None
+    margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+    assert max(margins.values()) < 1.0, margins
+
+
+@pytest.mark.parametrize("reference", ["sine", "multisine", "quasi_sine"])
+def test_all_bounds_together_hold_from_1_5x(reference) -> None:
+    """All four bounds at 1.5x at once (arctan_sine at 1.01x-1.05x together still leaves
+    c_y: docs/constraints.md)."""
+    r, bounds, mu_slack = tight_run(reference, "all", 1.5, 0, "jacobi")
+    assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
+    assert r.indices(STEADY).mu_e <= 2.0 * mu_slack
+
+
+def test_infeasible_position_is_shaped_into_the_bound() -> None:
+    """c_y = 0.85 x the sine amplitude: y stays inside and tracks the clipped reference."""
+    bounds = Bounds(c_y=0.85 * 0.06)
+    c = make_controller("ndo_anc", bounds=bounds)
+    r = simulate(c, "sine", T_END, plant=uncertain_plant(0), bounds=bounds)
+    assert bound_margins(r.y, r.v, r.p_L, r.u, bounds)["y"] < 1.0
+    band = (1.0 - c.gains.margin) * bounds.c_y
+    feasible = np.clip(r.y_d, -band, band)
+    late = r.t >= STEADY
+    assert np.mean(np.abs(r.y[late] - feasible[late])) < 2e-4
+    assert "c_y" in _shaped_over(c, "sine", bounds)
+
+
+def _shaped_over(controller, reference, bounds) -> set[str]:
+    """Every bound the controller reported as shaping its command over a run."""
+    seen: set[str] = set()
+    original = controller.step
+
+    def step(t, x, r):
+        u = original(t, x, r)
+        seen.update(controller.shaped())
+        return u
+
+    controller.step = step
+    simulate(controller, reference, T_END, plant=uncertain_plant(0), bounds=bounds)
+    return seen
+
+
+def test_feasible_slack_run_reports_nothing() -> None:
+    c = make_controller("ndo_anc")
+    assert _shaped_over(c, "multisine", Bounds()) == set()
+
+
+def test_asymmetric_bounds_hold_on_each_side() -> None:
+    """-0.03 < y < 0.063 on the 60 mm sine: the lower side is infeasible and shaped, the
+    upper side is tracked; u inside its own asymmetric range."""
+    bounds = Bounds(c_y=0.063, c_y_lo=0.03, c_u=2.0, c_u_lo=1.0)
+    c = make_controller("ndo_anc", bounds=bounds)
+    r = simulate(c, "sine", T_END, plant=uncertain_plant(2), bounds=bounds)
+    margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+    assert max(margins.values()) < 1.0, margins
+    assert r.y.min() < -0.9 * 0.03  # it uses the lower side up to its bound
+    upper = (r.t >= STEADY) & (r.y_d > 0.0)
+    assert np.mean(np.abs(r.e[upper])) < 1e-4
+
+
+def test_time_varying_bound_holds_at_every_sample() -> None:
+    """c_y(t) shrinking from 0.08 m to 0.045 m and back (below the 60 mm amplitude)."""
+
+    def schedule(t: float) -> Bounds:
+        return Bounds(c_y=0.0625 + 0.0175 * np.cos(2.0 * np.pi * 0.5 * t))
+
+    r = simulate("ndo_anc", "sine", 2.0, plant=uncertain_plant(3), bound_schedule=schedule)
+    assert r.error is None
+    c_y = np.array([schedule(t).c_y for t in r.t])
+    assert np.max(np.abs(r.y) / c_y) < 1.0
+    free = np.abs(r.y_d) < 0.9 * c_y
+    assert np.mean(np.abs(r.e[free & (r.t >= STEADY)])) < 1e-4
+
+
+def test_bad_bounds_are_named() -> None:
+    with pytest.raises(ValueError, match=r"c_y = -0.1"):
+        Bounds(c_y=-0.1).validate()
+    with pytest.raises(ValueError, match=r"c_p_lo = -1.0"):
+        Bounds(c_p_lo=-1.0).validate()
+    from ehss_fmu.control.gains import check_initial_state
+    from ehss_fmu.model.params import InitialState
+
+    with pytest.raises(ValueError, match=r"y_0 = -0.05 .* \(-0.04, 0.1\)"):
+        check_initial_state(InitialState(y_0=-0.05), Bounds(c_y_lo=0.04))
