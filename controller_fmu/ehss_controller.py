@@ -92,8 +92,9 @@ class EhssController(EhssSlave):
 
     def _check_inside(self, meas, t: float) -> str | None:
         """Message if a measured state lies on or outside its bounds (the initial state)."""
-        for name, value, (lo, hi), params in zip(
+        for name, unit, value, (lo, hi), params in zip(
             MEASURED,
+            ("m", "m/s", "Pa"),
             meas,
             self.bounds.intervals()[:3],
             (("y_0", "c_y"), ("v_0", "c_v"), ("p_L0", "c_p")),
@@ -101,7 +102,7 @@ class EhssController(EhssSlave):
         ):
             if not lo < value < hi:
                 return (
-                    f"measured {name} = {value!r} at t = {t:g} s (the plant's initial state "
+                    f"measured {name} = {value!r} {unit} at t = {t:g} s (the plant's initial state "
                     f"{params[0]}) lies outside its bounds; allowed range ({lo:g}, {hi:g}) "
                     f"(parameters {params[1]}, {params[1]}_lo)"
                 )
