@@ -15,6 +15,7 @@ Recorded at t_k: the plant state x_k, the reference y_d(t_k), the command applie
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -23,10 +24,10 @@ import numpy as np
 
 from .control import make_controller
 from .control.base import Controller
-from .control.gains import Bounds
+from .control.gains import Bounds, bound_margins
 from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
 from .model.params import PAPER_DISTURBANCE, InitialState, PlantParams
-from .model.plant import Plant, PlantModel
+from .model.plant import Plant, PlantModel, paper_plant
 from .results import RunResult, structured
 from .signals import make_reference
 
@@ -182,3 +183,51 @@ def tightened(needs: tuple[float, ...], bound: str, factor: float) -> Bounds:
     if not set(names) <= set(BOUND_NAMES):
         raise ValueError(f"bound = {bound!r} is unknown; allowed: {', '.join(BOUND_NAMES)}, all")
     return Bounds().replace(**{n: factor * needs[BOUND_NAMES.index(n)] for n in names})
+
+
+def constraint_sweep(
+    algorithms: tuple[str, ...] = ("ndo_anc",),
+    references: tuple[str, ...] = ("arctan_sine", "sine", "multisine", "quasi_sine"),
+    bounds: tuple[str, ...] = (*BOUND_NAMES, "all"),
+    factors: tuple[float, ...] = (1.01, 1.05, 1.5, 3.0),
+    seeds: tuple[int, ...] = (0, 1, 2),
+    orders: tuple[str, ...] = ("jacobi", "gauss_seidel"),
+    t_end: float = 1.0,
+    steady: float = 0.5,
+) -> list[dict[str, Any]]:
+    """Bound factor against max|x|/c and mean error: one row per case and plant.
+
+    Each bound (or ``all``) is set to ``factor`` times what the reference needs on the
+    +-10 % plant ``seed`` with disturbances (:func:`reference_needs`); ``worst`` is the
+    largest x / bound over y, v, p_L and u; ``ratio`` the steady mean error over the
+    same controller's slack-bound one.
+    """
+    rows = []
+    for reference, seed, order in itertools.product(references, seeds, orders):
+        plant = paper_plant(seed)
+        needs = reference_needs(reference, plant, order, t_end)
+        for algorithm in algorithms:
+            base = simulate(algorithm, reference, t_end, plant=plant, order=order)
+            mu_slack = base.indices(steady).mu_e
+            for bound, factor in itertools.product(bounds, factors):
+                b = tightened(needs, bound, factor)
+                c = make_controller(algorithm, bounds=b, sample_delay=sample_delay(order))
+                r = simulate(c, reference, t_end, plant=plant, order=order, bounds=b)
+                margins = bound_margins(r.y, r.v, r.p_L, r.u, b)
+                mu = r.indices(steady).mu_e if r.error is None else math.nan
+                rows.append(
+                    {
+                        "algorithm": algorithm,
+                        "reference": reference,
+                        "seed": seed,
+                        "order": order,
+                        "bound": bound,
+                        "factor": factor,
+                        "worst": max(margins.values()),
+                        **{f"m_{k}": v for k, v in margins.items()},
+                        "mu_e": mu,
+                        "mu_slack": mu_slack,
+                        "ratio": mu / mu_slack,
+                    }
+                )
+    return rows
