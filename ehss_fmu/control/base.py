@@ -9,10 +9,7 @@ by the controller FMU and recorded by the in-process loop). Measurements are
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:  # annotations only: gains imports nothing from here
-    from .gains import Bounds
+from .gains import Bounds
 
 Measurements = tuple[float, float, float]
 Jet = tuple[float, float, float, float]
