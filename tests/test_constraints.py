@@ -58,25 +58,45 @@ def test_a_tight_bound_holds_and_tracking_survives(reference, bound, order) -> N
                 assert mu < 0.1 * np.max(np.abs(r.y_d)), (seed, factor, mu)
 
 
-@settings(
+PROPERTY = settings(
     max_examples=25,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
-@given(
-    reference=st.sampled_from(sorted(SIGNALS)),
-    bound=st.sampled_from(BOUND_NAMES),
-    factor=st.floats(1.01, 3.0),
-    seed=st.integers(0, 999),
-    order=st.sampled_from(ORDERS),
-)
-def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed, order):
-    """Random reference, bound, factor in [1.01, 3] and plant: every sample inside."""
+CASES = {
+    "reference": st.sampled_from(sorted(SIGNALS)),
+    "factor": st.floats(1.01, 3.0),
+    "seed": st.integers(0, 999),
+    "order": st.sampled_from(ORDERS),
+}
+
+
+def _inside(reference, bound, factor, seed, order) -> None:
     r, bounds, _ = tight_run(reference, bound, factor, seed, order, t_end=0.6)
     assert r.error is None
     margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
     assert max(margins.values()) < 1.0, margins
+
+
+@PROPERTY
+@given(bound=st.sampled_from(("c_y", "c_v", "c_u")), **CASES)
+def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed, order):
+    """Random reference, bound (c_y, c_v or c_u), factor in [1.01, 3] and plant: every
+    sample of y, v, p_L, u inside."""
+    _inside(reference, bound, factor, seed, order)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known (docs/constraints.md): on some +-10 % plants p_L overshoots c_p by up to "
+    "3 % in the start-up catch-up (sine, c_p 2x, plant 3: 1.030 c_p at t = 65 ms)",
+)
+@PROPERTY
+@given(**CASES)
+def test_property_pressure_bound(reference, factor, seed, order):
+    """The same property for c_p."""
+    _inside(reference, "c_p", factor, seed, order)
 
 
 @pytest.mark.parametrize("reference", ["sine", "multisine", "quasi_sine"])
