@@ -188,7 +188,8 @@ class Backstepping(Controller):
         if self.constrained and g.omega_g > 0.0:
             # k_3 h < 1: the sampled innermost loop of the governor stays monotone.
             w = min(g.omega_g, 0.9 / (6.0 * h))
-            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h)
+            spring = self.model.p.K / self.model.p.m
+            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h, spring)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
         self._samples = 0
         self._trust = (0.0, 0.0, 0.0)

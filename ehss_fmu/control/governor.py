@@ -8,7 +8,7 @@ three nested saturated loops, one per bound::
     v_cmd = clip(y_d' [y_d inside] + k_1 (y* - r),             v_lo', v_hi')
     a_cmd = clip(dv_cmd/dt [v unsaturated] + k_2 (v_cmd - r'), a_lo, a_hi)
     j     =      da_cmd/dt [a unsaturated] + k_3 (a_cmd - r'')
-    v_hi' = min(v_hi, sqrt(2 a_dec (y_hi - r))),   v_lo' = max(v_lo, -sqrt(2 a_acc (r - y_lo)))
+    v_hi' = min(v_hi, sqrt(2 a_dec d + (K/m) d^2)), d = y_hi - r   (likewise v_lo' towards y_lo)
 
 with the feed-forward derivatives dv_cmd/dt = y_d'' + k_1 (y_d' - r') and
 da_cmd/dt = y_d''' + k_1 (y_d'' - r'') + k_2 (dv_cmd/dt - r'') while nothing saturates.
@@ -43,13 +43,17 @@ class ReferenceGovernor:
         k_3 h < 1 keeps the sampled innermost loop monotone.
     h : float
         Sample period [s].
+    spring : float
+        K/m [1/s2] of the nominal model: the spring's share of the braking force grows
+        towards a position bound (the viability envelope counts it).
     """
 
-    __slots__ = ("active", "d", "h", "k", "r", "started")
+    __slots__ = ("active", "d", "h", "k", "r", "spring", "started")
 
-    def __init__(self, k: tuple[float, float, float], h: float):
+    def __init__(self, k: tuple[float, float, float], h: float, spring: float = 0.0):
         self.k = k
         self.h = h
+        self.spring = spring
         self.reset()
 
     def reset(self) -> None:
@@ -84,7 +88,9 @@ class ReferenceGovernor:
         Returns
         -------
         Jet
-            (r, r', r'', r''') at this sample; ``active`` says which limits shaped it.
+            (r, r', r'', r''') at this sample; ``active`` says which bounds shaped it
+            (c_y: its band; c_v: its band; c_p: the acceleration limit or the braking
+            envelope, both set by the pressure bound).
         """
         k1, k2, k3 = self.k
         d0, d1, d2 = self.d
@@ -96,8 +102,12 @@ class ReferenceGovernor:
         y_star = yd if inside else (y_hi if yd > y_hi else y_lo)
         a_lo, a_hi = a_band
         # Viability: a velocity the available deceleration can stop before the bound.
-        v_hi = min(v_band[1], math.sqrt(2.0 * max(-a_lo, 0.0) * max(y_hi - r0, 0.0)))
-        v_lo = max(v_band[0], -math.sqrt(2.0 * max(a_hi, 0.0) * max(r0 - y_lo, 0.0)))
+        # The spring's force grows towards either bound: over a distance d the braking
+        # work is a d + spring d^2 / 2 (a the acceleration available here).
+        d_hi, d_lo = max(y_hi - r0, 0.0), max(r0 - y_lo, 0.0)
+        k_s = self.spring
+        v_hi = min(v_band[1], math.sqrt(max(2.0 * -a_lo * d_hi + k_s * d_hi * d_hi, 0.0)))
+        v_lo = max(v_band[0], -math.sqrt(max(2.0 * a_hi * d_lo + k_s * d_lo * d_lo, 0.0)))
         v_ff, dv_ff, ddv_ff = (yd1, yd2, yd3) if inside else (0.0, 0.0, 0.0)
         v_cmd = v_ff + k1 * (y_star - r0)
         dv_cmd = dv_ff + k1 * (v_ff - r1)
@@ -113,7 +123,9 @@ class ReferenceGovernor:
             a_cmd = a_hi if a_cmd > a_hi else a_lo
             da_cmd = 0.0
         j = da_cmd + k3 * (a_cmd - r2)
-        self.active = (not inside, v_sat, a_sat)
+        # A velocity cut by the braking envelope is the pressure bound's doing, not c_v's.
+        v_band_binds = v_sat and v_cmd in v_band
+        self.active = (not inside, v_band_binds, a_sat or (v_sat and not v_band_binds))
         h = self.h
         dj = j - yd3
         self.d = (
