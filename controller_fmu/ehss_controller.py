@@ -7,7 +7,7 @@ import math
 from ehss_fmu.control import make_controller
 from ehss_fmu.control.gains import GAINS
 from ehss_fmu.control.step_range import check_step
-from ehss_fmu.fmi.controller_variables import controller_groups, controller_table
+from ehss_fmu.fmi.controller_variables import BOUND_INPUTS, controller_groups, controller_table
 from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
 from ehss_fmu.fmi.variables import build_group
 from ehss_fmu.signals import make_reference
@@ -29,6 +29,8 @@ class EhssController(EhssSlave):
         "groups",
         "ready",
         "next_jet",
+        "bounds",
+        "warned",
     )
 
     def __init__(self, **kwargs):
@@ -43,6 +45,8 @@ class EhssController(EhssSlave):
         # (t, jet) of the built-in reference at the end of the last step: the next step
         # starts there, so the jet is evaluated once per step.
         self.next_jet: tuple[float, tuple] | None = None
+        self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
+        self.warned: set[str] = set()  # bounds already reported as shaping the command
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -60,6 +64,8 @@ class EhssController(EhssSlave):
                 ref_params = groups["ref:" + config.reference]
                 self.reference = make_reference(config.reference, **ref_params.__dict__)
             self.groups = groups
+            self.bounds = groups["bounds"]
+            self.warned = set()
             self.controller = None  # built at the first do_step, with its step size
             self.next_jet = None
             self.values["u"] = 0.0
@@ -71,6 +77,43 @@ class EhssController(EhssSlave):
             self.log_error(f"controller: {exc}")
             return
         self.ready = True
+
+    def _bounds_now(self, t: float):
+        """The bounds in force at ``t``: parameters, overridden by bound inputs > 0.
+
+        Returns (bounds, None) or (None, message) for a bad input value.
+        """
+        values = self.values
+        changes = {}
+        for name, (unit, param) in BOUND_INPUTS.items():
+            value = values[name]
+            if not (math.isfinite(value) and value >= 0.0):
+                return None, (
+                    f"input {name} = {value!r} {unit} at t = {t:g} s is not allowed; allowed "
+                    f"range [0, inf) (0 = the parameter {param})"
+                )
+            if value > 0.0:
+                changes[param] = float(value)
+        base = self.groups["bounds"]
+        return (base.replace(**changes) if changes else base), None
+
+    def _check_inside(self, meas, t: float) -> str | None:
+        """Message if a measured state lies on or outside its bounds (the initial state)."""
+        for name, unit, value, (lo, hi), params in zip(
+            MEASURED,
+            ("m", "m/s", "Pa"),
+            meas,
+            self.bounds.intervals()[:3],
+            (("y_0", "c_y"), ("v_0", "c_v"), ("p_L0", "c_p")),
+            strict=True,
+        ):
+            if not lo < value < hi:
+                return (
+                    f"measured {name} = {value!r} {unit} at t = {t:g} s (the plant's initial state "
+                    f"{params[0]}) lies outside its bounds; allowed range ({lo:g}, {hi:g}) "
+                    f"(parameters {params[1]}, {params[1]}_lo)"
+                )
+        return None
 
     def _build(self, h: float):
         g = self.groups
@@ -137,6 +180,23 @@ class EhssController(EhssSlave):
             if problem:
                 self.log_error(f"controller: {problem}")
                 return False
+        bounds, problem = self._bounds_now(current_time)
+        if problem:
+            self.log_error(f"controller: {problem}")
+            return False
+        if bounds != self.bounds:
+            try:
+                bounds.validate()
+            except ValueError as exc:
+                self.log_error(f"controller: at t = {current_time:g} s: {exc}")
+                return False
+            self.bounds = bounds
+            self.controller.set_bounds(bounds)
+        if current_time <= self.start_time + 0.5 * step_size:
+            problem = self._check_inside(meas, current_time)
+            if problem:
+                self.log_error(f"controller: {problem}")
+                return False
         cached = self.next_jet
         # The master's t_k = t_0 + k h may differ from t_k-1 + h in the last bit.
         if cached is not None and abs(cached[0] - current_time) <= 1e-9 * step_size:
@@ -145,6 +205,15 @@ class EhssController(EhssSlave):
             jet = self._reference_jet(current_time, step_size)
         self.ddy_prev = values["ddy_ref"]
         u = self.controller.step(current_time, meas, jet)
+        for name in self.controller.shaped():
+            if name not in self.warned:
+                # Once per bound: the demand is infeasible, the feasible part is tracked.
+                self.warned.add(name)
+                self.log_warning(
+                    f"controller: at t = {current_time:g} s the reference needs more than the "
+                    f"bound {name} allows ({_describe(self.bounds, name)}); "
+                    f"{self.controller.name} tracks the feasible part (docs/constraints.md)"
+                )
         if not math.isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
@@ -157,3 +226,11 @@ class EhssController(EhssSlave):
             self.next_jet = (t_next, nxt)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True
+
+
+def _describe(bounds, name: str) -> str:
+    """'lower < x < upper' of the bound ``name`` (c_y, c_v, c_p or c_u)."""
+    index = ("c_y", "c_v", "c_p", "c_u").index(name)
+    lo, hi = bounds.intervals()[index]
+    x = ("y [m]", "v [m/s]", "p_L [Pa]", "u [V]")[index]
+    return f"{lo:g} < {x} < {hi:g}"

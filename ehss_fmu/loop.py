@@ -15,17 +15,19 @@ Recorded at t_k: the plant state x_k, the reference y_d(t_k), the command applie
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from .control import make_controller
 from .control.base import Controller
-from .control.gains import Bounds
+from .control.gains import Bounds, bound_margins
 from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
 from .model.params import PAPER_DISTURBANCE, InitialState, PlantParams
-from .model.plant import Plant, PlantModel
+from .model.plant import Plant, PlantModel, paper_plant
 from .results import RunResult, structured
 from .signals import make_reference
 
@@ -41,6 +43,7 @@ def simulate(
     nominal: PlantParams | None = None,
     bounds: Bounds | None = None,
     start_on_reference: bool = True,
+    bound_schedule: Callable[[float], Bounds] | None = None,
 ) -> RunResult:
     """Run the sampled closed loop from t = 0 to ``t_end`` [s] with period ``h`` [s].
 
@@ -58,6 +61,9 @@ def simulate(
         (``start_on_reference``).
     order : {'jacobi', 'gauss_seidel'}
         Sampling order (module docstring).
+    bound_schedule : callable, optional
+        Time-varying bounds: t [s] -> :class:`Bounds`, handed to the controller at every
+        sample where it changes (as the controller FMU's bound inputs do).
 
     A run whose plant state stops being finite ends early; ``error`` then says why and
     the series hold the samples up to that point.
@@ -90,6 +96,11 @@ def simulate(
         t = k * h  # the same double as t_arr[k], as a float
         x = plant_block.state
         r = ref(t)
+        if bound_schedule is not None:
+            b = bound_schedule(t)
+            if b != bounds:
+                bounds = b
+                controller.set_bounds(b)
         u_k = controller.step(t, x, r)
         u_apply = u_prev if jacobi else u_k
         rows.append((x[0], x[1], x[2], u_apply, r[0], r[1]))
@@ -140,3 +151,88 @@ def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> 
         initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
         bounds=STRESS_BOUNDS,
     )
+
+
+#: The bounds a constraint case tightens, in the order of :meth:`Bounds.as_tuple`.
+BOUND_NAMES = ("c_y", "c_v", "c_p", "c_u")
+
+
+def reference_needs(
+    reference: str,
+    plant: PlantModel | None = None,
+    order: str = "jacobi",
+    t_end: float = 1.0,
+    steady: float = 0.3,
+) -> tuple[float, float, float, float]:
+    """What ``reference`` needs on ``plant``: (max|y_d| [m], max|dy_d| [m/s], max|p_L| [Pa],
+    max|u| [V]).
+
+    Position and velocity from the reference over [0, t_end]; pressure and input from a
+    slack-bound NDO-ANC run, over t >= ``steady`` [s] (the start-up from rest with a
+    velocity jump needs an unbounded acceleration: it is not part of the reference).
+    """
+    r = simulate("ndo_anc", reference, t_end, plant=plant, order=order)
+    late = r.t >= steady
+    return (
+        float(np.max(np.abs(r.y_d))),
+        float(np.max(np.abs(r.dy_d))),
+        float(np.max(np.abs(r.p_L[late]))),
+        float(np.max(np.abs(r.u[late]))),
+    )
+
+
+def tightened(needs: tuple[float, ...], bound: str, factor: float) -> Bounds:
+    """Default bounds with ``bound`` (a name of :data:`BOUND_NAMES`, or ``all``) set to
+    ``factor`` times what the reference needs."""
+    names = BOUND_NAMES if bound == "all" else (bound,)
+    if not set(names) <= set(BOUND_NAMES):
+        raise ValueError(f"bound = {bound!r} is unknown; allowed: {', '.join(BOUND_NAMES)}, all")
+    return Bounds().replace(**{n: factor * needs[BOUND_NAMES.index(n)] for n in names})
+
+
+def constraint_sweep(
+    algorithms: tuple[str, ...] = ("ndo_anc",),
+    references: tuple[str, ...] = ("arctan_sine", "sine", "multisine", "quasi_sine"),
+    bounds: tuple[str, ...] = (*BOUND_NAMES, "all"),
+    factors: tuple[float, ...] = (1.01, 1.05, 1.5, 3.0),
+    seeds: tuple[int, ...] = (0, 1, 2),
+    orders: tuple[str, ...] = ("jacobi", "gauss_seidel"),
+    t_end: float = 1.0,
+    steady: float = 0.5,
+) -> list[dict[str, Any]]:
+    """Bound factor against max|x|/c and mean error: one row per case and plant.
+
+    Each bound (or ``all``) is set to ``factor`` times what the reference needs on the
+    +-10 % plant ``seed`` with disturbances (:func:`reference_needs`); ``worst`` is the
+    largest x / bound over y, v, p_L and u; ``ratio`` the steady mean error over the
+    same controller's slack-bound one.
+    """
+    rows = []
+    for reference, seed, order in itertools.product(references, seeds, orders):
+        plant = paper_plant(seed)
+        needs = reference_needs(reference, plant, order, t_end)
+        for algorithm in algorithms:
+            base = simulate(algorithm, reference, t_end, plant=plant, order=order)
+            mu_slack = base.indices(steady).mu_e
+            for bound, factor in itertools.product(bounds, factors):
+                b = tightened(needs, bound, factor)
+                c = make_controller(algorithm, bounds=b, sample_delay=sample_delay(order))
+                r = simulate(c, reference, t_end, plant=plant, order=order, bounds=b)
+                margins = bound_margins(r.y, r.v, r.p_L, r.u, b)
+                mu = r.indices(steady).mu_e if r.error is None else math.nan
+                rows.append(
+                    {
+                        "algorithm": algorithm,
+                        "reference": reference,
+                        "seed": seed,
+                        "order": order,
+                        "bound": bound,
+                        "factor": factor,
+                        "worst": max(margins.values()),
+                        **{f"m_{k}": v for k, v in margins.items()},
+                        "mu_e": mu,
+                        "mu_slack": mu_slack,
+                        "ratio": mu / mu_slack,
+                    }
+                )
+    return rows

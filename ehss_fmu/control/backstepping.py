@@ -24,9 +24,24 @@ terms; ``ndo_anc`` has everything.
 Delay compensation (``sample_delay = 1``, the Jacobi master's one-sample delay): the law
 acts on the state predicted one sample ahead with the nominal model, the NDO estimates
 and the command already on its way, and on the reference shifted by its Taylor series.
+
+Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
+
+* the NN term's gain on z_i, G_i = mu_i^2 thhat_i Phi'Phi/(2 a_i^2), is capped at
+  nn_cap / h (it grows without limit near a bound; a sampled loop with G h > 2 diverges);
+* one-sample barriers: alpha_1, alpha_2 and u are clamped so that the Euler step of the
+  nominal model plus the NDO estimate, x_i+ = x_i + h (f_i + D_i + g_i w), satisfies
+  H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
+* the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
+  the position band, the velocity and pressure limits and the braking envelope;
+* alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
+
+Bounds may be asymmetric (-c_lo < x < c_hi) and change between samples (:meth:`set_bounds`).
 """
 
 from __future__ import annotations
+
+import math
 
 from ..model.params import PlantParams
 from ..scalar import clip
@@ -41,7 +56,11 @@ from .blocks import (
     SecondOrderFilter,
 )
 from .gains import ANCGains, BCGains, Bounds, NDOANCGains
+from .governor import ReferenceGovernor
 from .nominal import NominalModel
+
+#: The barriers trust the NDO estimates as 1 - exp(-kappa t / TRUST_SLOWDOWN) after a start.
+TRUST_SLOWDOWN = 2.0
 
 BACKSTEPPING_INTERNALS = (
     "z_1", "z_2", "z_3",
@@ -98,24 +117,49 @@ class Backstepping(Controller):
         self.sample_delay = sample_delay
         self.use_nn, self.use_ndo, self.constrained = nn, ndo, constrained
         self.name = name
-        c3 = self.model.p_to_x3 * bounds.c_p
-        if constrained:
+        self.set_bounds(bounds)
+        self.reset()
+
+    def set_bounds(self, bounds: Bounds) -> None:
+        """Take new bounds (constant, or the current value of time-varying ones).
+
+        The maps, saturation levels and barrier bands follow at once; observers, filters,
+        adaptive parameters and the governor keep their state.
+        """
+        gains = self.gains
+        self.bounds = bounds
+        p_to_x3 = self.model.p_to_x3
+        (y_lo, c_y), (v_lo, c_v), (p_lo, c_p), (u_lo, c_u) = bounds.intervals()
+        uppers = (c_y, c_v, p_to_x3 * c_p, c_u)
+        lowers = (-y_lo, -v_lo, -p_to_x3 * p_lo, -u_lo)
+        if self.constrained:
             assert isinstance(gains, NDOANCGains)
             self.maps = tuple(
-                ConstraintMap(c, margin=gains.margin)
-                for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u)
+                ConstraintMap(hi, lo, margin=gains.margin)
+                for hi, lo in zip(uppers, lowers, strict=True)
             )
-            self.lam, self.knee = gains.lam, gains.knee
+            # Saturation levels of alpha_1 (in c_v), alpha_2 (in c_3) and u (in c_u).
+            self.lams = (gains.lam_v, gains.lam, gains.lam_u)
+            self.knee = gains.knee
+            self.nn_gain_cap = gains.nn_cap / self.h
+            self.rho = (gains.rho_1, gains.rho_2, gains.rho_3)
+            # The barriers keep each state inside its bounds less the mapping margin.
+            self._band = tuple(
+                (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
+            )
         else:
-            self.maps = tuple(IdentityMap(c) for c in (bounds.c_y, bounds.c_v, c3, bounds.c_u))
-            self.lam = self.knee = 1.0
-        self.scales = (bounds.c_y, bounds.c_v, c3)
+            self.maps = tuple(IdentityMap(c) for c in uppers)
+            self.lams = (1.0, 1.0, 1.0)
+            self.knee = 1.0
+            self.nn_gain_cap = math.inf
+            self.rho = (0.0, 0.0, 0.0)
+        self.u_range = (-lowers[3], uppers[3])
+        self.scales = uppers[:3]
         # Published z_i, beta_i, q1_i, q2_i are dimensionless for every member: the map's
         # coordinates s for ndo_anc, x / c (the state over its bound) for bc and anc.
         self._publish_scale = (
-            (1.0, 1.0, 1.0) if constrained else tuple(1.0 / c for c in self.scales)
+            (1.0, 1.0, 1.0) if self.constrained else tuple(1.0 / c for c in self.scales)
         )
-        self.reset()
 
     def reset(self) -> None:
         """Zero the observers, adaptive parameters and filters."""
@@ -140,7 +184,16 @@ class Backstepping(Controller):
                 DisturbanceObserver(g.kappa_2, h),
                 DisturbanceObserver(g.kappa_3, h),
             )
+        self.governor = None
+        if self.constrained and g.omega_g > 0.0:
+            # k_3 h < 1: the sampled innermost loop of the governor stays monotone.
+            w = min(g.omega_g, 0.9 / (6.0 * h))
+            spring = self.model.p.K / self.model.p.m
+            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h, spring)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
+        self._samples = 0
+        self._trust = (0.0, 0.0, 0.0)
+        self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
 
@@ -166,6 +219,54 @@ class Backstepping(Controller):
         n = self.ndos
         return n[0].update(x1, mean_1), n[1].update(x2, mean_2), n[2].update(x3, mean_3)
 
+    def _barrier(
+        self, i: int, x_i: float, drift: float, value: float, gain_pos: float, gain_neg: float
+    ) -> float:
+        """``value`` clamped so that x_i one sample after it acts stays inside its band.
+
+        dx_i/dt = drift + gain * value (gain_pos for value >= 0, gain_neg below), Euler
+        over h: the next sample keeps b_hi - x_i shrinking by at most the fraction rho_i
+        (and likewise towards b_lo), the zero-order-hold barrier condition
+        h(x_(k+1)) >= (1 - rho_i) h(x_k) with h = b_hi - x_i and h = x_i - b_lo. While
+        the NDO converges after a start its estimate is not yet a prediction: rho_i is
+        scaled by 1 - exp(-kappa_i t / 2) (measured on sine, c_p 1.05x: p_L 1.015 c_p at
+        t = 5 ms without it, 1.001 c_p with 1 - exp(-kappa_i t), 0.985 c_p with this).
+        """
+        lo, hi = self._band[i]
+        r = self.rho[i] * self._trust[i] / self.h
+        v_hi = r * (hi - x_i) - drift
+        v_lo = r * (lo - x_i) - drift
+        v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
+        v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
+        if value > v_hi:
+            value = v_hi
+        if value < v_lo:
+            value = v_lo
+        return value
+
+    def _govern(
+        self,
+        reference: Jet,
+        x1: float,
+        x2: float,
+        x3: float,
+        f2: float,
+        D: tuple[float, float, float],
+    ) -> Jet:
+        """The reference shaped by the governor into what the bounds allow."""
+        gov = self.governor
+        gov.start(reference, x1, x2, x3 + f2 + D[1])
+        fy, fv, fp = (1.0 - self.gains.margin), self.gains.gov, self.gains.gov
+        my, mv, mp = self.maps[:3]
+        r0, r1 = reference[0] + gov.d[0], reference[1] + gov.d[1]
+        accel = self.model.f2(r0, r1) + D[1]  # the acceleration at x3 = 0 along r
+        return gov.step(
+            reference,
+            (-fy * my.c_a, fy * my.c_b),
+            (-fv * mv.c_a, fv * mv.c_b),
+            (accel - fp * mp.c_a, accel + fp * mp.c_b),
+        )
+
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
         """One sample of the backstepping law; returns u [V]."""
         g = self.gains
@@ -176,6 +277,16 @@ class Backstepping(Controller):
         f3 = model.f3(x2, x3)
         D = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
+        if self.constrained:
+            # Samples the NDOs have had to converge (they start at 0 with the first sample).
+            elapsed = self._samples * self.h
+            self._samples += 1
+            kappas = (g.kappa_1, g.kappa_2, g.kappa_3)
+            self._trust = tuple(
+                -math.expm1(-kap * elapsed / TRUST_SLOWDOWN) if kap > 0 else 1.0 for kap in kappas
+            )
+        if self.governor is not None:
+            reference = self._govern(reference, x1, x2, x3, f2, D)
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
@@ -186,76 +297,85 @@ class Backstepping(Controller):
         x = (x1, x2, x3)
         f = (0.0, f2, f3)
         k = (g.k_1, g.k_2, g.k_3)
-        maps, filters, lam, knee = self.maps, self.filters, self.lam, self.knee
-        use_nn = self.use_nn
-        laws = self.laws if use_nn else ()
-        if use_nn:
+        if self.use_nn:
             c_y, c_v, c3 = self.scales
-            # Phi'Phi of the inputs (x1), (x1, x2), (x1, x2, x3): prefixes of one product.
-            phis = self.rbf.phi_sq_prefixes((x1 / c_y, x2 / c_v, x3 / c3))
-        else:
-            phis = [0.0, 0.0, 0.0]
-        M1 = maps[0]
+            normalised = (x1 / c_y, x2 / c_v, x3 / c3)
+        M1 = self.maps[0]
         target = M1.to_s(reference[0])  # s_d, then beta_1, beta_2
         d_target = M1.mu(reference[0]) * reference[1]  # ds_d/dt, then q2_1, q2_2
         z = [0.0, 0.0, 0.0]
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]
+        phis = [0.0, 0.0, 0.0]
         betas, q1s, q2s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
-        coupling = g.coupling
         for i in range(3):
-            M = maps[i]
+            M = self.maps[i]
             mu = M.mu(x[i])
             z_i = M.to_s(x[i]) - target
             h_i = M.divided_difference(target, z_i)
             a = -f[i] - D[i] + d_target / mu - k[i] * h_i * z_i
             if i:  # cancel the coupling from step i - 1
-                a -= coupling * mus[i - 1] * h_i * z[i - 1] / mu
-            if use_nn:
-                a -= laws[i].term(mu, z_i, phis[i])
+                a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
+            if self.use_nn:
+                phis[i] = self.rbf.phi_sq(normalised[: i + 1])
+                a -= self.laws[i].term(mu, z_i, phis[i], self.nn_gain_cap)
             z[i], mus[i] = z_i, mu
             if i < 2:
                 alpha[i] = a
-                nxt = maps[i + 1]
-                beta = nxt.to_s(nxt.saturate(a, lam, knee))
-                filt = filters[i]
+                nxt = self.maps[i + 1]
+                a_sat = nxt.saturate(a, self.lams[i], self.knee)
+                if self.rho[i]:
+                    a_sat = self._barrier(i, x[i], f[i] + D[i], a_sat, 1.0, 1.0)
+                beta = nxt.to_s(a_sat)
+                filt = self.filters[i]
                 filt.start(beta)
-                q2 = filt.q2
-                betas[i], q1s[i], q2s[i] = beta, filt.q1, q2
-                target, d_target = beta, q2
+                betas[i], q1s[i], q2s[i] = beta, filt.q1, filt.q2
+                target, d_target = beta, filt.q2
             else:
                 alpha[i] = a / model.g3(x3, a)
         if self.constrained:
-            u = maps[3].saturate(alpha[2], lam, knee)
+            u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
+            if self.rho[2]:
+                u = self._barrier(2, x3, f3 + D[2], u, model.g3(x3, 1.0), model.g3(x3, -1.0))
+                lam_u = self.lams[2]
+                u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
         else:
-            u = clip(alpha[2], -self.bounds.c_u, self.bounds.c_u)
+            u = clip(alpha[2], self.u_range[0], self.u_range[1])
 
         # Advance the dynamic parts to the next sample (inputs held).
-        if use_nn:
+        if self.use_nn:
             for i in range(3):
-                laws[i].update(mus[i], z[i], phis[i])
-        filters[0].update(betas[0])
-        filters[1].update(betas[1])
-        history = self.u_history
-        history[1] = history[0]
-        history[0] = u
-        # In place: no dict per step (callers copy the values they keep). z, beta, q are
-        # published dimensionless (w = 1 for the maps' coordinates, 1/c for bc and anc).
-        w1, w2, w3 = self._publish_scale
-        last = self._last
-        last["z_1"], last["z_2"], last["z_3"] = w1 * z[0], w2 * z[1], w3 * z[2]
-        last["alpha_1"], last["alpha_2"], last["alpha_3"] = alpha
-        last["beta_1"], last["beta_2"] = w2 * betas[0], w3 * betas[1]
-        last["q1_1"], last["q2_1"] = w2 * q1s[0], w2 * q2s[0]
-        last["q1_2"], last["q2_2"] = w3 * q1s[1], w3 * q2s[1]
-        last["Dhat_1"], last["Dhat_2"], last["Dhat_3"] = D
-        if use_nn:
-            last["theta_1"], last["theta_2"], last["theta_3"] = (
-                laws[0].theta,
-                laws[1].theta,
-                laws[2].theta,
+                self.laws[i].update(mus[i], z[i], phis[i])
+        self.filters[0].update(betas[0])
+        self.filters[1].update(betas[1])
+        self.u_history[1] = self.u_history[0]
+        self.u_history[0] = u
+        if self.constrained:
+            gov = self.governor.active if self.governor is not None else (False,) * 3
+            lo, hi = self.u_range
+            lam_u = self.lams[2]
+            needs_u = not lam_u * lo <= alpha[2] <= lam_u * hi
+            self._shaped = tuple(
+                name
+                for name, on in zip(("c_y", "c_v", "c_p", "c_u"), (*gov, needs_u), strict=True)
+                if on
             )
+        theta = tuple(law.theta for law in self.laws) if self.use_nn else (0.0, 0.0, 0.0)
+        w1, w2, w3 = self._publish_scale
+        self._last = {
+            "z_1": w1 * z[0], "z_2": w2 * z[1], "z_3": w3 * z[2],
+            "alpha_1": alpha[0], "alpha_2": alpha[1], "alpha_3": alpha[2],
+            "beta_1": w2 * betas[0], "beta_2": w3 * betas[1],
+            "q1_1": w2 * q1s[0], "q2_1": w2 * q2s[0], "q1_2": w3 * q1s[1], "q2_2": w3 * q2s[1],
+            "Dhat_1": D[0], "Dhat_2": D[1], "Dhat_3": D[2],
+            "theta_1": theta[0], "theta_2": theta[1], "theta_3": theta[2],
+        }  # fmt: skip
         return u
+
+    def shaped(self) -> tuple[str, ...]:
+        """Bounds that shaped the last command: the governor's active limits (c_y, c_v,
+        c_p) and c_u when the unsaturated command alpha_3 lay beyond lam_u c_u."""
+        return self._shaped
 
     def internals(self) -> dict[str, float]:
         """z_i, alpha_i, filter inputs/outputs, NDO estimates, adaptive parameters.
@@ -263,6 +383,5 @@ class Backstepping(Controller):
         z_i, beta_i, q1_i [1] and q2_i [1/s] in the map's coordinates (``ndo_anc``) or as
         the state over its bound (``bc``, ``anc``); alpha_i in the units of x_{i+1}
         (m/s, m/s2) and V; Dhat_i in those of dx_i/dt; theta_i in m2/s3, m2/s5, m2/s7.
-        The same dict, updated by every step: copy what you keep.
         """
         return self._last

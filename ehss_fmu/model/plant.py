@@ -20,7 +20,8 @@ pressure mode's own rate at the smallest drop ``dp_near`` the current pressure r
 reach within the step (1e5 1/s near the supply), the third the friction's; ``Z`` keeps
 ``rho dt`` where the 8th-order error of the hydraulic mode, excited afresh by every new
 input, stays below 5e-8 of the range (checked against Radau on every reference).
-``band`` resolves a crossing of the friction's tanh band ``|v| < v_s``.
+``band`` resolves a crossing of the friction's tanh band ``|v| < v_s``: substeps that move v by
+less than v_s / 4 each, over the change ``|dv/dt| h + (A/m) |dp_L/dt| h^2 / 2`` the step can reach.
 
 Where ``ehss build`` compiled it, the same step runs in C (:mod:`ehss_fmu.model.kernel`,
 operand for operand the code below, so the two agree to rounding); elsewhere, or with
@@ -192,7 +193,7 @@ def make_substeps(model: PlantModel):
     """``count(h, x_v, v, p_L, dv_dt, dp_dt) -> n`` of ``model`` (module docstring)."""
     c = constants(model)
     h_max, dp_reg, dp_supply, k_pq = c["h_max"], c["dp_reg"], c["dp_supply"], c["k_pq"]
-    base, band, band_dv = c["base"], c["band"], c["band_dv"]
+    base, band, band_dv, A_m = c["base"], c["band"], c["band_dv"], c["A_m"]
     ceil = math.ceil
 
     def count(h: float, x_v: float, v: float, p_L: float, dv_dt: float, dp_dt: float) -> int:
@@ -202,8 +203,11 @@ def make_substeps(model: PlantModel):
         near = abs(drop) - abs(dp_dt) * h
         rate = base + k_pq * abs(x_v) * sroot_slope(near if near > 0.0 else 0.0, dp_reg)
         n = max(n, ceil(h * rate / STIFF_STEP))
-        if abs(v) - abs(dv_dt) * h < band:  # may cross the tanh band within the step
-            n = max(n, ceil(abs(dv_dt) * h / band_dv))
+        # The velocity change the step can reach: the pressure rate changes the
+        # acceleration within the step too (a valve reversal does it within one step).
+        reach = abs(dv_dt) * h + 0.5 * A_m * abs(dp_dt) * h * h
+        if abs(v) - reach < band:  # may cross the tanh band within the step
+            n = max(n, ceil(reach / band_dv))
         return max(1, min(n, MAX_SUBSTEPS))
 
     return count

@@ -60,8 +60,11 @@ static int substep_count(const double *c, double h, double x_v, double v, double
     double rate = c[C_BASE] + c[C_KPQ] * fabs(x_v) * slope;
     double m = ceil(h * rate / c[C_STIFF_STEP]);
     if (m > n) n = m;
-    if (fabs(v) - fabs(dv_dt) * h < c[C_BAND]) {
-        m = ceil(fabs(dv_dt) * h / c[C_BAND_DV]);
+    /* The velocity change the step can reach: the pressure rate changes the acceleration
+       within the step too (a valve reversal does it within one step). */
+    double reach = fabs(dv_dt) * h + 0.5 * c[C_A_M] * fabs(dp_dt) * h * h;
+    if (fabs(v) - reach < c[C_BAND]) {
+        m = ceil(reach / c[C_BAND_DV]);
         if (m > n) n = m;
     }
     if (!(n <= limit)) n = limit; /* also a NaN rate */
