@@ -24,7 +24,9 @@ from ehss_fmu.control.gains import ALGORITHMS
 from ehss_fmu.control.step_range import STEP_RANGES, check_step
 from ehss_fmu.cosim.crosscheck import artefact_paths, crosscheck
 from ehss_fmu.cosim.master import _callbacks, run_ssp
+from ehss_fmu.fmi.controller_variables import controller_table
 from ehss_fmu.fmi.native import VARIABLES_ENTRY
+from ehss_fmu.fmi.plant_variables import plant_table
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,8 +255,9 @@ def test_build_artefacts_reproduce(fmu_dir: Path) -> None:
         opt = paths["opt"].read_text()
         assert "StartTime, 0.0" in opt and "StopTime, 2.0" in opt and "StepSize, 0.001" in opt
         header = paths["in"].read_text().splitlines()[0]
-        assert header == ('"time","u","F_ext"' if name == "plant" else
-                          '"time","y","v","p_L","y_ref","dy_ref","ddy_ref"')  # fmt: skip
+        table = plant_table() if name == "plant" else controller_table()
+        inputs = [v.name for v in table if v.causality == "input"]
+        assert header == ",".join(f'"{n}"' for n in ["time", *inputs])
     assert crosscheck(fmu_dir) == []
 
 
