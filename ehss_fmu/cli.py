@@ -21,6 +21,7 @@ from .fmi.build import build_command
 from .fmi.generate import generate_command
 from .signals import SIGNALS
 from .study.compare import compare_command
+from .study.constraints import constraints_command
 from .study.main_job import DEFAULT_OUT, run_main_job
 from .study.sweep import METRICS, parse_value, sweep_command
 
@@ -86,6 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=1, help="Monte Carlo plants per pair")
     _study_options(p)
     p.add_argument("--via", default="fmu", choices=("fmu", "core"))
+    p.add_argument(
+        "--constraints",
+        action="store_true",
+        help="instead: each bound at 1.01-3x what the reference needs, max|x|/c and mean "
+        "error per controller (constraints.csv/.md/.png; in-process, --duration > 0.5 s)",
+    )
     p = sub.add_parser(
         "sweep", help="cases (a grid of --set values or a CSV) x references x seeds: one CSV"
     )
@@ -146,6 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.command == "validate":
         return validate(args.folder, reference=args.reference)
+    if args.command == "compare" and args.constraints:
+        return constraints_command(
+            args.out,
+            args.controllers.split(","),
+            args.references.split(","),
+            args.duration,
+            args.seed,
+        )
     if args.command == "compare":
         return compare_command(
             args.out,

@@ -3,6 +3,7 @@ asymmetric and time-varying bounds under NDO-ANC, in-process."""
 
 from __future__ import annotations
 
+import csv
 import functools
 
 import numpy as np
@@ -11,6 +12,7 @@ from conftest import uncertain_plant
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ehss_fmu.cli import main
 from ehss_fmu.control import make_controller
 from ehss_fmu.control.gains import Bounds, bound_margins
 from ehss_fmu.experiment import sample_delay
@@ -178,3 +180,20 @@ def test_bad_bounds_are_named() -> None:
 
     with pytest.raises(ValueError, match=r"y_0 = -0.05 .* \(-0.04, 0.1\)"):
         check_initial_state(InitialState(y_0=-0.05), Bounds(c_y_lo=0.04))
+
+
+def test_compare_constraints_writes_the_table_and_figure(tmp_path) -> None:
+    """``ehss compare --constraints``: a row per run, the table and the figure; BC (which
+    ignores the bounds) and NDO-ANC on one reference at two factors."""
+    out = tmp_path / "c"
+    argv = ["compare", "--constraints", "--out", str(out), "--controllers", "ndo_anc,bc",
+            "--references", "sine", "--duration", "0.6"]  # fmt: skip
+    assert main(argv) == 0
+    with (out / "constraints.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    # 2 controllers x 5 bounds (4 and all) x 4 factors
+    assert len(rows) == 2 * 5 * 4
+    ndo = [r for r in rows if r["algorithm"] == "ndo_anc" and r["bound"] != "all"]
+    assert all(float(r["worst"]) < 1.0 for r in ndo), "NDO-ANC left a single bound"
+    assert (out / "constraints.png").stat().st_size > 0
+    assert "ndo_anc max x/c" in (out / "constraints.md").read_text()

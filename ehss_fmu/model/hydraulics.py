@@ -19,6 +19,8 @@ flow, the inverse dynamics, the controllers' input gain g3) calls :func:`orifice
 
 from __future__ import annotations
 
+import math
+
 from ..scalar import clip
 from .params import PlantParams
 
@@ -26,6 +28,11 @@ from .params import PlantParams
 def pressure_gain(p: PlantParams) -> float:
     """k_p = 4 beta_e / V_t [Pa/m3]: load-pressure rate per unit of net flow."""
     return 4.0 * p.beta_e / p.V_t
+
+
+def hydraulic_natural_frequency(p: PlantParams) -> float:
+    """omega_h = sqrt(4 beta_e A^2 / (V_t m)) [rad/s] of the cylinder and its load."""
+    return math.sqrt(pressure_gain(p) * p.A**2 / p.m)
 
 
 def flow_gain(p: PlantParams) -> float:

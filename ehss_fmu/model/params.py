@@ -43,11 +43,6 @@ class PlantParams(ParamSet):
                 f"(allowed range of p_s: ({self.p_r:g}, inf))"
             )
 
-    @property
-    def hydraulic_natural_frequency(self) -> float:
-        """omega_h = sqrt(4 beta_e A^2 / (V_t m)) [rad/s]."""
-        return math.sqrt(4.0 * self.beta_e * self.A**2 / (self.V_t * self.m))
-
 
 #: Fields of :class:`PlantParams` that the "model uncertainty" perturbs. The valve's
 #: flow gain C_d w k_v / sqrt(rho) is one identifiable quantity: its uncertainty is

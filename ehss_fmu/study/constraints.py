@@ -1,0 +1,154 @@
+"""Choosing bounds (``ehss compare --constraints``): bound factor against max|x|/c and error.
+
+Each bound (c_y, c_v, c_p, c_u, or all four) is set to factor x what the reference needs
+on a +-10 % plant with disturbances (:func:`ehss_fmu.loop.reference_needs`); every run's
+largest x / bound over y, v, p_L, u and its steady mean error are recorded
+(:func:`ehss_fmu.loop.constraint_sweep`, in-process: it equals the FMU system to 1e-9).
+Output: ``constraints.csv`` (one row per run), ``constraints.md`` (per bound, factor and
+reference: each controller's worst max x/c and mean error), ``constraints.png`` (per
+bound: worst max|x|/c over the references and the median error over the slack-bound
+one, against the factor). docs/constraints.md explains what the figures mean.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import sys
+from pathlib import Path
+
+from ..control.gains import ALGORITHMS
+from ..loop import BOUND_NAMES, constraint_sweep
+from ..markdown import markdown_table
+from ..signals import SIGNALS
+from .plots import pyplot
+
+plt = pyplot()
+BOUNDS = (*BOUND_NAMES, "all")
+FACTORS = (1.01, 1.05, 1.5, 3.0)
+
+
+def ndo_table(rows: list[dict]) -> str:
+    """Per bound, factor, reference, order: worst over the plants."""
+    groups = collections.defaultdict(list)
+    for r in rows:
+        groups[r["bound"], r["factor"], r["reference"], r["order"]].append(r)
+    out = []
+    for (bound, factor, ref, order), rs in groups.items():
+        worst = max(r["worst"] for r in rs)
+        out.append(
+            (
+                bound,
+                factor,
+                ref,
+                "GS" if order == "gauss_seidel" else "J",
+                worst,
+                max(r["mu_e"] for r in rs) * 1e3,
+                max(r["ratio"] for r in rs),
+                "yes" if worst < 1.0 else "**no**",
+            )
+        )
+    out.sort(key=lambda t: (BOUNDS.index(t[0]), t[1], t[2], t[3]))
+    header = ["bound", "factor", "reference", "order", "max x/c", "mu_e [mm]", "mu_e / slack",
+              "inside"]  # fmt: skip
+    return markdown_table(header, out, 3)
+
+
+def five_table(rows: list[dict]) -> str:
+    """Per bound, factor, reference: each controller's max x/c and mean error."""
+    d = {(r["algorithm"], r["bound"], r["factor"], r["reference"]): r for r in rows}
+    algorithms = [a for a in ALGORITHMS if any(r["algorithm"] == a for r in rows)]
+    keys = sorted(
+        {(r["bound"], r["factor"], r["reference"]) for r in rows},
+        key=lambda k: (BOUNDS.index(k[0]), k[1], k[2]),
+    )
+    out = []
+    for bound, factor, ref in keys:
+        cells = [f"{d[a, bound, factor, ref]['worst']:.2f} / "
+                 f"{d[a, bound, factor, ref]['mu_e'] * 1e3:.3g}" for a in algorithms]  # fmt: skip
+        out.append([bound, factor, ref, *cells])
+    header = ["bound", "factor", "reference", *(f"{a} max x/c / mu_e [mm]" for a in algorithms)]
+    return markdown_table(header, out)
+
+
+def figure(rows: list[dict], path: Path) -> Path:
+    """Per bound: worst max|x|/c over the references and median error ratio vs factor."""
+    fig, axes = plt.subplots(2, len(BOUNDS), figsize=(16, 6), sharex=True)
+    algorithms = [a for a in ALGORITHMS if any(r["algorithm"] == a for r in rows)]
+    for j, bound in enumerate(BOUNDS):
+        for a in algorithms:
+            sel = [r for r in rows if r["algorithm"] == a and r["bound"] == bound]
+            factors = sorted({r["factor"] for r in sel})
+            worst = [max(r["worst"] for r in sel if r["factor"] == f) for f in factors]
+            ratio = [
+                sorted(r["ratio"] for r in sel if r["factor"] == f)[len(sel) // len(factors) // 2]
+                for f in factors
+            ]
+            axes[0, j].plot(factors, worst, "o-", label=a)
+            axes[1, j].plot(factors, ratio, "o-", label=a)
+        axes[0, j].axhline(1.0, color="k", lw=0.8)
+        axes[0, j].set_title(f"{bound} at factor x need")
+        axes[1, j].set_yscale("log")
+        axes[1, j].set_xlabel("bound factor")
+    axes[0, 0].set_ylabel("worst max|x|/c (4 references)")
+    axes[1, 0].set_ylabel("median mu_e / slack mu_e")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def constraints_study(
+    out: Path,
+    algorithms: tuple[str, ...] = ALGORITHMS,
+    references: tuple[str, ...] = tuple(SIGNALS),
+    factors: tuple[float, ...] = FACTORS,
+    seeds: tuple[int, ...] = (0,),
+    orders: tuple[str, ...] = ("jacobi",),
+    duration: float = 1.0,
+) -> dict[str, Path]:
+    """Run the sweep and write ``constraints.csv``, ``.md`` and ``.png`` into ``out``."""
+    for a in algorithms:
+        if a not in ALGORITHMS:
+            raise ValueError(f"controller {a!r} is unknown; allowed: {', '.join(ALGORITHMS)}")
+    for r in references:
+        if r not in SIGNALS:
+            raise ValueError(f"reference {r!r} is unknown; allowed: {', '.join(SIGNALS)}")
+    if not duration > 0.5:
+        raise ValueError(f"duration = {duration!r} s must exceed the steady part's 0.5 s")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = constraint_sweep(
+        algorithms=tuple(algorithms),
+        references=tuple(references),
+        factors=tuple(factors),
+        seeds=tuple(seeds),
+        orders=tuple(orders),
+        t_end=duration,
+    )
+    paths = {"csv": out / "constraints.csv", "md": out / "constraints.md"}
+    with paths["csv"].open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+    paths["md"].write_text(five_table(rows) + "\n")
+    paths["png"] = figure(rows, out / "constraints.png")
+    return paths
+
+
+def constraints_command(
+    out: Path, algorithms: list[str], references: list[str], duration: float, seed: int
+) -> int:
+    """``ehss compare --constraints``: run the study, print its table; 2 for bad input."""
+    try:
+        paths = constraints_study(
+            out, tuple(algorithms), tuple(references), seeds=(seed,), duration=duration
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(paths["md"].read_text())
+    for path in paths.values():
+        print(f"wrote {path}")
+    return 0
