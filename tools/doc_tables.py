@@ -37,7 +37,7 @@ def paper_table(folder: Path) -> str:
             paper = num(r.get("paper [%]", ""))
             out.append([
                 ref, r["controller"], num(r["Me [mm]"]), num(r["mu_e [mm]"]),
-                num(r["sigma_e [mm]"]), "" if vs != vs else f"{vs:.1f} %",
+                num(r["sigma_e [mm]"]), "" if vs != vs or r["controller"] == "PID" else f"{vs:.1f} %",
                 "" if paper != paper else f"{paper:.0f} %", f"{margin:.3f}",
                 f"{num(r['RMS u [V]']):.3f}", f"{num(r['RMS du/dt [V/s]']):.1f}",
             ])  # fmt: skip

@@ -37,7 +37,7 @@ class StepRange:
 
 #: Output of ``tools/step_range.py`` (grid 0.1-20 ms, four references, 2 s each).
 STEP_RANGES: dict[str, StepRange] = {
-    "ndo_anc": StepRange(0.0001, 0.001, 0.0015, None),
+    "ndo_anc": StepRange(0.0001, 0.001, 0.003, None),
     "anc": StepRange(0.0001, 0.001, 0.0015, None),
     "bc": StepRange(0.0001, 0.001, 0.0015, None),
     "smc": StepRange(0.0001, 0.001, 0.0015, None),
