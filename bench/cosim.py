@@ -135,6 +135,21 @@ def run_core(stop: float) -> None:
     assert simulate("ndo_anc", REFERENCE, stop).error is None
 
 
+def fmpy_package(ssp: Path) -> Path:
+    """The same system for fmpy's simulate_ssp: the SSD without the unconnected inputs.
+
+    fmpy 0.3.32 wires every unconnected input connector to the source of the last
+    connection it saw (plant.F_ext <- controller.u, the controller's bound inputs <-
+    plant.p_L), so the full SSD would run another system there (docs/design.md).
+    """
+    from ehss_fmu.fmi.build import pack_ssp
+    from ehss_fmu.fmi.ssp import system_description
+
+    name = "ehss_fmpy.ssp"
+    fmus = {n: ssp.parent / f"{n}.fmu" for n in ("plant", "controller")}
+    return pack_ssp(ssp.parent, fmus, name, system_description(fed_inputs_only=True))
+
+
 def run_fmpy_ssp(ssp: Path, stop: float) -> None:
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import Parameter, ParameterSet
@@ -256,12 +271,13 @@ def plant_accuracy(stop: float) -> dict[str, float]:
 
 def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
     """Print the speed of every case, their ratios and the step costs."""
+    fmpy_ssp = fmpy_package(ssp)
     cases = {
         "(a) FMU pair, our master": lambda: run_master(ssp, stop),
         "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, stop),
         "(c) in-process core loop": lambda: run_core(stop),
         "(d) libcosim": lambda: run_libcosim(ssp, stop),
-        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(ssp, stop),
+        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(fmpy_ssp, stop),
     }
     rates = {}
     for label, fn in cases.items():

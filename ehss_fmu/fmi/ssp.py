@@ -91,10 +91,13 @@ def parameter_sets() -> dict[str, str]:
     return sets
 
 
-def _connectors(table: list[Variable]) -> str:
+def _connectors(table: list[Variable], component: str, fed_only: bool) -> str:
+    fed = {(end, connector) for _, _, end, connector in CONNECTIONS}
     rows = []
     for v in table:
-        if v.causality in ("input", "output"):
+        if v.causality == "output" or (
+            v.causality == "input" and (not fed_only or (component, v.name) in fed)
+        ):
             rows.append(
                 f'    <ssd:Connector name="{v.name}" kind="{v.causality}">'
                 "<ssc:Real/></ssd:Connector>"
@@ -112,9 +115,16 @@ CONNECTIONS = (
 
 
 def system_description(
-    plant_set: str = "plant_nominal.ssv", controller_set: str = "controller_ndo_anc.ssv"
+    plant_set: str = "plant_nominal.ssv",
+    controller_set: str = "controller_ndo_anc.ssv",
+    fed_inputs_only: bool = False,
 ) -> str:
-    """The SSD text (the .ssv sources are bound from ``resources/``)."""
+    """The SSD text (the .ssv sources are bound from ``resources/``).
+
+    Every input and output is a connector; ``fed_inputs_only`` leaves out the inputs no
+    connection feeds, for fmpy 0.3.32's ``simulate_ssp``, which wires every unconnected
+    input connector to the source of the last connection it saw (docs/design.md).
+    """
 
     def binding(source: str) -> str:
         return (
@@ -135,13 +145,13 @@ def system_description(
   <ssd:Elements>
    <ssd:Component name="controller" type="{FMU_TYPE}" source="resources/controller.fmu">
    <ssd:Connectors>
-{_connectors(controller_table())}
+{_connectors(controller_table(), "controller", fed_inputs_only)}
    </ssd:Connectors>
 {binding(controller_set)}
    </ssd:Component>
    <ssd:Component name="plant" type="{FMU_TYPE}" source="resources/plant.fmu">
    <ssd:Connectors>
-{_connectors(plant_table())}
+{_connectors(plant_table(), "plant", fed_inputs_only)}
    </ssd:Connectors>
 {binding(plant_set)}
    </ssd:Component>
