@@ -33,11 +33,11 @@ def paper_table(folder: Path) -> str:
     for ref in SIGNALS:
         for r in rows(folder / f"table_{ref}.csv"):
             margin = max(num(r[k]) for k in ("max|y|/c", "max|v|/c", "max|p_L|/c", "max|u|/c"))
-            vs = num(r.get("mu_e vs PID [%]", ""))
+            vs = num(r.get("mu_e vs PID [%]", "")) if r["controller"] != "PID" else float("nan")
             paper = num(r.get("paper [%]", ""))
             out.append([
                 ref, r["controller"], num(r["Me [mm]"]), num(r["mu_e [mm]"]),
-                num(r["sigma_e [mm]"]), "" if vs != vs or r["controller"] == "PID" else f"{vs:.1f} %",
+                num(r["sigma_e [mm]"]), "" if vs != vs else f"{vs:.1f} %",
                 "" if paper != paper else f"{paper:.0f} %", f"{margin:.3f}",
                 f"{num(r['RMS u [V]']):.3f}", f"{num(r['RMS du/dt [V/s]']):.1f}",
             ])  # fmt: skip

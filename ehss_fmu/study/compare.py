@@ -46,7 +46,7 @@ from ..model.plant import paper_plant
 from ..results import RunResult
 from ..signals import SIGNALS, make_reference
 from . import engine, report
-from .paper import LABELS, PAPER_REDUCTION
+from .paper import LABELS, PAPER_REDUCTION, check_selection
 from .progress import Progress
 
 
@@ -357,12 +357,7 @@ def compare(
     """
     references = references or list(SIGNALS)
     controllers = controllers or list(ALGORITHMS)
-    for r in references:
-        if r not in SIGNALS:
-            raise ValueError(f"reference {r!r} is unknown; allowed: {', '.join(SIGNALS)}")
-    for c in controllers:
-        if c not in ALGORITHMS:
-            raise ValueError(f"controller {c!r} is unknown; allowed: {', '.join(ALGORITHMS)}")
+    check_selection(references, controllers)
     if via not in ("fmu", "core"):
         raise ValueError(f"via = {via!r} is unknown; allowed: fmu, core")
     if runs < 1:

@@ -21,6 +21,7 @@ from ..control.gains import ALGORITHMS
 from ..loop import BOUND_NAMES, constraint_sweep
 from ..markdown import markdown_table
 from ..signals import SIGNALS
+from .paper import check_selection
 from .plots import pyplot
 
 plt = pyplot()
@@ -109,12 +110,7 @@ def constraints_study(
     duration: float = 1.0,
 ) -> dict[str, Path]:
     """Run the sweep and write ``constraints.csv``, ``.md`` and ``.png`` into ``out``."""
-    for a in algorithms:
-        if a not in ALGORITHMS:
-            raise ValueError(f"controller {a!r} is unknown; allowed: {', '.join(ALGORITHMS)}")
-    for r in references:
-        if r not in SIGNALS:
-            raise ValueError(f"reference {r!r} is unknown; allowed: {', '.join(SIGNALS)}")
+    check_selection(references, algorithms)
     if not duration > 0.5:
         raise ValueError(f"duration = {duration!r} s must exceed the steady part's 0.5 s")
     out.mkdir(parents=True, exist_ok=True)

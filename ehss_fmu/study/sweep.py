@@ -29,11 +29,10 @@ from typing import Any
 import numpy as np
 from distributed import Client
 
-from ..control.gains import ALGORITHMS
 from ..experiment import STEADY_FROM, STOP_TIME
 from ..fmi.build import ensure_built, table
-from ..signals import SIGNALS
 from .compare import Job, RunSummary, run_jobs, summary_row, write_csv
+from .paper import check_selection
 from .plots import pyplot
 from .progress import Progress
 
@@ -247,12 +246,7 @@ def sweep(
     """
     references = references or ["sine"]
     controllers = controllers or ["ndo_anc"]
-    for r in references:
-        if r not in SIGNALS:
-            raise ValueError(f"reference {r!r} is unknown; allowed: {', '.join(SIGNALS)}")
-    for c in controllers:
-        if c not in ALGORITHMS:
-            raise ValueError(f"controller {c!r} is unknown; allowed: {', '.join(ALGORITHMS)}")
+    check_selection(references, controllers)
     if runs < 1:
         raise ValueError(f"runs = {runs} must be >= 1")
     if metric not in METRICS:
