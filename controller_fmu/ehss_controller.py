@@ -30,6 +30,7 @@ class EhssController(EhssSlave):
         "ready",
         "next_jet",
         "bounds",
+        "bound_inputs",
         "warned",
     )
 
@@ -46,6 +47,7 @@ class EhssController(EhssSlave):
         # starts there, so the jet is evaluated once per step.
         self.next_jet: tuple[float, tuple] | None = None
         self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
+        self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
 
     def setup_experiment(self, start_time, stop_time, tolerance):
@@ -65,6 +67,7 @@ class EhssController(EhssSlave):
                 self.reference = make_reference(config.reference, **ref_params.__dict__)
             self.groups = groups
             self.bounds = groups["bounds"]
+            self.bound_inputs = None
             self.warned = set()
             self.controller = None  # built at the first do_step, with its step size
             self.next_jet = None
@@ -180,18 +183,21 @@ class EhssController(EhssSlave):
             if problem:
                 self.log_error(f"controller: {problem}")
                 return False
-        bounds, problem = self._bounds_now(current_time)
-        if problem:
-            self.log_error(f"controller: {problem}")
-            return False
-        if bounds != self.bounds:
-            try:
-                bounds.validate()
-            except ValueError as exc:
-                self.log_error(f"controller: at t = {current_time:g} s: {exc}")
+        key = tuple([values[name] for name in BOUND_INPUTS])
+        if key != self.bound_inputs:  # the bounds change only when a bound input does
+            bounds, problem = self._bounds_now(current_time)
+            if problem:
+                self.log_error(f"controller: {problem}")
                 return False
-            self.bounds = bounds
-            self.controller.set_bounds(bounds)
+            if bounds != self.bounds:
+                try:
+                    bounds.validate()
+                except ValueError as exc:
+                    self.log_error(f"controller: at t = {current_time:g} s: {exc}")
+                    return False
+                self.bounds = bounds
+                self.controller.set_bounds(bounds)
+            self.bound_inputs = key
         if current_time <= self.start_time + 0.5 * step_size:
             problem = self._check_inside(meas, current_time)
             if problem:

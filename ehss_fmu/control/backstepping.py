@@ -299,14 +299,16 @@ class Backstepping(Controller):
         k = (g.k_1, g.k_2, g.k_3)
         if self.use_nn:
             c_y, c_v, c3 = self.scales
-            normalised = (x1 / c_y, x2 / c_v, x3 / c3)
+            # Phi'Phi of (x1), (x1, x2), (x1, x2, x3): the prefixes of one product.
+            phis = self.rbf.phi_sq_prefixes((x1 / c_y, x2 / c_v, x3 / c3))
+        else:
+            phis = [0.0, 0.0, 0.0]
         M1 = self.maps[0]
         target = M1.to_s(reference[0])  # s_d, then beta_1, beta_2
         d_target = M1.mu(reference[0]) * reference[1]  # ds_d/dt, then q2_1, q2_2
         z = [0.0, 0.0, 0.0]
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]
-        phis = [0.0, 0.0, 0.0]
         betas, q1s, q2s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
         for i in range(3):
             M = self.maps[i]
@@ -317,7 +319,6 @@ class Backstepping(Controller):
             if i:  # cancel the coupling from step i - 1
                 a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
             if self.use_nn:
-                phis[i] = self.rbf.phi_sq(normalised[: i + 1])
                 a -= self.laws[i].term(mu, z_i, phis[i], self.nn_gain_cap)
             z[i], mus[i] = z_i, mu
             if i < 2:
@@ -360,16 +361,23 @@ class Backstepping(Controller):
                 for name, on in zip(("c_y", "c_v", "c_p", "c_u"), (*gov, needs_u), strict=True)
                 if on
             )
-        theta = tuple(law.theta for law in self.laws) if self.use_nn else (0.0, 0.0, 0.0)
+        # In place: no dict per step (callers copy the values they keep). z, beta, q are
+        # published dimensionless (w = 1 for the maps' coordinates, 1/c for bc and anc).
         w1, w2, w3 = self._publish_scale
-        self._last = {
-            "z_1": w1 * z[0], "z_2": w2 * z[1], "z_3": w3 * z[2],
-            "alpha_1": alpha[0], "alpha_2": alpha[1], "alpha_3": alpha[2],
-            "beta_1": w2 * betas[0], "beta_2": w3 * betas[1],
-            "q1_1": w2 * q1s[0], "q2_1": w2 * q2s[0], "q1_2": w3 * q1s[1], "q2_2": w3 * q2s[1],
-            "Dhat_1": D[0], "Dhat_2": D[1], "Dhat_3": D[2],
-            "theta_1": theta[0], "theta_2": theta[1], "theta_3": theta[2],
-        }  # fmt: skip
+        last = self._last
+        last["z_1"], last["z_2"], last["z_3"] = w1 * z[0], w2 * z[1], w3 * z[2]
+        last["alpha_1"], last["alpha_2"], last["alpha_3"] = alpha
+        last["beta_1"], last["beta_2"] = w2 * betas[0], w3 * betas[1]
+        last["q1_1"], last["q2_1"] = w2 * q1s[0], w2 * q2s[0]
+        last["q1_2"], last["q2_2"] = w3 * q1s[1], w3 * q2s[1]
+        last["Dhat_1"], last["Dhat_2"], last["Dhat_3"] = D
+        if self.use_nn:
+            laws = self.laws
+            last["theta_1"], last["theta_2"], last["theta_3"] = (
+                laws[0].theta,
+                laws[1].theta,
+                laws[2].theta,
+            )
         return u
 
     def shaped(self) -> tuple[str, ...]:
@@ -383,5 +391,6 @@ class Backstepping(Controller):
         z_i, beta_i, q1_i [1] and q2_i [1/s] in the map's coordinates (``ndo_anc``) or as
         the state over its bound (``bc``, ``anc``); alpha_i in the units of x_{i+1}
         (m/s, m/s2) and V; Dhat_i in those of dx_i/dt; theta_i in m2/s3, m2/s5, m2/s7.
+        The same dict, updated by every step: copy what you keep.
         """
         return self._last

@@ -208,12 +208,7 @@ class RBFNetwork:
 
     def phi_sq(self, inputs: tuple[float, ...]) -> float:
         """Phi(X)'Phi(X) = prod_d sum_j exp(-2 (X_d - c_j)^2 / b^2)."""
-        total = 1.0
-        k = self._k
-        exp = math.exp
-        for x in inputs:
-            total *= sum([exp(-k * (x - c) * (x - c)) for c in self.centres])
-        return total
+        return self.phi_sq_prefixes(inputs)[-1]
 
     def phi_sq_prefixes(self, inputs: tuple[float, ...]) -> list[float]:
         """[phi_sq(inputs[:1]), phi_sq(inputs[:2]), ...]: each factor computed once."""
