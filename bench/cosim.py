@@ -3,8 +3,11 @@
 Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seconds.
 
 (a) the FMU pair through our fmpy master (``run_ssp`` with its defaults: every connector
-    recorded, the path of ``ehss run``), (b) the FMU pair in a plain fmpy loop (Jacobi,
-    reading the 4 connected outputs and y_d: 5 values per step), (c) the in-process
+    recorded, the path of ``ehss run``; the package unpacked once per process), (a1) the
+    same as the first run of a package in a process (unpacked into a fresh folder), (a2)
+    the same as (a) with the FMI shim's fast values off (every get/set through Python),
+    (b) the FMU pair in a plain fmpy loop (Jacobi, reading the 4 connected outputs and
+    y_d: 5 values per step; it unpacks the FMUs in every run), (c) the in-process
     core loop, (d) libcosim on the same ``.ssp``, (e) ``fmpy.ssp.simulate_ssp`` on it
     with the parameter sets passed explicitly (it ignores ParameterBindings). Each is
     run ``--repeat`` times in this one process; the best time counts.
@@ -59,10 +62,32 @@ def best_of(fn, repeat: int) -> tuple[float, float, float]:
     return min(walls), max(walls), min(cpus)
 
 
-def run_master(ssp: Path, stop: float) -> None:
-    from ehss_fmu.cosim.master import run_ssp
+def run_master(ssp: Path, stop: float, fresh: bool = False, fast_values: bool = True) -> None:
+    """``run_ssp`` with its defaults (the process's unpacked copy of the package).
 
-    result = run_ssp(ssp, stop_time=stop)
+    ``fresh``: unpack into a new folder, as the first run of a package in a process does
+    (new FMU binaries loaded, model descriptions parsed). ``fast_values=False``: the FMUs
+    answer every get/set in Python (``EHSS_NO_FAST_VALUES``, read when an instance is made).
+    """
+    import tempfile
+
+    from ehss_fmu.cosim.master import run_ssp
+    from ehss_fmu.fmi.slave import NO_FAST_VALUES
+
+    before = os.environ.get(NO_FAST_VALUES)
+    if not fast_values:
+        os.environ[NO_FAST_VALUES] = "1"
+    try:
+        if fresh:
+            with tempfile.TemporaryDirectory(prefix="bench_fresh_") as folder:
+                result = run_ssp(ssp, stop_time=stop, unpacked=folder)
+        else:
+            result = run_ssp(ssp, stop_time=stop)
+    finally:
+        if before is None:
+            os.environ.pop(NO_FAST_VALUES, None)
+        else:
+            os.environ[NO_FAST_VALUES] = before
     assert result.error is None, result.error
 
 
@@ -293,6 +318,8 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
     fmpy_ssp = fmpy_package(ssp)
     cases = {
         "(a) FMU pair, our master": lambda: run_master(ssp, stop),
+        "(a1) our master, first run of package": lambda: run_master(ssp, stop, fresh=True),
+        "(a2) our master, no fast values": lambda: run_master(ssp, stop, fast_values=False),
         "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, stop),
         "(c) in-process core loop": lambda: run_core(stop),
         "(d) libcosim": lambda: run_libcosim(ssp, stop),
@@ -309,7 +336,7 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
         rates[label] = stop / wall
         # CPU time of this thread: what an idle machine would give, for the cases that
         # run on the calling thread only (libcosim steps its FMUs on worker threads).
-        on_thread = label[:3] in ("(a)", "(b)", "(c)")
+        on_thread = label[:3] in ("(a)", "(a1", "(a2", "(b)", "(c)")
         extra = f"   cpu {stop / cpu:7.2f} x" if on_thread else ""
         print(
             f"{name:40s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time "
@@ -318,7 +345,7 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
         )
     base = rates.get("(a) FMU pair, our master")
     if base:
-        ratios = ", ".join(f"{k[:3]} {v / base:.2f}" for k, v in rates.items())
+        ratios = ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items())
         print(f"ratios to (a) [{tag}]: {ratios}", flush=True)
     for label, (mean, p99) in step_costs(stop, repeat).items():
         print(f"{label + f' [{tag}]':40s} mean {mean:6.1f} us   p99 {p99:6.1f} us", flush=True)

@@ -58,7 +58,7 @@ class EhssController(EhssSlave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
 
-    def exit_initialization_mode(self):
+    def on_exit_initialization_mode(self):
         values = self.values
         self.ready = False
         try:
@@ -161,7 +161,7 @@ class EhssController(EhssSlave):
         self.controller = self._build(step_size)
         return True
 
-    def do_step(self, current_time, step_size):
+    def on_do_step(self, current_time, step_size):
         if not self.ready:
             self.log_error("controller: do_step without accepted parameters")
             return False

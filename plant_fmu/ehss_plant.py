@@ -22,7 +22,7 @@ class EhssPlant(EhssSlave):
 
     # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance: every
     # failure is logged (fmi2Error through the FMI shim) and the call refused instead.
-    def exit_initialization_mode(self):
+    def on_exit_initialization_mode(self):
         values = self.values
         try:
             groups = {
@@ -46,7 +46,7 @@ class EhssPlant(EhssSlave):
         values["x_v"], values["Q_L"] = self.plant.flow(values["u"])
         values["y_m"], values["p_L_m"] = self.sensors.measure(values["y"], values["p_L"])
 
-    def do_step(self, current_time, step_size):
+    def on_do_step(self, current_time, step_size):
         if self.plant is None:
             self.log_error("plant: do_step without accepted parameters")
             return False

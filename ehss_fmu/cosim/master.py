@@ -25,9 +25,12 @@ own log messages.
 
 from __future__ import annotations
 
+import atexit
+import hashlib
 import math
 import shutil
 import tempfile
+import threading
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from ctypes import byref, c_double, c_uint
@@ -124,26 +127,42 @@ _UNPACKED_MARK = ".ehss-unpacked"
 #: Per process: parsed SSDs of reused folders and model descriptions of their FMUs.
 _SSDS: dict[Path, Any] = {}
 _MODEL_DESCRIPTIONS: dict[str, Any] = {}
+#: Per process: the folder holding one unpacked copy per package content (removed at exit).
+_PROCESS_FOLDER: list[Path] = []
+#: Unpacking a folder is done by one thread at a time (threads may share a package).
+_UNPACK_LOCK = threading.Lock()
+
+
+def _process_copy(ssp: Path) -> Path:
+    """This process's folder for the package ``ssp``, named by its content (SHA-256).
+
+    Runs of the same content share the unpacked files, the parsed SSD and the model
+    descriptions, and load each FMU binary once; a changed package gets a new folder.
+    """
+    digest = hashlib.sha256(ssp.read_bytes()).hexdigest()[:20]
+    with _UNPACK_LOCK:
+        if not _PROCESS_FOLDER:
+            folder = Path(tempfile.mkdtemp(prefix="ehss_master_"))
+            atexit.register(shutil.rmtree, folder, True)
+            _PROCESS_FOLDER.append(folder)
+    return _PROCESS_FOLDER[0] / digest
 
 
 class _Component:
     """One FMU instance with its variable maps and batched I/O references."""
 
-    def __init__(
-        self, name: str, fmu_path: Path, workdir: Path, sink: list, reuse: bool, unzip: bool
-    ):
+    def __init__(self, name: str, fmu_path: Path, workdir: Path, sink: list, unzip: bool):
         if not fmu_path.exists():
             raise MasterError(f"component {name!r}: FMU {fmu_path.name} is missing from the SSP")
         self.name = name
         key = str(fmu_path)
-        if reuse and key in _MODEL_DESCRIPTIONS:
+        if not unzip and key in _MODEL_DESCRIPTIONS:
             self.md = _MODEL_DESCRIPTIONS[key]
         else:
             self.md = read_model_description(key)
         if self.md.coSimulation is None:
             raise MasterError(f"component {name!r}: {fmu_path.name} has no co-simulation interface")
-        if reuse:
-            _MODEL_DESCRIPTIONS[key] = self.md
+        _MODEL_DESCRIPTIONS[key] = self.md
         self.vars = {v.name: v for v in self.md.modelVariables}
         folder = str(workdir / name)
         if unzip:
@@ -261,7 +280,9 @@ def run_ssp(
         A folder kept for this package (one package per folder: name it by the package's
         content hash). The first run extracts the package and its FMUs into it; later
         runs in the process reuse the files, the parsed SSD and the model descriptions.
-        Every run still gets fresh FMU instances. Default: a temporary folder per run.
+        Every run still gets fresh FMU instances. Default: a folder of this process
+        named by the package's content (SHA-256), removed when the process exits: the
+        same reuse without naming a folder (it saves ~45 ms of a run's ~60 ms set-up).
     record : iterable of str, optional
         The Real variables to record, as ``component.variable`` (default: every
         connector, in SSD order). Connections are exchanged either way.
@@ -275,9 +296,10 @@ def run_ssp(
     ssp = Path(ssp)
     if order not in ORDERS:
         raise MasterError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
-    reuse = unpacked is not None
-    workdir = Path(unpacked) if reuse else Path(tempfile.mkdtemp(prefix="ehss_master_"))
-    ssd = _SSDS.get(workdir) if reuse else None
+    if not ssp.is_file():
+        raise MasterError(f"SSP file {ssp} does not exist")
+    workdir = Path(unpacked) if unpacked is not None else _process_copy(ssp)
+    ssd = _SSDS.get(workdir)
     if ssd is None:
         ssd = _read_package(ssp)
     t0, h, n_steps = _experiment(ssp, start_time, stop_time, step_size)
@@ -285,8 +307,8 @@ def run_ssp(
     callbacks = _callbacks(sink)
     components: dict[str, _Component] = {}
     try:
-        components = _load(ssp, ssd, workdir, sink, reuse)
-        if reuse:
+        with _UNPACK_LOCK:
+            components = _load(ssp, ssd, workdir, sink)
             _SSDS[workdir] = ssd
         values = _bind(ssd, components, parameter_files, overrides)
         links = _check(ssd, components, values)
@@ -304,8 +326,6 @@ def run_ssp(
                     comp.fmu.freeInstance()
                 except Exception:
                     pass
-        if not reuse:
-            shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _read_package(ssp: Path) -> Any:
@@ -340,11 +360,11 @@ def _experiment(
     return t0, h, round((t_end - t0) / h)
 
 
-def _load(ssp: Path, ssd: Any, workdir: Path, sink: list, reuse: bool) -> dict[str, _Component]:
-    """Extract the package (unless ``reuse`` finds it extracted) and load every
+def _load(ssp: Path, ssd: Any, workdir: Path, sink: list) -> dict[str, _Component]:
+    """Extract the package (unless ``workdir`` holds it already) and load every
     component's FMU (not yet instantiated)."""
     mark = workdir / _UNPACKED_MARK
-    unzip = not (reuse and mark.exists())
+    unzip = not mark.exists()
     if unzip:
         with zipfile.ZipFile(ssp) as zf:
             zf.extractall(workdir / "ssp")
@@ -353,10 +373,9 @@ def _load(ssp: Path, ssd: Any, workdir: Path, sink: list, reuse: bool) -> dict[s
         if element.source is None:
             raise MasterError(f"component {element.name!r} has no source FMU")
         components[element.name] = _Component(
-            element.name, workdir / "ssp" / element.source, workdir / "fmus", sink, reuse, unzip
+            element.name, workdir / "ssp" / element.source, workdir / "fmus", sink, unzip
         )
-    if reuse:
-        mark.touch()
+    mark.touch()
     return components
 
 

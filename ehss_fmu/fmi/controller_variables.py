@@ -3,6 +3,8 @@ every controller parameter (configuration, bounds, nominal plant, references, ga
 
 from __future__ import annotations
 
+import functools
+
 from ..control.backstepping import BACKSTEPPING_INTERNALS
 from ..control.estimator import ESTIMATOR_INTERNALS
 from ..control.gains import GAINS, Bounds, ControllerConfig, EstimatorGains
@@ -101,8 +103,14 @@ CONTROLLER_OUTPUTS = [
 
 
 def controller_table() -> list[Variable]:
-    """All variables of the controller FMU."""
+    """All variables of the controller FMU (a new list of the same frozen variables)."""
+    return list(_controller_table())
+
+
+@functools.cache
+def _controller_table() -> tuple[Variable, ...]:
+    # Built once per process: every FMU instance registers it (~1 ms to build).
     table = CONTROLLER_INPUTS + CONTROLLER_OUTPUTS
     for group, (cls, prefix) in controller_groups().items():
         table += parameters_of(cls, prefix, group)
-    return table
+    return tuple(table)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from ..model.params import (
     DisturbanceParams,
     InitialState,
@@ -47,8 +49,14 @@ PLANT_OUTPUTS = [
 
 
 def plant_table() -> list[Variable]:
-    """All variables of the plant FMU."""
+    """All variables of the plant FMU (a new list of the same frozen variables)."""
+    return list(_plant_table())
+
+
+@functools.cache
+def _plant_table() -> tuple[Variable, ...]:
+    # Built once per process: every FMU instance registers it (~1 ms to build).
     table = PLANT_INPUTS + PLANT_OUTPUTS
     for group, (cls, prefix) in PLANT_GROUPS.items():
         table += parameters_of(cls, prefix, group)
-    return table
+    return tuple(table)

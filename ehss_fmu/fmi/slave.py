@@ -12,6 +12,15 @@ the base class's versions loop over variable objects and call a getter/setter la
 per value. Ours index the ``values`` dict directly through a value reference -> name
 list (the same values, a fraction of the cost on the hot path of every step).
 
+Fast values (point 9 of ``csrc/fmi_shim.c``): where the FMU runs behind the FMI shim, the
+shim offers each new slave a slab of value slots while pythonfmu constructs it. The slave
+puts its Real inputs in slots ``0 .. n_in-1`` and its Real outputs after them, and the shim
+then answers fmi2GetReal/fmi2SetReal on those without calling Python. The slave reads the
+input slots into ``values`` when the initialisation or a step starts (and before saving an
+FMU state) and writes the output slots when they end (all slots after restoring a state).
+Subclasses implement :meth:`on_exit_initialization_mode` and :meth:`on_do_step`; the base
+class wraps them with that exchange. ``EHSS_NO_FAST_VALUES=1`` keeps every call in Python.
+
 pythonfmu picks the class with the longest inheritance chain in the slave script, so a
 subclass of :class:`EhssSlave` is found as the model class.
 """
@@ -19,8 +28,14 @@ subclass of :class:`EhssSlave` is found as the model class.
 from __future__ import annotations
 
 import copy
+import ctypes
 import math
+import os
 import pickle
+import struct
+import sys
+from operator import itemgetter
+from pathlib import Path
 from typing import Any
 
 from pythonfmu import (
@@ -53,6 +68,110 @@ _VARIABILITY = {
 
 AUTHOR = "ehss-fmu developers"
 LICENSE = "MIT"
+#: Set to 1 to keep every get/set in Python (the fast values of the FMI shim unused).
+NO_FAST_VALUES = "EHSS_NO_FAST_VALUES"
+_FAST_MAGIC = b"EHSSFV01"
+
+
+class _FastValues(ctypes.Structure):
+    """The FMI shim's ``FastValues`` (csrc/fmi_shim.c, point 9): keep the layouts equal."""
+
+    _fields_ = [
+        ("magic", ctypes.c_char * 8),
+        ("version", ctypes.c_int),
+        ("n", ctypes.c_int),
+        ("values", ctypes.POINTER(ctypes.c_double)),
+        ("slot", ctypes.POINTER(ctypes.c_int)),
+        ("attached", ctypes.c_int),
+    ]
+
+
+def offered_slab(resources: str | None, model_identifier: str) -> Any:
+    """The FMI shim's slab for the slave being created, or None.
+
+    None without a shim (no linux64 shim loaded beside ``resources``, an older shim
+    without ``ehss_fast_values``, another platform), when the shim offers none (no
+    variable table) or with ``EHSS_NO_FAST_VALUES`` set. Only a library that the host has
+    already loaded is used (RTLD_NOLOAD): the slave never loads a second copy.
+    """
+    if os.environ.get(NO_FAST_VALUES, "") not in ("", "0") or not resources:
+        return None
+    if not sys.platform.startswith("linux"):
+        return None
+    shim = Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    try:
+        lib = ctypes.CDLL(str(shim), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        offer = lib.ehss_fast_values
+    except (OSError, AttributeError):
+        return None
+    offer.restype = ctypes.POINTER(_FastValues)
+    offer.argtypes = []
+    pointer = offer()
+    if not pointer:
+        return None
+    slab = pointer.contents
+    if slab.magic != _FAST_MAGIC or slab.version != 1 or slab.n <= 0:
+        return None
+    return slab
+
+
+class _Slots:
+    """The slave's side of the slab: which variable lives in which slot.
+
+    Inputs occupy slots ``0 .. n_in-1`` and outputs ``n_in ..``, so that one
+    ``struct`` call moves each group (about 1 us for the controller's 31 outputs).
+    """
+
+    def __init__(self, slab: Any, inputs: list[tuple[int, str]], outputs: list[tuple[int, str]]):
+        n = slab.n
+        self.slab = slab
+        # The slots as a typed array over the shim's memory (it lives as long as the
+        # instance, which outlives this slave).
+        self.array = (ctypes.c_double * n).from_address(ctypes.addressof(slab.values.contents))
+        # struct reads and writes through a byte view made once: a ctypes array builds
+        # its buffer format at every export, a memoryview does not (1.8 -> 0.3 us).
+        self.bytes = memoryview(self.array).cast("B")
+        self.in_names = tuple(name for _, name in inputs)
+        self.out_names = tuple(name for _, name in outputs)
+        self.names = self.in_names + self.out_names
+        self.slot_of = {vr: k for k, (vr, _) in enumerate(inputs + outputs)}
+        self._inputs = struct.Struct(f"{len(inputs)}d")
+        self._outputs = struct.Struct(f"{len(outputs)}d")
+        self._all = struct.Struct(f"{len(self.names)}d")
+        self._out_offset = 8 * len(inputs)
+        self._get_outputs = itemgetter(*self.out_names) if len(outputs) > 1 else None
+        self._get_all = itemgetter(*self.names) if len(self.names) > 1 else None
+        for vr, k in self.slot_of.items():
+            slab.slot[vr] = k
+
+        self.pull_inputs = self._make_pull()
+
+    def _make_pull(self) -> Any:
+        """``pull_inputs(values)``: the inputs from the slab into ``values`` (a host may
+        have set them there). Generated as one tuple assignment into the dict's keys, as
+        namedtuple generates its methods: 0.3 us for the controller's 14 inputs, where
+        ``dict.update(zip(...))`` took 1.4 us."""
+        if not self.in_names:
+            return lambda values: None
+        targets = ", ".join(f"values[{name!r}]" for name in self.in_names)
+        source = f"def pull_inputs(values):\n    {targets}, = unpack(view)\n"
+        scope: dict[str, Any] = {"unpack": self._inputs.unpack_from, "view": self.bytes}
+        exec(source, scope)  # the names come from the FMU's own variable table
+        return scope["pull_inputs"]
+
+    def push_outputs(self, values: dict[str, Any]) -> None:
+        """Outputs from ``values`` into the slab (where the shim answers the host)."""
+        if self._get_outputs is not None:
+            self._outputs.pack_into(self.bytes, self._out_offset, *self._get_outputs(values))
+        elif self.out_names:
+            self._outputs.pack_into(self.bytes, self._out_offset, values[self.out_names[0]])
+
+    def push_all(self, values: dict[str, Any]) -> None:
+        """Every served variable from ``values`` into the slab."""
+        if self._get_all is not None:
+            self._all.pack_into(self.bytes, 0, *self._get_all(values))
+        elif self.names:
+            self._all.pack_into(self.bytes, 0, values[self.names[0]])
 
 
 def first_non_finite(values: dict[str, Any], names: tuple[str, ...], t: float) -> str | None:
@@ -81,10 +200,37 @@ class EhssSlave(Fmi2Slave):
         self.values: dict[str, Any] = {}
         #: Value reference -> name for Real variables, None for the others.
         self._real_names: list[str | None] = []
+        inputs: list[tuple[int, str]] = []
+        outputs: list[tuple[int, str]] = []
         for var in table:
-            self._register(var)
+            vr = self._register(var)
+            if var.type == "Real" and var.causality in ("input", "output"):
+                (inputs if var.causality == "input" else outputs).append((vr, var.name))
+        #: The FMI shim's value slots (module docstring), or None: every call in Python.
+        self._slots: _Slots | None = None
+        slab = offered_slab(self.resources, self.modelName or type(self).__name__)
+        if slab is not None and all(vr < slab.n for vr, _ in inputs + outputs):
+            self._slots = _Slots(slab, inputs, outputs)
+            self._slots.push_all(self.values)
+            slab.attached = 1
 
-    def _register(self, var: Variable) -> None:
+    def enter_initialization_mode(self) -> None:
+        """fmi2EnterInitializationMode: says whether the fast values are in use.
+
+        Not logged from the constructor: pythonfmu relays a slave's log queue after each
+        call except fmi2Instantiate and fmi2Reset, and its instance destructor reads a
+        non-empty queue after releasing it (a crash when a host frees an instance right
+        after creating it). Status OK: the shim passes it on only to a host that turned
+        logging on.
+        """
+        slots = self._slots
+        if slots is not None:
+            self.log(
+                f"fast values: the FMI shim answers get/set of {len(slots.in_names)} Real "
+                f"inputs and {len(slots.out_names)} Real outputs"
+            )
+
+    def _register(self, var: Variable) -> int:
         values = self.values
         values[var.name] = var.start
         kwargs: dict[str, Any] = {
@@ -102,11 +248,14 @@ class EhssSlave(Fmi2Slave):
         names = self._real_names
         names.extend([None] * (scalar.value_reference + 1 - len(names)))
         names[scalar.value_reference] = var.name if var.type == "Real" else None
+        return scalar.value_reference
 
     def get_real(self, vrs: list[int]) -> list[float]:
         """Values of the Real variables ``vrs`` (fmi2GetReal); TypeError for another type."""
         names = self._real_names
         values = self.values
+        if self._slots is not None:  # a host may have set served inputs in the slab
+            self._slots.pull_inputs(values)
         try:
             return [values[names[vr]] for vr in vrs]
         except (KeyError, IndexError, TypeError):
@@ -122,6 +271,46 @@ class EhssSlave(Fmi2Slave):
                 super().set_real([vr], [value])  # raises the base class's error
             else:
                 store[name] = value
+        slots = self._slots
+        if slots is not None:  # keep the slab's copy of a served input current
+            slot_of = slots.slot_of
+            for vr, value in zip(vrs, values, strict=True):
+                k = slot_of.get(vr)
+                if k is not None:
+                    slots.array[k] = value
+
+    # ------------------------------------------------------ steps, with the slab exchange
+    def exit_initialization_mode(self) -> None:
+        """fmi2ExitInitializationMode: :meth:`on_exit_initialization_mode` between the
+        exchange of inputs and outputs with the FMI shim's slab."""
+        slots = self._slots
+        if slots is None:
+            self.on_exit_initialization_mode()
+            return
+        slots.pull_inputs(self.values)
+        try:
+            self.on_exit_initialization_mode()
+        finally:
+            slots.push_outputs(self.values)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """fmi2DoStep: :meth:`on_do_step` between the slab exchange (see above)."""
+        slots = self._slots
+        if slots is None:
+            return self.on_do_step(current_time, step_size)
+        slots.pull_inputs(self.values)
+        try:
+            return self.on_do_step(current_time, step_size)
+        finally:
+            slots.push_outputs(self.values)
+
+    def on_exit_initialization_mode(self) -> None:
+        """Validate the parameters, build the core objects, compute the outputs at t_0."""
+        raise NotImplementedError
+
+    def on_do_step(self, current_time: float, step_size: float) -> bool:
+        """Advance from ``current_time`` by ``step_size`` [s]; False refuses the step."""
+        raise NotImplementedError
 
     def log_error(self, message: str) -> None:
         """Log ``message`` with status fmi2Error (the FMI shim then returns fmi2Error)."""
@@ -134,6 +323,8 @@ class EhssSlave(Fmi2Slave):
     # ------------------------------------------------------------ complete FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
         """A deep copy of the variables and core objects (fmi2GetFMUstate)."""
+        if self._slots is not None:
+            self._slots.pull_inputs(self.values)
         return copy.deepcopy(
             {"values": self.values, **{name: getattr(self, name) for name in self.STATE_ATTRS}}
         )
@@ -145,6 +336,8 @@ class EhssSlave(Fmi2Slave):
         self.values.update(state.pop("values"))
         for name, value in state.items():
             setattr(self, name, value)
+        if self._slots is not None:
+            self._slots.push_all(self.values)
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:

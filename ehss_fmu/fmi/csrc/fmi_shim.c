@@ -58,6 +58,23 @@
  *    of pythonfmu's later calls find an empty shared_ptr. The handler belongs to the shim:
  *    if a host dlclose()s the shim it runs then, which is safe because the shim never
  *    dlclose()s pythonfmu's binary (a future dlclose of it must clear release_guard first).
+ * 9. Fast values. Every fmi2GetReal/fmi2SetReal through pythonfmu costs a GIL round
+ *    trip, Python lists and a Python method call (about 3 us). Each instance therefore
+ *    owns a value slab (FastValues: value slots and, per value reference, the slot
+ *    the slave serves it from, or -1). During the fmi2Instantiate and fmi2Reset that
+ *    create the Python slave, ehss_fast_values() returns that instance's slab; the slave
+ *    (ehss_fmu/fmi/slave.py) finds this shim already loaded (dlopen RTLD_NOLOAD), fills
+ *    the slab with its Real inputs and outputs and sets `attached`. From then on a get or
+ *    set whose value references are all served is answered here, after the same checks
+ *    (state, value references, NULL arrays), without entering Python; any other call is
+ *    forwarded as before, and the slave reads and writes the slab for the served ones.
+ *    The slave reads its inputs from the slab when a step or the initialisation starts
+ *    and writes its outputs when it ends (and on fmi2SetFMUstate), so the values a host
+ *    sees are those of the forwarded path. EHSS_NO_FAST_VALUES=1 (read by the slave)
+ *    turns the path off.
+ * 10. Thread states. pythonfmu takes the GIL with PyGILState_Ensure/Release around each
+ *    call; on a host thread without a Python thread state that creates and destroys one
+ *    every time. The shim keeps one per calling thread instead (keep_thread_state).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -90,6 +107,26 @@ static void *real = NULL; /* the pythonfmu binary */
 static void (*release_guard)(void); /* its finalizePythonInterpreter (point 8) */
 static void release_pythonfmu_guard(void) {
     if (release_guard) release_guard();
+}
+
+/* Point 10: the Python C API functions that keep a calling thread's Python state. */
+static int (*gil_check)(void);   /* PyGILState_Check */
+static int (*gil_ensure)(void);  /* PyGILState_Ensure (PyGILState_STATE is an enum) */
+static void *(*gil_save)(void);  /* PyEval_SaveThread */
+static __thread int thread_kept = 0;
+
+/* pythonfmu brackets every call with PyGILState_Ensure/Release. On a thread that has no
+ * Python thread state (a C or C++ host's worker thread, as libcosim steps on) that pair
+ * creates one and destroys it again, per call. The shim makes each such thread's state
+ * once and keeps it: Ensure here creates it and takes the GIL, SaveThread gives the GIL
+ * back and leaves the state (and the Ensure count of 1) in place, so pythonfmu's pairs
+ * only take and give the GIL. A thread that holds the GIL already is left alone. */
+static void keep_thread_state(void) {
+    if (thread_kept || !gil_ensure) return;
+    if (gil_check()) return;
+    gil_ensure();
+    gil_save();
+    thread_kept = 1;
 }
 
 static int verbose(void) {
@@ -272,6 +309,10 @@ static int ensure_ready(void) {
         if (!py) {
             tried("\n  no libpython " EHSS_PY_VERSION " could be loaded");
         } else if (start_python(py, dir) == 0) {
+            *(void **)&gil_check = dlsym(py, "PyGILState_Check");
+            *(void **)&gil_ensure = dlsym(py, "PyGILState_Ensure");
+            *(void **)&gil_save = dlsym(py, "PyEval_SaveThread");
+            if (!gil_check || !gil_ensure || !gil_save) gil_ensure = NULL; /* not kept */
             /* The library beside us: <id>.so -> <id>_pythonfmu.so */
             Dl_info info;
             size_t n = 0;
@@ -448,6 +489,17 @@ typedef struct {
 } Header;
 static const char MAGIC[8] = {'E', 'H', 'S', 'S', 'S', 'T', '0', '1'};
 
+/* Point 9. The layout is shared with ehss_fmu/fmi/slave.py (_FastValues): keep both. */
+#define FAST_MAGIC "EHSSFV01"
+typedef struct {
+    char magic[8];
+    int version;            /* 1 */
+    int n;                  /* value references 0 .. n-1 (the variable table's) */
+    double *values;         /* n slots of values (the slave chooses the layout) */
+    int *slot;              /* n: the slot of each value reference; -1 = not served */
+    int attached;           /* set to 1 by the slave once values and slot are filled */
+} FastValues;
+
 /* One instance: the host's callbacks, ours for the real FMU, the worst logged status,
  * the machine state, the FMU states handed out. */
 typedef struct Wrap {
@@ -460,6 +512,7 @@ typedef struct Wrap {
     char name[256];          /* instance name, for the shim's own messages */
     char lost_in[64];        /* the call that returned fmi2Fatal */
     Saved *states;
+    FastValues fast;         /* point 9; its arrays follow the struct in one allocation */
     struct Wrap *next;
 } Wrap;
 
@@ -598,7 +651,10 @@ static fmi2Status judged(Wrap *w, const char *call, fmi2Status s, int next) {
     return s;
 }
 
+/* Every call forwarded to pythonfmu's binary (which then enters Python) goes through
+ * here: the thread's Python state is kept first (point 10). */
 #define REAL(name) \
+    keep_thread_state(); \
     static name##TYPE *f_ = NULL; \
     if (!f_) f_ = (name##TYPE *)lookup(#name)
 
@@ -715,6 +771,62 @@ static Saved *unknown_state(Wrap *w, const char *call, fmi2FMUstate s) {
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* ------------------------------------------------------------------ fast values */
+/* Point 9: the slab of the instance whose Python slave is being created, else NULL. */
+static pthread_mutex_t creating = PTHREAD_MUTEX_INITIALIZER;
+static FastValues *pending = NULL;
+
+/* Called by the Python slave from its constructor (ctypes). */
+__attribute__((visibility("default"))) FastValues *ehss_fast_values(void) { return pending; }
+
+static void init_fast(Wrap *w, size_t n) {
+    memcpy(w->fast.magic, FAST_MAGIC, sizeof w->fast.magic);
+    w->fast.version = 1;
+    w->fast.n = (int)n;
+    w->fast.values = n ? (double *)(w + 1) : NULL;
+    w->fast.slot = n ? (int *)(w->fast.values + n) : NULL;
+}
+
+/* Around a forwarded call that creates the Python slave (instantiate, reset): the slab is
+ * offered afresh and served only if the new slave attaches it. */
+static void offer_fast(Wrap *w) {
+    pthread_mutex_lock(&creating);
+    w->fast.attached = 0;
+    for (int i = 0; i < w->fast.n; i++) w->fast.slot[i] = -1;
+    pending = w->fast.n ? &w->fast : NULL;
+}
+
+static void end_offer(void) {
+    pending = NULL;
+    pthread_mutex_unlock(&creating);
+}
+
+/* 1 if every value reference is served from the slab (already checked to be Reals). */
+static int served(const Wrap *w, const fmi2ValueReference vr[], size_t n) {
+    if (!w->fast.attached) return 0;
+    const int *slot = w->fast.slot;
+    fmi2ValueReference m = (fmi2ValueReference)w->fast.n;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= m || slot[vr[i]] < 0 || slot[vr[i]] >= w->fast.n) return 0;
+    return 1;
+}
+
+static int fast_get(Wrap *w, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    if (!served(w, vr, n)) return 0;
+    const double *values = w->fast.values;
+    const int *slot = w->fast.slot;
+    for (size_t i = 0; i < n; i++) v[i] = values[slot[vr[i]]];
+    return 1;
+}
+
+static int fast_set(Wrap *w, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    if (!served(w, vr, n)) return 0;
+    double *values = w->fast.values;
+    const int *slot = w->fast.slot;
+    for (size_t i = 0; i < n; i++) values[slot[vr[i]]] = v[i];
+    return 1;
+}
+
 static void instantiate_failed(const fmi2CallbackFunctions *cb, fmi2String name,
                                const char *text) {
     fprintf(stderr, "%s\n", text);
@@ -749,8 +861,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     }
     REAL(fmi2Instantiate);
     if (!f_) return NULL;
-    Wrap *w = (Wrap *)calloc(1, sizeof(Wrap));
+    size_t nfast = nvars > 0 ? (size_t)nvars : 0;
+    Wrap *w = (Wrap *)calloc(1, sizeof(Wrap) + nfast * (sizeof(double) + sizeof(int)));
     if (!w) return NULL;
+    init_fast(w, nfast);
     w->host = *cb;
     w->mine = *cb;
     w->mine.logger = relay;
@@ -759,8 +873,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     w->phase = INSTANTIATED;
     snprintf(w->name, sizeof w->name, "%s", name);
     /* pythonfmu always logs; the shim filters (it must see every error to judge a call) */
+    offer_fast(w);
     w->real = f_(name, type, guid ? guid : "", resources, &w->mine, visible ? fmi2True : fmi2False,
                  fmi2True);
+    end_offer();
     if (!w->real) {
         free(w);
         return NULL;
@@ -849,7 +965,18 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tol_on, fmi2Real tol
 SIMPLE(fmi2EnterInitializationMode, INSTANTIATED, INIT_MODE)
 SIMPLE(fmi2ExitInitializationMode, INIT_MODE, STEP_COMPLETE)
 SIMPLE(fmi2Terminate, TERMINABLE, TERMINATED)
-SIMPLE(fmi2Reset, ANY, INSTANTIATED)
+
+/* fmi2Reset makes pythonfmu create a new Python slave, which attaches the slab again. */
+fmi2Status fmi2Reset(fmi2Component c) {
+    Wrap *w = admit(checked(c, "fmi2Reset"), "fmi2Reset", ANY);
+    if (!w) return fmi2Error;
+    REAL(fmi2Reset);
+    if (!f_) return fmi2Error;
+    offer_fast(w);
+    fmi2Status st = f_(w->real);
+    end_offer();
+    return judged(w, "fmi2Reset", st, INSTANTIATED);
+}
 
 #define FILL(v, n, value)                                                  \
     do {                                                                   \
@@ -859,7 +986,7 @@ SIMPLE(fmi2Reset, ANY, INSTANTIATED)
 
 /* Getters: outputs are defined (0 or "") even when the call is refused: some hosts
  * (ecos) ignore the status and read them, e.g. strlen() a string. */
-#define GETTER(name, ctype, kind, zero)                                                     \
+#define GETTER(name, ctype, kind, zero, fast)                                               \
     fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, ctype v[]) { \
         Wrap *w = admit(checked(c, #name), #name, GETTABLE);                               \
         if (!w || bad_refs(w, #name, vr, n, kind, 0) ||                                    \
@@ -867,7 +994,7 @@ SIMPLE(fmi2Reset, ANY, INSTANTIATED)
             FILL(v, n, zero);                                                              \
             return fmi2Error;                                                              \
         }                                                                                  \
-        if (n == 0) return fmi2OK;                                                         \
+        if (n == 0 || fast) return fmi2OK;                                                 \
         REAL(name);                                                                        \
         if (!f_) {                                                                         \
             FILL(v, n, zero);                                                              \
@@ -875,26 +1002,26 @@ SIMPLE(fmi2Reset, ANY, INSTANTIATED)
         }                                                                                  \
         return judged(w, #name, f_(w->real, vr, n, v), 0);                                 \
     }
-GETTER(fmi2GetReal, fmi2Real, 'R', 0.0)
-GETTER(fmi2GetInteger, fmi2Integer, 'I', 0)
-GETTER(fmi2GetBoolean, fmi2Boolean, 'B', fmi2False)
-GETTER(fmi2GetString, fmi2String, 'S', "")
+GETTER(fmi2GetReal, fmi2Real, 'R', 0.0, fast_get(w, vr, n, v))
+GETTER(fmi2GetInteger, fmi2Integer, 'I', 0, 0)
+GETTER(fmi2GetBoolean, fmi2Boolean, 'B', fmi2False, 0)
+GETTER(fmi2GetString, fmi2String, 'S', "", 0)
 
-#define SETTER(name, ctype, kind, extra)                                                          \
+#define SETTER(name, ctype, kind, extra, fast)                                                    \
     fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, const ctype v[]) { \
         Wrap *w = admit(checked(c, #name), #name, SETTABLE);                                     \
         if (!w || bad_refs(w, #name, vr, n, kind, 1) ||                                          \
             null_array(w, #name, v, n, "the value array"))                                       \
             return fmi2Error;                                                                    \
         extra;                                                                                   \
-        if (n == 0) return fmi2OK;                                                               \
+        if (n == 0 || fast) return fmi2OK;                                                       \
         REAL(name);                                                                              \
         if (!f_) return fmi2Error;                                                               \
         return judged(w, #name, f_(w->real, vr, n, v), 0);                                       \
     }
-SETTER(fmi2SetReal, fmi2Real, 'R', (void)0)
-SETTER(fmi2SetInteger, fmi2Integer, 'I', (void)0)
-SETTER(fmi2SetBoolean, fmi2Boolean, 'B', (void)0)
+SETTER(fmi2SetReal, fmi2Real, 'R', (void)0, fast_set(w, vr, n, v))
+SETTER(fmi2SetInteger, fmi2Integer, 'I', (void)0, 0)
+SETTER(fmi2SetBoolean, fmi2Boolean, 'B', (void)0, 0)
 SETTER(fmi2SetString, fmi2String, 'S', {
     for (size_t i = 0; i < n; i++) {
         int known = nvars >= 0 && vr[i] < (fmi2ValueReference)nvars && vname[vr[i]];
@@ -910,7 +1037,7 @@ SETTER(fmi2SetString, fmi2String, 'S', {
             return fmi2Error;
         }
     }
-})
+}, 0)
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
     const char *call = "fmi2GetFMUstate";

@@ -1,0 +1,174 @@
+"""The FMI shim's fast values (point 9 of csrc/fmi_shim.c): the shim answers get/set of
+the slaves' Real inputs and outputs from a value slab, and every host sees the values of
+the forwarded (pure pythonfmu) path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+from ehss_fmu.cosim.master import run_ssp
+from ehss_fmu.fmi.native import compiler
+from ehss_fmu.fmi.slave import NO_FAST_VALUES
+
+pytestmark = [
+    pytest.mark.fmu,
+    pytest.mark.skipif(compiler() is None, reason="no C compiler: no FMI shim"),
+]
+H = 1e-3
+
+
+class Instance:
+    """One FMU instance through fmpy, its log messages collected."""
+
+    def __init__(self, fmu: Path, folder: str):
+        md = read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.messages: list[str] = []
+
+        def log(env, name, status, category, message):  # the FMI logger's signature
+            self.messages.append(message.decode())
+
+        self._logger = fmi2CallbackLoggerTYPE(log)  # kept alive as long as the instance
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = self._logger
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=folder,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="unit",
+        )
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        self.fmu.setupExperiment(startTime=0.0)
+
+    def get(self, *names: str) -> list[float]:
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def set(self, **values: float) -> None:
+        self.fmu.setReal([self.vr[n] for n in values], list(values.values()))
+
+    def close(self) -> None:
+        self.fmu.freeInstance()  # allowed in every state
+
+
+@pytest.fixture(scope="module")
+def unpacked(fmu_dir: Path) -> dict[str, tuple[Path, str]]:
+    fmus = {n: fmu_dir / f"{n}.fmu" for n in ("plant", "controller")}
+    return {n: (fmu, str(extract(str(fmu)))) for n, fmu in fmus.items()}
+
+
+def attached(inst: Instance) -> bool:
+    return any(m.startswith("fast values:") for m in inst.messages)
+
+
+@pytest.mark.parametrize("name", ["plant", "controller"])
+def test_each_instance_attaches_its_slab_unless_switched_off(
+    unpacked, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fmu, folder = unpacked[name]
+    on = Instance(fmu, folder)
+    monkeypatch.setenv(NO_FAST_VALUES, "1")
+    off = Instance(fmu, folder)
+    for inst in (on, off):
+        inst.fmu.enterInitializationMode()
+    assert attached(on) and not attached(off)
+    on.close()
+    off.close()
+
+
+def test_fast_and_forwarded_calls_see_the_same_values(unpacked) -> None:
+    """A value set through one path is read back through the other, in every phase."""
+    fmu, folder = unpacked["controller"]
+    c = Instance(fmu, folder)
+    c.fmu.enterInitializationMode()
+    assert attached(c)
+    c.set(y=0.0123)  # served: the slab
+    assert c.get("y", "c_y")[0] == 0.0123  # with a parameter: forwarded to Python
+    c.fmu.setReal([c.vr["p_L"], c.vr["c_y"]], [1.5e5, 0.05])  # forwarded, mixed
+    assert c.get("p_L") == [1.5e5]  # served
+    c.set(y=0.0, p_L=0.0)
+    c.fmu.exitInitializationMode()
+    for k in range(20):
+        c.set(y=1e-4 * k, v=1e-3, p_L=1e4)
+        c.fmu.doStep(k * H, H)
+        fast = c.get("u", "e", "z_1", "alpha_1", "y_d")
+        forwarded = c.get("u", "e", "z_1", "alpha_1", "y_d", "c_y")[:-1]
+        assert fast == forwarded
+        assert c.get("y") == [1e-4 * k]  # the input the step used
+    c.close()
+
+
+def test_restored_state_and_reset_reach_the_slab(unpacked) -> None:
+    fmu, folder = unpacked["plant"]
+    p = Instance(fmu, folder)
+    p.fmu.enterInitializationMode()
+    p.fmu.exitInitializationMode()
+    start = p.get("y", "v", "p_L", "u")
+    p.set(u=2.0)
+    for k in range(5):
+        p.fmu.doStep(k * H, H)
+    state = p.fmu.getFMUstate()
+    saved = p.get("y", "v", "p_L", "u")
+    p.set(u=-3.0)
+    p.fmu.doStep(5 * H, H)
+    assert p.get("y", "v", "p_L", "u") != saved
+    p.fmu.setFMUstate(state)
+    assert p.get("y", "v", "p_L", "u") == saved  # outputs and the input u restored
+    p.fmu.freeFMUstate(state)
+    p.fmu.reset()
+    p.fmu.setupExperiment(startTime=0.0)
+    p.fmu.enterInitializationMode()
+    p.fmu.exitInitializationMode()
+    assert p.get("y", "v", "p_L", "u") == start
+    p.close()
+
+
+@pytest.mark.parametrize("order", ["jacobi", "gauss_seidel"])
+def test_closed_loop_is_bit_identical_with_and_without_fast_values(
+    fmu_dir: Path, order: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run = {"stop_time": 0.3, "order": order, "overrides": {"controller.reference": "multisine"}}
+    fast = run_ssp(fmu_dir / "ehss.ssp", **run)
+    monkeypatch.setenv(NO_FAST_VALUES, "1")
+    slow = run_ssp(fmu_dir / "ehss.ssp", **run)
+    assert fast.error is None and slow.error is None
+    assert fast.data.dtype.names == slow.data.dtype.names
+    for name in fast.data.dtype.names:
+        np.testing.assert_array_equal(fast[name], slow[name], err_msg=name)
+    assert np.ptp(fast["plant.y"]) > 1e-3  # the loop really moved
+
+
+def test_instances_freed_right_after_instantiate_or_reset_exit_cleanly(unpacked) -> None:
+    """pythonfmu's destructor crashes on a log message left from the constructor; the
+    slaves log nothing there (checked in a child process, which a crash would kill)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import sys
+        from fmpy import read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        for fmu, folder in zip(sys.argv[1::2], sys.argv[2::2]):
+            md = read_model_description(fmu)
+            for reset in (False, True):
+                inst = FMU2Slave(guid=md.guid, unzipDirectory=folder,
+                                 modelIdentifier=md.coSimulation.modelIdentifier,
+                                 instanceName="x")
+                inst.instantiate(loggingOn=True)
+                if reset:
+                    inst.reset()
+                inst.freeInstance()
+        print("done")
+        """
+    )
+    args = [str(a) for pair in unpacked.values() for a in pair]
+    child = subprocess.run(
+        [sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=120
+    )
+    assert child.returncode == 0 and "done" in child.stdout, child.stderr[-2000:]
