@@ -12,6 +12,10 @@ Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seco
     with the parameter sets passed explicitly (it ignores ParameterBindings). Each is
     run ``--repeat`` times in this one process; the best time counts.
 
+For (a), (b) and (d), whose set-up (unpacking, loading and instantiating the FMUs) is a
+large part of a short run, it also prints the stepping rate alone: ``stop`` divided by
+the extra time a run of ``2 stop`` takes, and the set-up that leaves.
+
 Then the mean and p99 cost of one controller step (every algorithm, measurements of the
 closed loop) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
 accuracy: the closed loop's plant trajectory on every reference and in the constraint
@@ -317,23 +321,34 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
     """Print the speed of every case, their ratios and the step costs."""
     fmpy_ssp = fmpy_package(ssp)
     cases = {
-        "(a) FMU pair, our master": lambda: run_master(ssp, stop),
-        "(a1) our master, first run of package": lambda: run_master(ssp, stop, fresh=True),
-        "(a2) our master, no fast values": lambda: run_master(ssp, stop, fast_values=False),
-        "(b) FMU pair, plain fmpy loop": lambda: plain_fmpy_loop(ssp, stop),
-        "(c) in-process core loop": lambda: run_core(stop),
-        "(d) libcosim": lambda: run_libcosim(ssp, stop),
-        "(e) fmpy.ssp.simulate_ssp": lambda: run_fmpy_ssp(fmpy_ssp, stop),
+        "(a) FMU pair, our master": lambda t: run_master(ssp, t),
+        "(a1) our master, first run of package": lambda t: run_master(ssp, t, fresh=True),
+        "(a2) our master, no fast values": lambda t: run_master(ssp, t, fast_values=False),
+        "(b) FMU pair, plain fmpy loop": lambda t: plain_fmpy_loop(ssp, t),
+        "(c) in-process core loop": run_core,
+        "(d) libcosim": lambda t: run_libcosim(ssp, t),
+        "(e) fmpy.ssp.simulate_ssp": lambda t: run_fmpy_ssp(fmpy_ssp, t),
     }
+    # The stepping rate without the set-up (unpacking, loading, instantiating): the time a
+    # run of 2 x stop takes beyond a run of stop, for the engines whose set-up is large.
+    steady = ("(a)", "(b)", "(d)")
     rates = {}
     for label, fn in cases.items():
         name = f"{label} [{tag}]"
         try:
-            wall, worst, cpu = best_of(fn, repeat)
+            wall, worst, cpu = best_of(lambda fn=fn: fn(stop), repeat)
+            longer = best_of(lambda fn=fn: fn(2 * stop), repeat)[0] if label[:3] in steady else 0
         except Exception as exc:  # report, do not hide, a case that cannot run
             print(f"{name:40s} failed: {exc}", flush=True)
             continue
         rates[label] = stop / wall
+        if longer > wall:
+            set_up = wall - (longer - wall)
+            print(
+                f"{name + ' stepping only':40s} {stop / (longer - wall):7.2f} x real time "
+                f"(set-up {1e3 * set_up:5.1f} ms of the {stop:g} s run)",
+                flush=True,
+            )
         # CPU time of this thread: what an idle machine would give, for the cases that
         # run on the calling thread only (libcosim steps its FMUs on worker threads).
         on_thread = label[:3] in ("(a)", "(a1", "(a2", "(b)", "(c)")

@@ -172,3 +172,28 @@ def test_instances_freed_right_after_instantiate_or_reset_exit_cleanly(unpacked)
         [sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=120
     )
     assert child.returncode == 0 and "done" in child.stdout, child.stderr[-2000:]
+
+
+def test_instances_made_on_several_threads_at_once_each_get_their_slab(unpacked) -> None:
+    """The shim offers the slab per thread: plants made and stepped on four threads at
+    the same time all attach theirs and give the same trajectory."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    fmu, folder = unpacked["plant"]
+
+    def run(_: int) -> tuple[bool, list[list[float]]]:
+        p = Instance(fmu, folder)
+        p.fmu.enterInitializationMode()
+        p.fmu.exitInitializationMode()
+        rows = []
+        for k in range(50):
+            p.set(u=0.5 * (-1) ** (k // 10))
+            p.fmu.doStep(k * H, H)
+            rows.append(p.get("y", "v", "p_L"))
+        p.close()
+        return attached(p), rows
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        results = list(pool.map(run, range(8)))
+    assert all(ok for ok, _ in results)
+    assert all(rows == results[0][1] for _, rows in results)

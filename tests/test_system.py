@@ -118,3 +118,26 @@ def test_ecos_runs_the_ssp_with_its_bindings(fmu_dir: Path) -> None:
     for name, ref in cases.items():
         ys = ecos_run(pkg, name, 400)
         assert np.max(np.abs(ys - ref.y)) <= 1e-9 * np.max(np.abs(ref.y_d)), name
+
+
+def test_master_reuses_its_unpacked_copy_only_for_the_same_content(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    """run_ssp keeps one unpacked copy per package content in the process: a package file
+    rewritten with other content runs the new content, and the same content runs as the
+    first time."""
+    import shutil
+
+    package = tmp_path / "system.ssp"
+    shutil.copyfile(fmu_dir / "ehss.ssp", package)
+    ideal = run_ssp(package, stop_time=0.2)
+    shutil.copyfile(fmu_dir / "ehss_rig.ssp", package)  # same path, other system
+    rig = run_ssp(package, stop_time=0.2)
+    shutil.copyfile(fmu_dir / "ehss.ssp", package)
+    again = run_ssp(package, stop_time=0.2)
+    assert ideal.error is None and rig.error is None and again.error is None
+    # The ideal wiring feeds the true y; the rig feeds the noisy y_m (the rig's sensors).
+    assert np.array_equal(ideal["controller.y"], ideal["plant.y"])
+    assert not np.array_equal(rig["controller.y"], rig["plant.y"])
+    for name in ideal.data.dtype.names:
+        np.testing.assert_array_equal(again[name], ideal[name], err_msg=name)

@@ -129,6 +129,8 @@ _SSDS: dict[Path, Any] = {}
 _MODEL_DESCRIPTIONS: dict[str, Any] = {}
 #: Per process: the folder holding one unpacked copy per package content (removed at exit).
 _PROCESS_FOLDER: list[Path] = []
+#: Content digests of package files by (path, inode, size, modification time).
+_DIGESTS: dict[tuple[str, int, int, int], str] = {}
 #: Unpacking a folder is done by one thread at a time (threads may share a package).
 _UNPACK_LOCK = threading.Lock()
 
@@ -139,7 +141,11 @@ def _process_copy(ssp: Path) -> Path:
     Runs of the same content share the unpacked files, the parsed SSD and the model
     descriptions, and load each FMU binary once; a changed package gets a new folder.
     """
-    digest = hashlib.sha256(ssp.read_bytes()).hexdigest()[:20]
+    info = ssp.stat()
+    key = (str(ssp.resolve()), info.st_ino, info.st_size, info.st_mtime_ns)
+    digest = _DIGESTS.get(key)
+    if digest is None:  # hashing the package costs ~2 ms: once per file version
+        digest = _DIGESTS[key] = hashlib.sha256(ssp.read_bytes()).hexdigest()[:20]
     with _UNPACK_LOCK:
         if not _PROCESS_FOLDER:
             folder = Path(tempfile.mkdtemp(prefix="ehss_master_"))

@@ -772,9 +772,11 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 /* ------------------------------------------------------------------ fast values */
-/* Point 9: the slab of the instance whose Python slave is being created, else NULL. */
-static pthread_mutex_t creating = PTHREAD_MUTEX_INITIALIZER;
-static FastValues *pending = NULL;
+/* Point 9: the slab of the instance whose Python slave this thread is creating, else
+ * NULL. pythonfmu runs the slave's constructor on the calling thread; were it to run it
+ * on another, the slave would find NULL and every call would simply be forwarded. Per
+ * thread, so that instances made at the same time on several threads need no lock. */
+static __thread FastValues *pending = NULL;
 
 /* Called by the Python slave from its constructor (ctypes). */
 __attribute__((visibility("default"))) FastValues *ehss_fast_values(void) { return pending; }
@@ -790,16 +792,12 @@ static void init_fast(Wrap *w, size_t n) {
 /* Around a forwarded call that creates the Python slave (instantiate, reset): the slab is
  * offered afresh and served only if the new slave attaches it. */
 static void offer_fast(Wrap *w) {
-    pthread_mutex_lock(&creating);
     w->fast.attached = 0;
     for (int i = 0; i < w->fast.n; i++) w->fast.slot[i] = -1;
     pending = w->fast.n ? &w->fast : NULL;
 }
 
-static void end_offer(void) {
-    pending = NULL;
-    pthread_mutex_unlock(&creating);
-}
+static void end_offer(void) { pending = NULL; }
 
 /* 1 if every value reference is served from the slab (already checked to be Reals). */
 static int served(const Wrap *w, const fmi2ValueReference vr[], size_t n) {
