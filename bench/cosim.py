@@ -13,8 +13,8 @@ Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seco
     run ``--repeat`` times in this one process; the best time counts.
 
 For (a), (b) and (d), whose set-up (unpacking, loading and instantiating the FMUs) is a
-large part of a short run, it also prints the stepping rate alone: ``stop`` divided by
-the extra time a run of ``2 stop`` takes, and the set-up that leaves.
+large part of a short run, it also prints the set-up (the best time of a one-step run)
+and the stepping rate without it: ``stop`` over the run's time less the set-up.
 
 Then the mean and p99 cost of one controller step (every algorithm, measurements of the
 closed loop) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
@@ -329,26 +329,21 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
         "(d) libcosim": lambda t: run_libcosim(ssp, t),
         "(e) fmpy.ssp.simulate_ssp": lambda t: run_fmpy_ssp(fmpy_ssp, t),
     }
-    # The stepping rate without the set-up (unpacking, loading, instantiating): the time a
-    # run of 2 x stop takes beyond a run of stop, for the engines whose set-up is large.
+    # The stepping rate without the set-up (unpacking, loading, instantiating): the run's
+    # time less that of a one-step run, for the engines whose set-up is large.
     steady = ("(a)", "(b)", "(d)")
     rates = {}
+    run_master(ssp, STEP)  # (a) is the package's second and later runs in a process
     for label, fn in cases.items():
         name = f"{label} [{tag}]"
         try:
             wall, worst, cpu = best_of(lambda fn=fn: fn(stop), repeat)
-            longer = best_of(lambda fn=fn: fn(2 * stop), repeat)[0] if label[:3] in steady else 0
+            one_step = lambda fn=fn: fn(STEP)  # noqa: E731
+            set_up = best_of(one_step, max(repeat, 5))[0] if label[:3] in steady else 0.0
         except Exception as exc:  # report, do not hide, a case that cannot run
             print(f"{name:40s} failed: {exc}", flush=True)
             continue
         rates[label] = stop / wall
-        if longer > wall:
-            set_up = wall - (longer - wall)
-            print(
-                f"{name + ' stepping only':40s} {stop / (longer - wall):7.2f} x real time "
-                f"(set-up {1e3 * set_up:5.1f} ms of the {stop:g} s run)",
-                flush=True,
-            )
         # CPU time of this thread: what an idle machine would give, for the cases that
         # run on the calling thread only (libcosim steps its FMUs on worker threads).
         on_thread = label[:3] in ("(a)", "(a1", "(a2", "(b)", "(c)")
@@ -358,6 +353,12 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
             f"(slowest {stop / worst:6.2f} x){extra}",
             flush=True,
         )
+        if 0.0 < set_up < wall:
+            print(
+                f"{'    stepping only':40s} {stop / (wall - set_up):7.2f} x real time "
+                f"(set-up, a one-step run: {1e3 * set_up:5.1f} ms)",
+                flush=True,
+            )
     base = rates.get("(a) FMU pair, our master")
     if base:
         ratios = ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items())
