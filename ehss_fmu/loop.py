@@ -31,7 +31,13 @@ from .control import make_controller
 from .control.base import Controller
 from .control.gains import Bounds, bound_margins
 from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
-from .model.params import PAPER_DISTURBANCE, InitialState, PlantParams, SensorParams
+from .model.params import (
+    PAPER_DISTURBANCE,
+    InitialState,
+    PlantParams,
+    SensorParams,
+    ValveParams,
+)
 from .model.plant import Plant, PlantModel, paper_plant
 from .model.sensors import Sensors
 from .results import RunResult, structured
@@ -178,13 +184,18 @@ STRESS_OFFSET = 0.005
 def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> RunResult:
     """``quasi_sine`` with c_v = 0.5 m/s (its peak demand is 0.31 m/s), the plant started
     5 mm below y_d(0), disturbances on: the start-up pushes every state towards its bound.
+
+    The plant's valve is the one the gains are designed for: ideal, unless they carry a
+    servo-valve model (``valve_omega > 0``, docs/rig.md), whose spool the plant then has.
     """
     ref = make_reference(STRESS_REFERENCE)
+    omega_v = getattr(gains, "valve_omega", 0.0)
+    valve = ValveParams(omega_v, gains.valve_zeta) if omega_v > 0.0 else ValveParams()
     return simulate(
         make_controller(algorithm, gains, bounds=STRESS_BOUNDS),
         ref,
         t_end,
-        plant=PlantModel(disturbance=PAPER_DISTURBANCE),
+        plant=PlantModel(disturbance=PAPER_DISTURBANCE, valve=valve),
         initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
         bounds=STRESS_BOUNDS,
     )

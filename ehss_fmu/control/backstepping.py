@@ -38,6 +38,16 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
 
 Bounds may be asymmetric (-c_lo < x < c_hi) and change between samples (:meth:`set_bounds`).
 
+The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
+step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
+turns it into u = sat(k_r alpha - K X_v), X_v a spool estimate (the known second-order
+valve driven by u), K placing the spool's poles at a faster lag (``valve_omega_f``,
+``valve_zeta_f``), clipped to the command's range; with ``valve_spool_input`` the NDO and
+the delay predictor then take the spool estimate's mean over each sample as the applied
+command (the kernel's u_{k-1}). Applied after the step, the same code for the compiled
+and the Python step; ``valve_omega = 0`` (the default) leaves the law as it was, bit for
+bit.
+
 Where ``ehss build`` compiled it, the step runs in C (:mod:`ehss_fmu.control.kernel`, the
 same arithmetic operand for operand, on the constants of this module's objects); else,
 or with ``EHSS_PURE_PYTHON=1``, :meth:`Backstepping._step_python` runs. The two give the
@@ -62,6 +72,7 @@ from .blocks import (
     MLPAdaptiveLaw,
     RBFNetwork,
     SecondOrderFilter,
+    ValveCompensator,
 )
 from .gains import ANCGains, BCGains, Bounds, NDOANCGains
 from .governor import ReferenceGovernor, stoppable_speed
@@ -83,6 +94,7 @@ FULL_TRUST = (1.0, 1.0, 1.0)
 
 _ACT1 = KERNEL_STATE.index("act1")
 _NEEDS_U = KERNEL_STATE.index("needs_u")
+_U1 = KERNEL_STATE.index("u1")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
 _OUT0 = OUT_U + 1
 
@@ -187,6 +199,12 @@ class Backstepping(Controller):
             self.rho = (0.0, 0.0, 0.0)
             self.tau_b = -1.0
         self.u_range = (-lowers[3], uppers[3])
+        # The compensated command's range: that of the step's own command.
+        if self.constrained:
+            lam_u = gains.lam_u
+            self._valve_range = (-lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
+        else:
+            self._valve_range = self.u_range
         self.scales = uppers[:3]
         if self.constrained:
             # The governor's position and velocity bands and the pressure's share of its
@@ -235,6 +253,15 @@ class Backstepping(Controller):
             w = min(g.omega_g, 0.9 / (6.0 * h))
             self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h, self.spring)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
+        # The valve's spool inverted on the command (ndo_anc with valve_omega > 0).
+        self.valve = None
+        self.valve_input = False
+        if getattr(g, "valve_omega", 0.0) > 0.0:
+            assert isinstance(g, NDOANCGains)
+            self.valve = ValveCompensator(
+                g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h
+            )
+            self.valve_input = bool(g.valve_spool_input)
         self._samples = 0
         self._trust = (0.0, 0.0, 0.0)
         self._shaped: tuple[str, ...] = ()
@@ -413,8 +440,17 @@ class Backstepping(Controller):
             st[_IN_R0], st[_IN_R1], st[_IN_R2], st[_IN_R3] = reference
             u = fn(const, view)
             self._last.update(zip(self.INTERNALS, st[_OUT0:], strict=True))
+            if self.valve is not None:
+                u = self.valve.command(u, *self._valve_range)
+                if self.valve_input:
+                    st[_U1] = self.valve.mean
             return u
-        return self._step_python(measurements, reference)
+        u = self._step_python(measurements, reference)
+        if self.valve is not None:
+            u = self.valve.command(u, *self._valve_range)
+            if self.valve_input:
+                self.u_history[0] = self.valve.mean
+        return u
 
     def _step_python(self, measurements: Measurements, reference: Jet) -> float:
         """The law in Python (the reference the compiled kernel mirrors)."""

@@ -21,6 +21,10 @@
   q1' = q2, q2' = -2 zeta omega q2 - omega^2 (q1 - x), discretised exactly (matrix
   exponential) with the input extrapolated as a ramp between samples, so omega may
   exceed 1/h without biasing the derivative estimate.
+* :class:`ValveCompensator` - the servo valve's spool lag moved on the command: a spool
+  estimate driven by the command (exact for a known second-order valve under a
+  zero-order hold) fed back so that the spool follows a faster lag of the pressure
+  step's command (docs/rig.md, "The valve in the design").
 """
 
 from __future__ import annotations
@@ -383,3 +387,93 @@ class SecondOrderFilter:
         self.q1 = p[0] * q1 + p[1] * r2 + g[0] * x
         self.r2 = p[2] * q1 + p[3] * r2 + g[1] * x
         return self.q1, self.r2 / self.ramp_gain
+
+
+class ValveCompensator:
+    """The valve's spool lag moved on the command (docs/rig.md, "The valve in the design").
+
+    The spool, in the command's units (xi = x_v / k_v [V]), is the second-order lag
+    xi'' = omega_v^2 (u - xi) - 2 zeta_v omega_v xi' with u held over each sample; sampled
+    exactly, X_(k+1) = Phi_v X_k + Gamma_v u_k with X = (xi, xi'). The pressure step's
+    command alpha is the spool position the law wants [V]. The command feeds the spool
+    estimate back::
+
+        u_k     = sat(k_r alpha_k - K X_k)                 (clipped to the command's range)
+        X_(k+1) = Phi_v X_k + Gamma_v u_k                   (the spool estimate, driven by u)
+
+    with K placing the eigenvalues of Phi_v - Gamma_v K at those of the sampled lag
+    (omega_f, zeta_f) (Ackermann) and k_r the unit DC gain. For the known valve the
+    estimate is the spool's state (exact under the zero-order hold, also when u clips),
+    and alpha -> xi is k_r N_v(z) / D_f(z): the valve's own sampling zero kept, its poles
+    replaced by the faster lag's. Seen from alpha, u = k_r D_v(z) / D_f(z) alpha, the
+    sampled form of the lead (1 + 2 zeta_v s/omega_v + s^2/omega_v^2) / (1 + 2 zeta_f
+    s/omega_f + s^2/omega_f^2), whose high-frequency gain (its value at z = -1) is what the
+    sensor noise sees. ``mean`` is the estimate's mean over the sample the command acts
+    in (exact: the integral of the held response), the opening the command really gives.
+
+    Parameters
+    ----------
+    omega_v, zeta_v : float
+        The valve's spool natural frequency [rad/s] and damping ratio [1].
+    omega_f, zeta_f : float
+        The lag the compensated spool follows [rad/s], [1].
+    h : float
+        Sample period [s].
+    """
+
+    __slots__ = ("_gamma", "_k", "_mean", "_phi", "k_r", "mean", "rate", "xi")
+
+    def __init__(self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float):
+        valve = SecondOrderFilter(omega_v, zeta_v, h)  # its exact ZOH form is the spool's
+        target = SecondOrderFilter(omega_f, zeta_f, h)
+        phi = np.array(valve._phi).reshape(2, 2)
+        gamma = np.array(valve._gamma)
+        phi_f = np.array(target._phi).reshape(2, 2)
+        c1, c0 = -np.trace(phi_f), np.linalg.det(phi_f)  # z^2 + c1 z + c0: the lag's poles
+        ctrb = np.column_stack([gamma, phi @ gamma])
+        k = np.linalg.solve(ctrb, phi @ phi + c1 * phi + c0 * np.eye(2))[1]
+        closed = phi - np.outer(gamma, k)
+        self.k_r = float(1.0 / np.linalg.solve(np.eye(2) - closed, gamma)[0])
+        self._k = (float(k[0]), float(k[1]))
+        self._phi = tuple(float(a) for a in phi.ravel())
+        self._gamma = (float(gamma[0]), float(gamma[1]))
+        # Mean of xi over a sample: the state (xi, xi', u, integral of xi), exponentiated.
+        aug = np.zeros((4, 4))
+        aug[0, 1] = 1.0
+        aug[1, 0] = -(omega_v**2)
+        aug[1, 1] = -2.0 * zeta_v * omega_v
+        aug[1, 2] = omega_v**2
+        aug[3, 0] = 1.0
+        e = expm(aug * h)
+        self._mean = (float(e[3, 0] / h), float(e[3, 1] / h), float(e[3, 2] / h))
+        self.reset()
+
+    def reset(self) -> None:
+        """The spool estimate centred and at rest (as the plant's spool starts)."""
+        self.xi = self.rate = self.mean = 0.0
+
+    def high_frequency_gain(self) -> float:
+        """|u / alpha| at z = -1 (the Nyquist frequency): the lead's noise gain."""
+        p = self._phi
+        d_v = 1.0 + (p[0] + p[3]) + (p[0] * p[3] - p[1] * p[2])  # D_v(-1)
+        k0, k1 = self._k
+        g0, g1 = self._gamma
+        q = (p[0] - g0 * k0, p[1] - g0 * k1, p[2] - g1 * k0, p[3] - g1 * k1)
+        d_f = 1.0 + (q[0] + q[3]) + (q[0] * q[3] - q[1] * q[2])  # D_f(-1)
+        return abs(self.k_r * d_v / d_f)
+
+    def command(self, alpha: float, lo: float, hi: float) -> float:
+        """The command u [V] in [lo, hi] for the spool position ``alpha`` [V]."""
+        xi, rate = self.xi, self.rate
+        k0, k1 = self._k
+        u = self.k_r * alpha - k0 * xi - k1 * rate
+        if u > hi:
+            u = hi
+        elif u < lo:
+            u = lo
+        m0, m1, m2 = self._mean
+        self.mean = m0 * xi + m1 * rate + m2 * u
+        p, g = self._phi, self._gamma
+        self.xi = p[0] * xi + p[1] * rate + g[0] * u
+        self.rate = p[2] * xi + p[3] * rate + g[1] * u
+        return u

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.params import InitialState
+from ..model.params import RIG_VALVE, InitialState
 from ..parameters import ParamSet, nonnegative, param, positive, redefault
 
 _LOWER = "magnitude of the lower {what} bound, {x} > -{name}_lo (0 = -{name}, symmetric)"
@@ -317,6 +317,30 @@ class NDOANCGains(ANCGains):
         hi=1.0,
         hi_open=True,
     )
+    valve_omega: float = nonnegative(
+        0.0,
+        "rad/s",
+        "omega_v",
+        "natural frequency of the servo valve's spool the law inverts (0 = ideal valve, "
+        "u = the pressure step's command: the design without the valve)",
+    )
+    valve_zeta: float = positive(0.7, "1", "zeta_v", "damping ratio of that spool")
+    valve_omega_f: float = positive(
+        1000.0,
+        "rad/s",
+        "omega_f",
+        "natural frequency of the lag the compensated spool follows (valve_omega > 0)",
+    )
+    valve_zeta_f: float = positive(0.9, "1", "zeta_f", "damping ratio of that lag")
+    valve_spool_input: int = param(
+        1,
+        "",
+        "",
+        "1: the NDO and the delay predictor take the spool estimate's mean over each sample "
+        "as the applied command; 0: the pressure step's command (valve_omega > 0)",
+        lo=0,
+        hi=1,
+    )
 
 
 #: Algorithm name -> its gain dataclass; FMU parameters are ``<algorithm>.<field>``.
@@ -329,16 +353,30 @@ GAINS: dict[str, type] = {
 }
 
 
+#: Design constants (not searched) an algorithm's rig gains start from: NDO-ANC carries
+#: the rig's servo-valve model and the lag its compensated spool follows (docs/rig.md,
+#: "The valve in the design"); the others none.
+RIG_DESIGN: dict[str, dict[str, float]] = {
+    "ndo_anc": {
+        "valve_omega": RIG_VALVE.valve_omega,
+        "valve_zeta": RIG_VALVE.valve_zeta,
+        "valve_omega_f": 1500.0,
+    },
+}
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (
     "retuned for the rig on 2026-12-14 by `ehss tune --scenario rig --train 200-205 "
     "--test 2000-2019 --budget 40` (rule worst, the same budget for all five; ANC found no "
-    "gains inside every bound within it: its least-excess gains are used)"
+    "gains inside every bound within it: its least-excess gains are used); NDO-ANC with the "
+    "valve in its design (RIG_DESIGN) retuned on 2026-12-17 by the same command with "
+    "`--controllers ndo_anc`"
 )
 #: Gains retuned for the virtual rig (docs/rig.md): per algorithm, the fields that differ
 #: from its defaults (the tuning's gains.json, copied).
 RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
-    "ndo_anc": {"k_1": 66.0, "k_2": 9.375, "k_3": 93.75, "kappa_1": 400.0},
+    # NDO-ANC with the valve in its design (RIG_DESIGN), retuned 2026-12-17; before it,
+    # without the valve: k_1 66, k_2 9.375, k_3 93.75, kappa_1 400.
+    "ndo_anc": {**RIG_DESIGN["ndo_anc"], "k_2": 9.375, "kappa_1": 6400.0},
     # ANC: the least-excess gains of the budget; they reach a bound on every rig draw.
     "anc": {"k_1": 1.03125, "k_2": 12000.0, "k_3": 4504.0, "a_1": 0.16},
     "bc": {"k_1": 20.625, "k_2": 187.5, "k_3": 1801.6000000000001},

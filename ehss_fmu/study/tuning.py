@@ -8,7 +8,8 @@ seed k, ``PAPER_DISTURBANCE``); ``family`` draws the plant and a disturbance of
 issue 10 (servo valve, Stribeck friction, noisy sensors of y and p_L only, the velocity
 estimated by every controller; docs/rig.md).
 
-Tuning (:func:`tune`) is coordinate descent in log space from the algorithm's defaults:
+Tuning (:func:`tune`) is coordinate descent in log space from the algorithm's defaults
+(with the scenario's design constants, :data:`DESIGN`: on the rig, NDO-ANC's valve model):
 each searched gain (:data:`SEARCH`) is scaled by f and 1/f (f = 4, 1.6, 1.25, 1.1) while
 that lowers the cost, until ``budget`` candidates have been evaluated. Every algorithm
 gets the same budget and the same training draws. The cost of gains g is::
@@ -46,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from ..control.factory import default_gains, make_controller
+from ..control.gains import RIG_DESIGN
 from ..experiment import STEADY_FROM
 from ..loop import constraint_stress, simulate
 from ..model.params import (
@@ -76,6 +78,9 @@ SEARCH: dict[str, tuple[str, ...]] = {
         "gamma_1", "gamma_2", "gamma_3",
     ),
 }  # fmt: skip
+#: Design constants (not searched) per scenario and algorithm: the descent starts from the
+#: defaults with these (the rig's NDO-ANC carries the rig's valve model, docs/rig.md).
+DESIGN: dict[str, dict[str, dict[str, float]]] = {"rig": RIG_DESIGN}
 #: Scale factors of the descent, coarse to fine.
 FACTORS = (4.0, 1.6, 1.25, 1.1)
 INDICES = ("Me", "mu_e", "sigma_e")
@@ -300,7 +305,8 @@ def tune(
         tagged = [{**x, "reference": r.reference} for r, x in zip(runs, results, strict=True)]
         return sum(x["excess"] for x in results), cost_of(tagged, rule)
 
-    return descend(algorithm, cost, budget, log)
+    start = default_gains(algorithm).replace(**DESIGN.get(scenario.name, {}).get(algorithm, {}))
+    return descend(algorithm, cost, budget, log, start)
 
 
 def descend(
@@ -308,8 +314,9 @@ def descend(
     cost: Callable[[Any], tuple[float, float]],
     budget: int,
     log: Callable[[str], None] = print,
+    start: Any = None,
 ) -> Tuned:
-    """Coordinate descent in log space from the defaults of ``algorithm``.
+    """Coordinate descent in log space from ``start`` (default: the defaults of ``algorithm``).
 
     Each gain of :data:`SEARCH` is scaled by f and 1/f for f in :data:`FACTORS` while that
     :func:`improves` the candidate's ``cost(gains) = (excess over the bounds, J)``; after an
@@ -322,7 +329,7 @@ def descend(
         evaluations += 1
         return cost(gains)
 
-    best = default_gains(algorithm)
+    best = default_gains(algorithm) if start is None else start
     best_key = start_key = evaluate(best)
     changes: list[str] = []
     log(f"{algorithm}: start excess {best_key[0]:.4g}, cost {best_key[1]:.5g}")
