@@ -16,9 +16,16 @@ import pytest
 from ehss_fmu.control import kernel, make_controller
 from ehss_fmu.control.blocks import SecondOrderFilter, ValveCompensator, expm
 from ehss_fmu.control.gains import RIG_DESIGN, NDOANCGains, rig_gains
-from ehss_fmu.loop import constraint_stress, simulate
-from ehss_fmu.model.params import RIG_SENSORS, RIG_VALVE
-from ehss_fmu.model.plant import Plant, rig_plant
+from ehss_fmu.loop import (
+    STRESS_BOUNDS,
+    STRESS_OFFSET,
+    STRESS_REFERENCE,
+    constraint_stress,
+    simulate,
+)
+from ehss_fmu.model.params import PAPER_DISTURBANCE, RIG_SENSORS, RIG_VALVE, InitialState
+from ehss_fmu.model.plant import Plant, PlantModel, rig_plant
+from ehss_fmu.signals import make_reference
 
 H = 1e-3
 W_V, Z_V = RIG_VALVE.valve_omega, RIG_VALVE.valve_zeta
@@ -167,11 +174,24 @@ def test_compiled_and_python_steps_agree_with_the_valve_on() -> None:
 
 
 def test_stress_run_carries_the_valve_the_gains_are_designed_for() -> None:
-    """The tuner's stress run: the ideal valve for today's gains, the spool for valve
-    gains (which then stay inside the bounds there)."""
-    r = constraint_stress("ndo_anc", gains=rig_gains("ndo_anc"))
+    """The tuner's stress run: the plant has the spool of the gains' valve model (the
+    ideal valve for gains without one), and the rig's NDO-ANC stays inside the bounds."""
+    g = rig_gains("ndo_anc")
+    r = constraint_stress("ndo_anc", 0.3, gains=g)
+    ref = make_reference(STRESS_REFERENCE)
+    by_hand = simulate(
+        make_controller("ndo_anc", g, bounds=STRESS_BOUNDS),
+        ref,
+        0.3,
+        plant=PlantModel(disturbance=PAPER_DISTURBANCE, valve=RIG_VALVE),
+        initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
+        bounds=STRESS_BOUNDS,
+    )
+    assert np.array_equal(r.u, by_hand.u) and np.array_equal(r.p_L, by_hand.p_L)
+    ideal = constraint_stress("ndo_anc", 0.3, gains=g.replace(valve_omega=0.0))
+    assert not np.array_equal(ideal.u, r.u)
     assert r.error is None
-    assert max(r.margins().values()) < 1.0
+    assert max(constraint_stress("ndo_anc", gains=g).margins().values()) < 1.0
 
 
 def test_the_valve_in_the_design_lowers_the_error_on_a_rig_draw() -> None:
