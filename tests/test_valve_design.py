@@ -194,18 +194,32 @@ def test_stress_run_carries_the_valve_the_gains_are_designed_for() -> None:
     assert max(constraint_stress("ndo_anc", gains=g).margins().values()) < 1.0
 
 
-def test_the_valve_in_the_design_lowers_the_error_on_a_rig_draw() -> None:
-    """The rig's NDO-ANC on test draw 2000 (sine): with its valve model the mean error is
-    a fraction of what the same gains give without it (valve_omega = 0), and it stays
-    inside every bound."""
+def _rig_draw_2000(gains, reference: str) -> tuple[float, float]:
+    """(mean error [m], largest max|x|/c) of NDO-ANC with ``gains`` on rig draw 2000."""
+    ctrl = make_controller("ndo_anc", gains, velocity_source="estimated")
+    r = simulate(
+        ctrl, reference, 1.0, plant=rig_plant(2000), sensors=RIG_SENSORS.replace(seed=2000)
+    )
+    assert r.error is None
+    return r.indices(0.5).as_dict()["mu_e"], max(r.margins().values())
+
+
+def test_the_valve_model_restores_a_fast_pressure_loop_on_a_rig_draw() -> None:
+    """Gains with the ideal-valve pressure bandwidth (k_3 = 1500; the first rig tuning of
+    the valve design, 6 training draws): on rig draw 2000 (sine) the valve model keeps
+    the mean error a fraction of what the same gains give without it (0.24 against
+    5.6 mm when measured)."""
+    fast = NDOANCGains().replace(**RIG_DESIGN["ndo_anc"], k_2=9.375, kappa_1=6400.0)
+    with_model = _rig_draw_2000(fast, "sine")
+    without = _rig_draw_2000(fast.replace(valve_omega=0.0), "sine")
+    assert with_model[1] < 1.0
+    assert with_model[0] < 0.1 * without[0]
+
+
+def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
+    """The rig's NDO-ANC gains (tuned with the valve model) on rig draw 2000, arctan_sine:
+    inside every bound with the model; the same gains without it reach a bound (on the
+    slow references they would track better without it: docs/rig.md, the ablation)."""
     g = rig_gains("ndo_anc")
-    out = {}
-    for name, gains in (("valve", g), ("ideal", g.replace(valve_omega=0.0))):
-        ctrl = make_controller("ndo_anc", gains, velocity_source="estimated")
-        r = simulate(
-            ctrl, "sine", 1.0, plant=rig_plant(2000), sensors=RIG_SENSORS.replace(seed=2000)
-        )
-        assert r.error is None
-        out[name] = (r.indices(0.5).as_dict()["mu_e"], max(r.margins().values()))
-    assert out["valve"][1] < 1.0
-    assert out["valve"][0] < 0.5 * out["ideal"][0]
+    assert _rig_draw_2000(g, "arctan_sine")[1] < 1.0
+    assert _rig_draw_2000(g.replace(valve_omega=0.0), "arctan_sine")[1] >= 1.0

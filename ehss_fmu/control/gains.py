@@ -365,22 +365,24 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
 }
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (
-    "retuned for the rig on 2026-12-14 by `ehss tune --scenario rig --train 200-205 "
-    "--test 2000-2019 --budget 40` (rule worst, the same budget for all five; ANC found no "
-    "gains inside every bound within it: its least-excess gains are used); NDO-ANC with the "
-    "valve in its design (RIG_DESIGN) retuned on 2026-12-17 by the same command with "
-    "`--controllers ndo_anc`"
+    "retuned for the rig on 2026-12-17 by `ehss tune --scenario rig --train 200-211 "
+    "--test 2000-2019 --budget 40` (rule worst, the same budget and the same 12 training "
+    "draws for all five, NDO-ANC with the valve in its design, RIG_DESIGN; 17 min here). "
+    "The earlier tuning on the 6 draws 200-205 (2026-12-14, and NDO-ANC's on 2026-12-17) "
+    "missed the high-gain plants on which NDO-ANC's pressure loop cycled (docs/rig.md)"
 )
 #: Gains retuned for the virtual rig (docs/rig.md): per algorithm, the fields that differ
-#: from its defaults (the tuning's gains.json, copied).
+#: from its defaults (the tuning's gains.json, copied). Before 2026-12-17 (6 training
+#: draws): NDO-ANC k_1 66, k_2 9.375, k_3 93.75, kappa_1 400 (no valve model); ANC k_1
+#: 1.03125, k_2 12000, k_3 4504, a_1 0.16; SMC eta 560, phi 4.096; BC and PID as now.
 RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
-    # NDO-ANC with the valve in its design (RIG_DESIGN), retuned 2026-12-17; before it,
-    # without the valve: k_1 66, k_2 9.375, k_3 93.75, kappa_1 400.
-    "ndo_anc": {**RIG_DESIGN["ndo_anc"], "k_2": 9.375, "kappa_1": 6400.0},
-    # ANC: the least-excess gains of the budget; they reach a bound on every rig draw.
-    "anc": {"k_1": 1.03125, "k_2": 12000.0, "k_3": 4504.0, "a_1": 0.16},
+    # NDO-ANC with the valve in its design (RIG_DESIGN).
+    "ndo_anc": {**RIG_DESIGN["ndo_anc"], "k_1": 16.5, "k_2": 150.0, "k_3": 375.0, "kappa_1": 6.25},
+    # ANC: the least-excess gains of the budget (none inside every bound on the training
+    # draws); on the test draws they reach a bound on arctan_sine only.
+    "anc": {"k_1": 1.03125, "k_2": 46.875, "k_3": 281.5, "a_1": 0.04},
     "bc": {"k_1": 20.625, "k_2": 187.5, "k_3": 1801.6000000000001},
-    "smc": {"lam": 50.0, "k_s": 2062.5, "eta": 560.0, "phi": 4.096},
+    "smc": {"lam": 50.0, "k_s": 2062.5, "eta": 140.0},
     "pid": {"k_p": 200.0, "k_i": 0.537109375, "k_d": 0.8},
 }
 
