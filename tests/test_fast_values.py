@@ -25,7 +25,7 @@ H = 1e-3
 class Instance:
     """One FMU instance through fmpy, its log messages collected."""
 
-    def __init__(self, fmu: Path, folder: str):
+    def __init__(self, fmu: Path, folder: str, name: str = "unit"):
         md = read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[str] = []
@@ -40,7 +40,7 @@ class Instance:
             guid=md.guid,
             unzipDirectory=folder,
             modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName="unit",
+            instanceName=name,
         )
         self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
         self.fmu.setupExperiment(startTime=0.0)
@@ -197,3 +197,37 @@ def test_instances_made_on_several_threads_at_once_each_get_their_slab(unpacked)
         results = list(pool.map(run, range(8)))
     assert all(ok for ok, _ in results)
     assert all(rows == results[0][1] for _, rows in results)
+
+
+def _slave_named(class_name: str, instance_name: str):
+    """The Python slave object of an instance in this process (fmpy runs it here)."""
+    import gc
+
+    found = [
+        o
+        for o in gc.get_objects()
+        if type(o).__name__ == class_name and getattr(o, "instance_name", None) == instance_name
+    ]
+    assert len(found) == 1, found
+    return found[0]
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_served_get_is_answered_by_the_shim_not_by_python(
+    unpacked, fast: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Change the slave's Python value of an output behind the host's back: a served
+    fmi2GetReal still answers the slab's value (Python is not asked); with the fast values
+    off, and for a call that also names a parameter, Python answers."""
+    if not fast:
+        monkeypatch.setenv(NO_FAST_VALUES, "1")
+    fmu, folder = unpacked["plant"]
+    p = Instance(fmu, folder, name="probe")
+    p.fmu.enterInitializationMode()
+    p.fmu.exitInitializationMode()
+    p.fmu.doStep(0.0, H)
+    (y,) = p.get("y")
+    _slave_named("EhssPlant", "probe").values["y"] = 123.0
+    assert p.get("y") == ([y] if fast else [123.0])
+    assert p.get("y", "m")[0] == 123.0  # mixed with a parameter: forwarded to Python
+    p.close()

@@ -141,3 +141,14 @@ def test_master_reuses_its_unpacked_copy_only_for_the_same_content(
     assert not np.array_equal(rig["controller.y"], rig["plant.y"])
     for name in ideal.data.dtype.names:
         np.testing.assert_array_equal(again[name], ideal[name], err_msg=name)
+
+
+@pytest.mark.parametrize("what", ["missing", "folder"])
+def test_master_names_an_ssp_path_that_is_not_a_file(tmp_path: Path, what: str) -> None:
+    from ehss_fmu.cosim.master import MasterError
+
+    path = tmp_path / "none.ssp"
+    if what == "folder":
+        path.mkdir()
+    with pytest.raises(MasterError, match=r"none\.ssp does not exist or is not a file"):
+        run_ssp(path)

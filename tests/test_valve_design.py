@@ -127,6 +127,7 @@ def test_valve_off_is_the_design_without_it_bit_for_bit() -> None:
     """valve_omega = 0 (the default): no compensator, and the other valve constants are
     inert (the same run to the last bit)."""
     assert NDOANCGains().valve_omega == 0.0
+    # Any gains would do; these are away from the defaults so that more of the law moves.
     base = NDOANCGains().replace(k_1=66.0, k_2=9.375, k_3=93.75, kappa_1=400.0)
     other = base.replace(valve_zeta=0.3, valve_omega_f=3000.0, valve_zeta_f=0.5)
     other = other.replace(valve_spool_input=0)

@@ -404,7 +404,9 @@ class ValveCompensator:
     with K placing the eigenvalues of Phi_v - Gamma_v K at those of the sampled lag
     (omega_f, zeta_f) (Ackermann) and k_r the unit DC gain. For the known valve the
     estimate is the spool's state (exact under the zero-order hold, also when u clips,
-    as long as the clip lies inside the valve's own input limit u_max: lam_u c_u does),
+    as long as the clip lies inside the valve's own input limit u_max: lam_u c_u does while
+    c_u <= u_max / lam_u, as with the defaults 10 V / 10 V; a larger c_u, or a larger c_u_t
+    input, lets the estimate drift from the spool whenever u saturates),
     and alpha -> xi is k_r N_v(z) / D_f(z): the valve's own sampling zero kept, its poles
     replaced by the faster lag's. Seen from alpha, u = k_r D_v(z) / D_f(z) alpha, the
     sampled form of the lead (1 + 2 zeta_v s/omega_v + s^2/omega_v^2) / (1 + 2 zeta_f

@@ -28,6 +28,7 @@ from __future__ import annotations
 import atexit
 import hashlib
 import math
+import os
 import shutil
 import tempfile
 import threading
@@ -127,10 +128,9 @@ _UNPACKED_MARK = ".ehss-unpacked"
 #: Per process: parsed SSDs of reused folders and model descriptions of their FMUs.
 _SSDS: dict[Path, Any] = {}
 _MODEL_DESCRIPTIONS: dict[str, Any] = {}
-#: Per process: the folder holding one unpacked copy per package content (removed at exit).
-_PROCESS_FOLDER: list[Path] = []
-#: Content digests of package files by (path, inode, size, modification time).
-_DIGESTS: dict[tuple[str, int, int, int], str] = {}
+#: Per process id: the folder holding one unpacked copy per package content, removed at
+#: exit (by pid: a forked child makes its own, never unpacking into its parent's).
+_PROCESS_FOLDER: dict[int, Path] = {}
 #: Unpacking a folder is done by one thread at a time (threads may share a package).
 _UNPACK_LOCK = threading.Lock()
 
@@ -140,18 +140,19 @@ def _process_copy(ssp: Path) -> Path:
 
     Runs of the same content share the unpacked files, the parsed SSD and the model
     descriptions, and load each FMU binary once; a changed package gets a new folder.
+    The content is hashed on every run (~0.5 ms for the 0.6 MB package): a package
+    rewritten in place is never mistaken for the old one. A process that ends without
+    running its exit handlers (killed, ``os._exit``) leaves its folder in the temporary
+    directory (``ehss_master_*``).
     """
-    info = ssp.stat()
-    key = (str(ssp.resolve()), info.st_ino, info.st_size, info.st_mtime_ns)
-    digest = _DIGESTS.get(key)
-    if digest is None:  # hashing the package costs ~2 ms: once per file version
-        digest = _DIGESTS[key] = hashlib.sha256(ssp.read_bytes()).hexdigest()[:20]
+    digest = hashlib.sha256(ssp.read_bytes()).hexdigest()[:20]
+    pid = os.getpid()
     with _UNPACK_LOCK:
-        if not _PROCESS_FOLDER:
+        if pid not in _PROCESS_FOLDER:
             folder = Path(tempfile.mkdtemp(prefix="ehss_master_"))
             atexit.register(shutil.rmtree, folder, True)
-            _PROCESS_FOLDER.append(folder)
-    return _PROCESS_FOLDER[0] / digest
+            _PROCESS_FOLDER[pid] = folder
+        return _PROCESS_FOLDER[pid] / digest
 
 
 class _Component:
@@ -303,7 +304,7 @@ def run_ssp(
     if order not in ORDERS:
         raise MasterError(f"order = {order!r} is unknown; allowed: {', '.join(ORDERS)}")
     if not ssp.is_file():
-        raise MasterError(f"SSP file {ssp} does not exist")
+        raise MasterError(f"SSP file {ssp} does not exist or is not a file")
     workdir = Path(unpacked) if unpacked is not None else _process_copy(ssp)
     ssd = _SSDS.get(workdir)
     if ssd is None:
@@ -335,9 +336,7 @@ def run_ssp(
 
 
 def _read_package(ssp: Path) -> Any:
-    """The package's SSD, schema-validated by fmpy."""
-    if not ssp.exists():
-        raise MasterError(f"SSP file {ssp} does not exist")
+    """The package's SSD, schema-validated by fmpy (``run_ssp`` checked that it exists)."""
     try:
         return read_ssd(str(ssp))
     except Exception as exc:

@@ -288,10 +288,8 @@ class EhssSlave(Fmi2Slave):
             self.on_exit_initialization_mode()
             return
         slots.pull_inputs(self.values)
-        try:
-            self.on_exit_initialization_mode()
-        finally:
-            slots.push_outputs(self.values)
+        self.on_exit_initialization_mode()  # an exception is fmi2Fatal: no outputs then
+        slots.push_outputs(self.values)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         """fmi2DoStep: :meth:`on_do_step` between the slab exchange (see above)."""
@@ -299,10 +297,9 @@ class EhssSlave(Fmi2Slave):
         if slots is None:
             return self.on_do_step(current_time, step_size)
         slots.pull_inputs(self.values)
-        try:
-            return self.on_do_step(current_time, step_size)
-        finally:
-            slots.push_outputs(self.values)
+        ok = self.on_do_step(current_time, step_size)  # an exception is fmi2Fatal
+        slots.push_outputs(self.values)  # also after a refused step: as the dict shows
+        return ok
 
     def on_exit_initialization_mode(self) -> None:
         """Validate the parameters, build the core objects, compute the outputs at t_0."""
