@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-from ..model.params import RIG_VALVE, InitialState
+from ..model.params import RIG_VALVE, InitialState, ValveParams
 from ..parameters import ParamSet, nonnegative, param, positive, redefault
 
 _LOWER = "magnitude of the lower {what} bound, {x} > -{name}_lo (0 = -{name}, symmetric)"
@@ -317,14 +317,10 @@ class NDOANCGains(ANCGains):
         hi=1.0,
         hi_open=True,
     )
-    valve_omega: float = nonnegative(
-        0.0,
-        "rad/s",
-        "omega_v",
-        "natural frequency of the servo valve's spool the law inverts (0 = ideal valve, "
-        "u = the pressure step's command: the design without the valve)",
-    )
-    valve_zeta: float = positive(0.7, "1", "zeta_v", "damping ratio of that spool")
+    # The valve model of the law: the plant's valve parameters (unit, symbol, range and
+    # default from ValveParams; 0 = ideal valve, u = the pressure step's command).
+    valve_omega: float = redefault(ValveParams, "valve_omega", ValveParams.valve_omega)
+    valve_zeta: float = redefault(ValveParams, "valve_zeta", ValveParams.valve_zeta)
     valve_omega_f: float = positive(
         1000.0,
         "rad/s",
@@ -357,11 +353,7 @@ GAINS: dict[str, type] = {
 #: the rig's servo-valve model and the lag its compensated spool follows (docs/rig.md,
 #: "The valve in the design"); the others none.
 RIG_DESIGN: dict[str, dict[str, float]] = {
-    "ndo_anc": {
-        "valve_omega": RIG_VALVE.valve_omega,
-        "valve_zeta": RIG_VALVE.valve_zeta,
-        "valve_omega_f": 1500.0,
-    },
+    "ndo_anc": {**asdict(RIG_VALVE), "valve_omega_f": 1500.0},
 }
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (

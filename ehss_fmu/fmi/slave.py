@@ -115,6 +115,14 @@ def offered_slab(resources: str | None, model_identifier: str) -> Any:
     return slab
 
 
+def _tuple_getter(names: tuple[str, ...]) -> Any:
+    """``values -> tuple`` of ``values[name]`` for ``names`` (one C call for two or more)."""
+    if len(names) == 1:
+        name = names[0]
+        return lambda values: (values[name],)
+    return itemgetter(*names) if names else (lambda values: ())
+
+
 class _Slots:
     """The slave's side of the slab: which variable lives in which slot.
 
@@ -123,27 +131,23 @@ class _Slots:
     """
 
     def __init__(self, slab: Any, inputs: list[tuple[int, str]], outputs: list[tuple[int, str]]):
-        n = slab.n
-        self.slab = slab
         # The slots as a typed array over the shim's memory (it lives as long as the
         # instance, which outlives this slave).
-        self.array = (ctypes.c_double * n).from_address(ctypes.addressof(slab.values.contents))
+        array_type = ctypes.c_double * slab.n
+        self.array = array_type.from_address(ctypes.addressof(slab.values.contents))
         # struct reads and writes through a byte view made once: a ctypes array builds
         # its buffer format at every export, a memoryview does not (1.8 -> 0.3 us).
         self.bytes = memoryview(self.array).cast("B")
         self.in_names = tuple(name for _, name in inputs)
         self.out_names = tuple(name for _, name in outputs)
-        self.names = self.in_names + self.out_names
         self.slot_of = {vr: k for k, (vr, _) in enumerate(inputs + outputs)}
-        self._inputs = struct.Struct(f"{len(inputs)}d")
-        self._outputs = struct.Struct(f"{len(outputs)}d")
-        self._all = struct.Struct(f"{len(self.names)}d")
-        self._out_offset = 8 * len(inputs)
-        self._get_outputs = itemgetter(*self.out_names) if len(outputs) > 1 else None
-        self._get_all = itemgetter(*self.names) if len(self.names) > 1 else None
         for vr, k in self.slot_of.items():
             slab.slot[vr] = k
-
+        self._inputs = struct.Struct(f"{len(inputs)}d")
+        self._outputs = struct.Struct(f"{len(outputs)}d")
+        self._out_offset = 8 * len(inputs)
+        self._get_inputs = _tuple_getter(self.in_names)
+        self._get_outputs = _tuple_getter(self.out_names)
         self.pull_inputs = self._make_pull()
 
     def _make_pull(self) -> Any:
@@ -161,17 +165,12 @@ class _Slots:
 
     def push_outputs(self, values: dict[str, Any]) -> None:
         """Outputs from ``values`` into the slab (where the shim answers the host)."""
-        if self._get_outputs is not None:
-            self._outputs.pack_into(self.bytes, self._out_offset, *self._get_outputs(values))
-        elif self.out_names:
-            self._outputs.pack_into(self.bytes, self._out_offset, values[self.out_names[0]])
+        self._outputs.pack_into(self.bytes, self._out_offset, *self._get_outputs(values))
 
     def push_all(self, values: dict[str, Any]) -> None:
         """Every served variable from ``values`` into the slab."""
-        if self._get_all is not None:
-            self._all.pack_into(self.bytes, 0, *self._get_all(values))
-        elif self.names:
-            self._all.pack_into(self.bytes, 0, values[self.names[0]])
+        self._inputs.pack_into(self.bytes, 0, *self._get_inputs(values))
+        self.push_outputs(values)
 
 
 def first_non_finite(values: dict[str, Any], names: tuple[str, ...], t: float) -> str | None:
