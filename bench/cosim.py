@@ -12,9 +12,26 @@ Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seco
     with the parameter sets passed explicitly (it ignores ParameterBindings). Each is
     run ``--repeat`` times in this one process; the best time counts.
 
-For (a), (b) and (d), whose set-up (unpacking, loading and instantiating the FMUs) is a
-large part of a short run, it also prints the set-up (the best time of a one-step run)
-and the stepping rate without it: ``stop`` over the run's time less the set-up.
+The host floors, each run right after its row: (b-floor C) the same loop as (b)
+(:func:`fmpy_pair_loop`: the same fmpy calls per step) on two null C FMUs
+(``bench/null_fmu.c``, compiled at bench time into a temporary folder against the FMI 2.0
+headers fmpy ships: values in an array, get/set copy, ``fmi2DoStep`` does nothing) with the
+connected variables of ours (names, causality, variability, initial, start, from our model
+descriptions; no parameters), (b-floor pythonfmu) the same on two bare
+``pythonfmu.Fmi2Slave`` subclasses with those Real variables and an empty ``do_step``,
+built by plain pythonfmu (its binary, without our FMI shim), (d-floor C) and (d-floor
+pythonfmu) libcosim on the two null pairs, each packed in an ``.ssp`` wired as ours
+(:data:`ehss_fmu.fmi.ssp.CONNECTIONS`, 1 ms step). Then each of (b), (d) against its
+floors (speed ratios, whole run and stepping only) and its step decomposed: the host's
+cost per step (the C floor, stepping only), the set-ups, pythonfmu's extra per step (its
+floor less the C floor) and the row's own beyond the pythonfmu floor (negative where our
+shim beats plain pythonfmu).
+
+For (a), (b), (d) and the floors, whose set-up (unpacking, loading and instantiating the
+FMUs) is a large part of a short run, it also prints the set-up (the best time of a
+one-step run) and the stepping rate without it: ``stop`` over the run's time less the
+set-up. The floors run in the ``[C]`` and the ``[py]`` process alike (the null FMUs do
+not depend on that switch), beside the rows they bound.
 
 Then the mean and p99 cost of one controller step (every algorithm, measurements of the
 closed loop) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
@@ -34,6 +51,10 @@ time, which other processes' load does not inflate.
 Usage::
 
     python bench/cosim.py [--stop 2] [--repeat 3] [--out build] [--accuracy-stop 0.5]
+                          [--rows b,b-floor C,b-floor pythonfmu,d,...]
+
+``--rows``: only these rows (their keys without brackets), and of the rest only what is
+named: ``steps`` (the step costs), ``py`` (the pure-Python child), ``accuracy``.
 """
 
 from __future__ import annotations
@@ -108,19 +129,30 @@ def _parameters(ssp: Path) -> dict[str, dict[str, object]]:
     return out
 
 
-def plain_fmpy_loop(ssp: Path, stop: float) -> None:
-    """The FMU pair in a hand-written fmpy loop: Jacobi, 5 values read per step."""
+#: The plain loop's variables by role: the plant outputs the controller reads, the
+#: controller inputs they feed, the controller outputs read (u and y_d), the plant input u.
+LOOP_NAMES = {
+    "p_out": ("y", "v", "p_L"),
+    "c_in": ("y", "v", "p_L"),
+    "c_out": ("u", "y_d"),
+    "p_in": ("u",),
+}
+
+
+def fmpy_pair_loop(
+    fmu_files: dict[str, Path],
+    stop: float,
+    params: dict[str, dict[str, object]],
+    names: dict[str, tuple[str, ...]] = LOOP_NAMES,
+) -> None:
+    """Two FMUs (``plant``, ``controller``) in a hand-written fmpy loop: Jacobi, per step
+    one setReal, doStep and getReal per FMU (5 values read). Unpacks them in every run."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    params = _parameters(ssp)
-    workdir = ssp.parent / "bench_fmus"
-    with zipfile.ZipFile(ssp) as zf:
-        for name in ("plant", "controller"):
-            zf.extract(f"resources/{name}.fmu", workdir)
     fmus, vrs = {}, {}
     for name in ("plant", "controller"):
-        path = str(workdir / "resources" / f"{name}.fmu")
+        path = str(fmu_files[name])
         md = read_model_description(path)
         vrs[name] = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
         fmu = FMU2Slave(
@@ -132,7 +164,7 @@ def plain_fmpy_loop(ssp: Path, stop: float) -> None:
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0, stopTime=stop)
         fmu.enterInitializationMode()
-        for key, value in params[name].items():
+        for key, value in params.get(name, {}).items():
             vr, kind = vrs[name][key]
             {"Real": fmu.setReal, "Integer": fmu.setInteger, "String": fmu.setString}[kind](
                 [vr], [value]
@@ -140,21 +172,23 @@ def plain_fmpy_loop(ssp: Path, stop: float) -> None:
         fmu.exitInitializationMode()
         fmus[name] = fmu
     plant, ctrl = fmus["plant"], fmus["controller"]
-    p_out = [vrs["plant"][n][0] for n in ("y", "v", "p_L")]
-    c_in = [vrs["controller"][n][0] for n in ("y", "v", "p_L")]
-    c_out = [vrs["controller"][n][0] for n in ("u", "y_d")]
-    p_in = [vrs["plant"]["u"][0]]
+    p_out = [vrs["plant"][n][0] for n in names["p_out"]]
+    c_in = [vrs["controller"][n][0] for n in names["c_in"]]
+    c_out = [vrs["controller"][n][0] for n in names["c_out"]]
+    p_in = [vrs["plant"][n][0] for n in names["p_in"]]
+    n_in = len(p_in)
     n = round(stop / STEP)
-    log = np.empty((n + 1, 5))
+    log = np.empty((n + 1, len(p_out) + len(c_out)))
+    split = len(p_out)
     x = plant.getReal(p_out)
     u = ctrl.getReal(c_out)
     for k in range(n + 1):
-        log[k, :3], log[k, 3:] = x, u
+        log[k, :split], log[k, split:] = x, u
         if k == n:
             break
         t = k * STEP
         ctrl.setReal(c_in, x)
-        plant.setReal(p_in, u[:1])
+        plant.setReal(p_in, u[:n_in])
         ctrl.doStep(t, STEP)
         plant.doStep(t, STEP)
         x = plant.getReal(p_out)
@@ -162,6 +196,18 @@ def plain_fmpy_loop(ssp: Path, stop: float) -> None:
     for fmu in fmus.values():
         fmu.terminate()
         fmu.freeInstance()
+
+
+def plain_fmpy_loop(ssp: Path, stop: float, parameters: bool = True) -> None:
+    """(b): the package's FMU pair in :func:`fmpy_pair_loop`, with the package's nominal
+    plant and NDO-ANC parameter sets (``parameters=False``: none, for the null FMUs)."""
+    params = _parameters(ssp) if parameters else {}
+    workdir = ssp.parent / "bench_fmus"
+    with zipfile.ZipFile(ssp) as zf:
+        for name in ("plant", "controller"):
+            zf.extract(f"resources/{name}.fmu", workdir)
+    files = {name: workdir / "resources" / f"{name}.fmu" for name in ("plant", "controller")}
+    fmpy_pair_loop(files, stop, params)
 
 
 def run_core(stop: float) -> None:
@@ -206,6 +252,185 @@ def run_libcosim(ssp: Path, stop: float) -> None:
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_ssp_file(ssp_path=str(ssp))
     assert ex.simulate_until(target_time=round(stop * 1e9))
+
+
+# --- The host floors: null FMUs with the connected variables of ours ----------------
+
+#: The null FMUs' model identifiers per component and kind.
+NULL_IDS = {
+    "C": {"plant": "NullPlantC", "controller": "NullControllerC"},
+    "pythonfmu": {"plant": "NullPlantPy", "controller": "NullControllerPy"},
+}
+
+
+def _connected(ssp: Path) -> dict[str, list[tuple[str, str, str, str | None, float]]]:
+    """Per component, (name, causality, variability, initial, start) of the variables the
+    plain loop exchanges (:data:`LOOP_NAMES`), as our FMUs' model descriptions write them
+    (``initial`` None where they leave it out), in their order there."""
+    import io
+    import xml.etree.ElementTree as ET
+
+    wanted = {
+        "plant": set(LOOP_NAMES["p_out"]) | set(LOOP_NAMES["p_in"]),
+        "controller": set(LOOP_NAMES["c_in"]) | set(LOOP_NAMES["c_out"]),
+    }
+    out = {}
+    with zipfile.ZipFile(ssp) as zf:
+        for comp in ("plant", "controller"):
+            with zipfile.ZipFile(io.BytesIO(zf.read(f"resources/{comp}.fmu"))) as fmu:
+                root = ET.fromstring(fmu.read("modelDescription.xml"))
+            out[comp] = [
+                (
+                    v.get("name"),
+                    v.get("causality", "local"),
+                    v.get("variability", "continuous"),
+                    v.get("initial"),
+                    float(v.find("Real").get("start", "0")),
+                )
+                for v in root.iter("ScalarVariable")
+                if v.get("name") in wanted[comp]
+            ]
+            assert {v[0] for v in out[comp]} == wanted[comp], out[comp]
+    return out
+
+
+def _null_model_description(identifier: str, variables: list) -> str:
+    """A co-simulation model description of ``variables`` (value reference = index)."""
+    rows, outputs = [], []
+    for i, (name, causality, variability, initial, start) in enumerate(variables):
+        init = f' initial="{initial}"' if initial else ""
+        rows.append(
+            f'    <ScalarVariable name="{name}" valueReference="{i}" causality="{causality}" '
+            f'variability="{variability}"{init}><Real start="{start!r}"/></ScalarVariable>'
+        )
+        if causality == "output":
+            outputs.append(f'      <Unknown index="{i + 1}"/>')
+    body, outs = "\n".join(rows), "\n".join(outputs)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{identifier}" guid="{{null-{identifier}}}"
+  generationTool="ehss-fmu bench/null_fmu.c" variableNamingConvention="flat">
+  <CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+{body}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{outs}
+    </Outputs>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def null_c_fmu(folder: Path, identifier: str, variables: list) -> Path:
+    """The FMU of ``bench/null_fmu.c`` for ``variables``, compiled into ``folder``."""
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    work = folder / identifier
+    (work / "binaries" / "linux64").mkdir(parents=True)
+    starts = ",".join(repr(v[4]) for v in variables)
+    cmd = ["gcc", "-O2", "-shared", "-fPIC", f"-I{headers}", f"-DNULL_NVARS={len(variables)}"]
+    cmd += [f"-DNULL_STARTS={starts}", str(Path(__file__).parent / "null_fmu.c")]
+    cmd += ["-o", str(work / "binaries" / "linux64" / f"{identifier}.so")]
+    subprocess.run(cmd, check=True)
+    (work / "modelDescription.xml").write_text(_null_model_description(identifier, variables))
+    fmu = folder / f"{identifier}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(work.rglob("*")):
+            if f.is_file():
+                zf.write(f, f.relative_to(work).as_posix())
+    return fmu
+
+
+def null_pythonfmu_fmu(folder: Path, identifier: str, variables: list) -> Path:
+    """A bare ``pythonfmu.Fmi2Slave`` with ``variables`` (Real) and a ``do_step`` that
+    does nothing, built by plain pythonfmu (its own binary: no FMI shim) into ``folder``."""
+    from pythonfmu.builder import FmuBuilder
+
+    lines = [
+        "from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real",
+        "",
+        "",
+        f"class {identifier}(Fmi2Slave):",
+        "    def __init__(self, **kwargs):",
+        "        super().__init__(**kwargs)",
+    ]
+    for name, causality, variability, initial, start in variables:
+        init = f", initial=Fmi2Initial.{initial}" if initial else ""
+        lines += [
+            f"        self.{name} = {start!r}",
+            f"        self.register_variable(Real({name!r}, causality=Fmi2Causality.{causality},"
+            f" variability=Fmi2Variability.{variability}{init}))",
+        ]
+    lines += ["", "    def do_step(self, current_time, step_size):", "        return True", ""]
+    script = folder / f"{identifier.lower()}.py"
+    script.write_text("\n".join(lines))
+    return FmuBuilder.build_FMU(script, dest=folder)
+
+
+def null_ssp(folder: Path, name: str, fmus: dict[str, Path], variables: dict) -> Path:
+    """A package of the null pair, wired as ``ehss.ssp`` (its connections, step size)."""
+    from ehss_fmu.fmi.ssp import CONNECTIONS, FMU_TYPE, NS
+
+    comps = []
+    for comp in ("controller", "plant"):
+        connectors = "\n".join(
+            f'    <ssd:Connector name="{v[0]}" kind="{v[1]}"><ssc:Real/></ssd:Connector>'
+            for v in variables[comp]
+        )
+        comps.append(
+            f'   <ssd:Component name="{comp}" type="{FMU_TYPE}" source="resources/{comp}.fmu">\n'
+            f"   <ssd:Connectors>\n{connectors}\n   </ssd:Connectors>\n   </ssd:Component>"
+        )
+    wiring = "\n".join(
+        f'  <ssd:Connection startElement="{a}" startConnector="{b}" '
+        f'endElement="{c}" endConnector="{d}"/>'
+        for a, b, c, d in CONNECTIONS
+    )
+    elements = "\n".join(comps)
+    ssd = f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription name="{name}" version="1.0"
+  {NS}>
+ <ssd:System name="Root">
+  <ssd:Elements>
+{elements}
+  </ssd:Elements>
+  <ssd:Connections>
+{wiring}
+  </ssd:Connections>
+ </ssd:System>
+ <ssd:DefaultExperiment startTime="0">
+  <ssd:Annotations>
+   <ssc:Annotation type="com.opensimulationplatform">
+    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP:g}"/></osp:Algorithm>
+   </ssc:Annotation>
+  </ssd:Annotations>
+ </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+    sub = folder / name
+    sub.mkdir()
+    path = sub / f"{name}.ssp"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", ssd)
+        for comp, fmu in fmus.items():
+            zf.write(fmu, f"resources/{comp}.fmu")
+    return path
+
+
+def null_packages(ssp: Path, folder: Path) -> dict[str, Path]:
+    """Kind (``C``, ``pythonfmu``) -> the null pair's package, built in ``folder``."""
+    variables = _connected(ssp)
+    makers = {"C": null_c_fmu, "pythonfmu": null_pythonfmu_fmu}
+    out = {}
+    for kind, ids in NULL_IDS.items():
+        try:
+            fmus = {comp: makers[kind](folder, ids[comp], variables[comp]) for comp in ids}
+            out[kind] = null_ssp(folder, f"null_{kind.lower()}", fmus, variables)
+        except Exception as exc:  # report: its floor rows then fail
+            print(f"null {kind} FMUs: build failed: {exc}", flush=True)
+    return out
 
 
 def _mean_p99(samples: list[float]) -> tuple[float, float]:
@@ -317,54 +542,135 @@ def plant_accuracy(stop: float) -> dict[str, float]:
     return out
 
 
-def measure(ssp: Path, stop: float, repeat: int, tag: str) -> None:
-    """Print the speed of every case, their ratios and the step costs."""
+def _key(label: str) -> str:
+    """A row's key: ``(b)``, ``(b-floor C)``, ..."""
+    return label[: label.index(")") + 1]
+
+
+def _wanted(rows: set[str] | None, key: str) -> bool:
+    return rows is None or key.strip("()") in rows
+
+
+#: The rows whose set-up is large: their stepping-only rate is printed.
+STEADY = ("(a)", "(b)", "(d)", "(b-floor C)", "(b-floor pythonfmu)")
+STEADY += ("(d-floor C)", "(d-floor pythonfmu)")
+#: The rows that run on the calling thread only (libcosim steps on worker threads).
+ON_THREAD = ("(a)", "(a1)", "(a2)", "(b)", "(c)", "(b-floor C)", "(b-floor pythonfmu)")
+
+
+def _floor_summary(stop: float, runs: dict[str, tuple[float, float]], tag: str) -> None:
+    """Each row against its floors, and the decomposition of its step (from the best
+    runs: ``runs[key] = (wall, set-up)`` [s])."""
+    n = round(stop / STEP)
+
+    def per_step(key: str) -> float | None:  # [us], stepping only
+        wall, set_up = runs.get(key, (0.0, 0.0))
+        return 1e6 * (wall - set_up) / n if 0.0 < set_up < wall else None
+
+    for row, host in (("(b)", "b"), ("(d)", "d")):
+        c_key, py_key = f"({host}-floor C)", f"({host}-floor pythonfmu)"
+        if c_key not in runs and py_key not in runs:
+            continue
+        ratios = []
+        for key, name in ((c_key, "C"), (py_key, "pythonfmu")):
+            if row in runs and key in runs:
+                whole = runs[key][0] / runs[row][0]
+                ratios.append(f"{name} floor {whole:.2f} (whole run)")
+                if per_step(row) and per_step(key):
+                    ratios[-1] += f" {per_step(key) / per_step(row):.2f} (stepping only)"
+        if ratios:
+            print(f"{row}'s speed / its floors' [{tag}]: " + ", ".join(ratios), flush=True)
+        parts = []
+        c_step, py_step, own = per_step(c_key), per_step(py_key), per_step(row)
+        if c_step is not None:
+            parts.append(f"host {c_step:.1f} us/step (C floor, stepping only)")
+        set_ups = [(k, runs[k][1]) for k in (c_key, py_key, row) if k in runs]
+        parts.append("set-up " + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in set_ups))
+        if c_step is not None and py_step is not None:
+            parts.append(f"pythonfmu's extra {py_step - c_step:.1f} us/step")
+        if py_step is not None and own is not None:
+            parts.append(f"{row} beyond the pythonfmu floor {own - py_step:.1f} us/step")
+        print(f"{row} decomposition [{tag}]: " + "; ".join(parts), flush=True)
+    if "(b-floor pythonfmu)" in runs or "(d-floor pythonfmu)" in runs:
+        print(
+            "    (the pythonfmu floor is plain pythonfmu's binary: every get/set through "
+            "Python, a thread state made per call from libcosim's workers; our FMUs' FMI "
+            "shim answers get/set in C and keeps one per thread, so (b) and (d) may beat it)",
+            flush=True,
+        )
+
+
+def measure(ssp: Path, stop: float, repeat: int, tag: str, rows: set[str] | None = None) -> None:
+    """Print the speed of every case (of ``rows``: keys without brackets; all if None),
+    their ratios, the floors' summary and the step costs."""
+    import tempfile
+
     fmpy_ssp = fmpy_package(ssp)
+    floors_dir = tempfile.TemporaryDirectory(prefix="bench_null_")
+    null = null_packages(ssp, Path(floors_dir.name))
+
+    def on_null(run, kind: str, *args):
+        def case(t: float) -> None:
+            if kind not in null:
+                raise RuntimeError(f"no null {kind} FMUs (their build failed)")
+            run(null[kind], t, *args)
+
+        return case
+
     cases = {
         "(a) FMU pair, our master": lambda t: run_master(ssp, t),
         "(a1) our master, first run of package": lambda t: run_master(ssp, t, fresh=True),
         "(a2) our master, no fast values": lambda t: run_master(ssp, t, fast_values=False),
         "(b) FMU pair, plain fmpy loop": lambda t: plain_fmpy_loop(ssp, t),
+        "(b-floor C) plain fmpy loop, null C": on_null(plain_fmpy_loop, "C", False),
+        "(b-floor pythonfmu) plain fmpy loop, null": on_null(plain_fmpy_loop, "pythonfmu", False),
         "(c) in-process core loop": run_core,
         "(d) libcosim": lambda t: run_libcosim(ssp, t),
+        "(d-floor C) libcosim, null C": on_null(run_libcosim, "C"),
+        "(d-floor pythonfmu) libcosim, null": on_null(run_libcosim, "pythonfmu"),
         "(e) fmpy.ssp.simulate_ssp": lambda t: run_fmpy_ssp(fmpy_ssp, t),
     }
     # The stepping rate without the set-up (unpacking, loading, instantiating): the run's
     # time less that of a one-step run, for the engines whose set-up is large.
-    steady = ("(a)", "(b)", "(d)")
-    rates = {}
+    rates, runs = {}, {}
     run_master(ssp, STEP)  # (a) is the package's second and later runs in a process
     for label, fn in cases.items():
+        key = _key(label)
+        if not _wanted(rows, key):
+            continue
         name = f"{label} [{tag}]"
         try:
             wall, worst, cpu = best_of(lambda fn=fn: fn(stop), repeat)
             one_step = lambda fn=fn: fn(STEP)  # noqa: E731
-            set_up = best_of(one_step, max(repeat, 5))[0] if label[:3] in steady else 0.0
+            set_up = best_of(one_step, max(repeat, 5))[0] if key in STEADY else 0.0
         except Exception as exc:  # report, do not hide, a case that cannot run
-            print(f"{name:40s} failed: {exc}", flush=True)
+            print(f"{name:46s} failed: {exc}", flush=True)
             continue
         rates[label] = stop / wall
+        runs[key] = (wall, set_up)
         # CPU time of this thread: what an idle machine would give, for the cases that
         # run on the calling thread only (libcosim steps its FMUs on worker threads).
-        on_thread = label[:3] in ("(a)", "(a1", "(a2", "(b)", "(c)")
-        extra = f"   cpu {stop / cpu:7.2f} x" if on_thread else ""
+        extra = f"   cpu {stop / cpu:7.2f} x" if key in ON_THREAD else ""
         print(
-            f"{name:40s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time "
+            f"{name:46s} {wall:8.3f} s wall  ->  {rates[label]:7.2f} x real time "
             f"(slowest {stop / worst:6.2f} x){extra}",
             flush=True,
         )
         if 0.0 < set_up < wall:
             print(
-                f"{'    stepping only':40s} {stop / (wall - set_up):7.2f} x real time "
+                f"{'    stepping only':46s} {stop / (wall - set_up):7.2f} x real time "
                 f"(set-up, a one-step run: {1e3 * set_up:5.1f} ms)",
                 flush=True,
             )
     base = rates.get("(a) FMU pair, our master")
     if base:
-        ratios = ", ".join(f"{k.split()[0]} {v / base:.2f}" for k, v in rates.items())
+        ratios = ", ".join(f"{_key(k)} {v / base:.2f}" for k, v in rates.items())
         print(f"ratios to (a) [{tag}]: {ratios}", flush=True)
-    for label, (mean, p99) in step_costs(stop, repeat).items():
-        print(f"{label + f' [{tag}]':40s} mean {mean:6.1f} us   p99 {p99:6.1f} us", flush=True)
+    _floor_summary(stop, runs, tag)
+    floors_dir.cleanup()
+    if _wanted(rows, "(steps)"):
+        for label, (mean, p99) in step_costs(stop, repeat).items():
+            print(f"{label + f' [{tag}]':46s} mean {mean:6.1f} us   p99 {p99:6.1f} us", flush=True)
 
 
 def main() -> None:
@@ -374,8 +680,16 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path("build"))
     parser.add_argument("--accuracy-stop", type=float, default=0.5)
+    parser.add_argument(
+        "--rows",
+        default="all",
+        help="comma-separated rows to run, keys without brackets (a,a1,a2,b,b-floor C,"
+        "b-floor pythonfmu,c,d,d-floor C,d-floor pythonfmu,e), and 'steps' (step "
+        "costs), 'py' (the pure-Python child), 'accuracy'; default all",
+    )
     parser.add_argument("--only-python", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    rows = None if args.rows == "all" else {r.strip() for r in args.rows.split(",")}
     from ehss_fmu.fmi.build import ensure_built
 
     try:
@@ -384,22 +698,25 @@ def main() -> None:
         kernel = None
     ssp = ensure_built(args.out)["ssp"]
     if args.only_python:  # the child of the run below
-        measure(ssp, args.stop, args.repeat, "py")
+        measure(ssp, args.stop, args.repeat, "py", rows)
         return
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(f"# {stamp}, {platform.node()}, {platform.processor() or platform.machine()}, ", end="")
     print(f"{os.cpu_count()} CPUs, Python {platform.python_version()}; ", end="")
     print(f"{args.stop:g} s of {REFERENCE}, 1 ms steps, best of {args.repeat}", flush=True)
     if kernel is not None and kernel.available():
-        measure(ssp, args.stop, args.repeat, "C")
-        child = [sys.executable, __file__, "--only-python", "--stop", str(args.stop)]
-        child += ["--repeat", str(args.repeat), "--out", str(args.out)]
-        subprocess.run(child, check=True, env={**os.environ, "EHSS_PURE_PYTHON": "1"})
+        measure(ssp, args.stop, args.repeat, "C", rows)
+        if rows is None or "py" in rows:
+            child = [sys.executable, __file__, "--only-python", "--stop", str(args.stop)]
+            child += ["--repeat", str(args.repeat), "--out", str(args.out)]
+            child += ["--rows", args.rows]
+            subprocess.run(child, check=True, env={**os.environ, "EHSS_PURE_PYTHON": "1"})
     else:
         print("plant kernel not built (no C compiler): the pure-Python path only")
-        measure(ssp, args.stop, args.repeat, "py")
-    for scenario, rel in plant_accuracy(args.accuracy_stop).items():
-        print(f"plant vs Radau, {scenario:18s} max error / range {rel:.2e}")
+        measure(ssp, args.stop, args.repeat, "py", rows)
+    if rows is None or "accuracy" in rows:
+        for scenario, rel in plant_accuracy(args.accuracy_stop).items():
+            print(f"plant vs Radau, {scenario:18s} max error / range {rel:.2e}")
 
 
 if __name__ == "__main__":
