@@ -10,9 +10,10 @@ estimated by every controller; docs/rig.md).
 
 Tuning (:func:`tune`) is coordinate descent in log space from the algorithm's defaults
 (with the scenario's design constants, :data:`DESIGN`: on the rig, NDO-ANC's valve model):
-each searched gain (:data:`SEARCH`) is scaled by f and 1/f (f = 4, 1.6, 1.25, 1.1) while
-that lowers the cost, until ``budget`` candidates have been evaluated. Every algorithm
-gets the same budget and the same training draws. The cost of gains g is::
+each searched gain (:data:`SEARCH`, plus the scenario's :data:`SEARCH_EXTRA`) is scaled by
+f and 1/f (f = 4, 1.6, 1.25, 1.1) while that lowers the cost, until ``budget`` candidates
+have been evaluated. Every algorithm gets the same budget and the same training draws.
+The cost of gains g is::
 
     J(g) = mean over references r of  max over training draws k of
            (Me + mu_e + sigma_e)(r, k) / A_r          (rule 'worst', the default;
@@ -81,6 +82,12 @@ SEARCH: dict[str, tuple[str, ...]] = {
 #: Design constants (not searched) per scenario and algorithm: the descent starts from the
 #: defaults with these (the rig's NDO-ANC carries the rig's valve model, docs/rig.md).
 DESIGN: dict[str, dict[str, dict[str, float]]] = {"rig": RIG_DESIGN}
+#: Gains searched only in a scenario, each after the named gain of :data:`SEARCH`: where
+#: NDO-ANC carries a valve model, the lag its compensated spool follows (valve_omega_f)
+#: sets the pressure loop's bandwidth beside k_3; without one it does nothing.
+SEARCH_EXTRA: dict[str, dict[str, dict[str, str]]] = {
+    "rig": {"ndo_anc": {"valve_omega_f": "k_3"}},
+}
 #: Scale factors of the descent, coarse to fine.
 FACTORS = (4.0, 1.6, 1.25, 1.1)
 INDICES = ("Me", "mu_e", "sigma_e")
@@ -306,7 +313,16 @@ def tune(
         return sum(x["excess"] for x in results), cost_of(tagged, rule)
 
     start = default_gains(algorithm).replace(**DESIGN.get(scenario.name, {}).get(algorithm, {}))
-    return descend(algorithm, cost, budget, log, start)
+    return descend(algorithm, cost, budget, log, start, searched(scenario.name, algorithm))
+
+
+def searched(scenario: str, algorithm: str) -> tuple[str, ...]:
+    """The gains the descent scales for ``algorithm`` in ``scenario``, in order: its
+    :data:`SEARCH`, with the scenario's :data:`SEARCH_EXTRA` inserted after their anchors."""
+    names = list(SEARCH[algorithm])
+    for name, after in SEARCH_EXTRA.get(scenario, {}).get(algorithm, {}).items():
+        names.insert(names.index(after) + 1, name)
+    return tuple(names)
 
 
 def descend(
@@ -315,12 +331,14 @@ def descend(
     budget: int,
     log: Callable[[str], None] = print,
     start: Any = None,
+    names: Sequence[str] | None = None,
 ) -> Tuned:
     """Coordinate descent in log space from ``start`` (default: the defaults of ``algorithm``).
 
-    Each gain of :data:`SEARCH` is scaled by f and 1/f for f in :data:`FACTORS` while that
-    :func:`improves` the candidate's ``cost(gains) = (excess over the bounds, J)``; after an
-    improvement the sweep starts again; it stops after ``budget`` evaluations.
+    Each gain of ``names`` (default: :data:`SEARCH` of ``algorithm``) is scaled by f and 1/f
+    for f in :data:`FACTORS` while that :func:`improves` the candidate's
+    ``cost(gains) = (excess over the bounds, J)``; after an improvement the sweep starts
+    again; it stops after ``budget`` evaluations.
     """
     evaluations = 0
 
@@ -337,7 +355,7 @@ def descend(
         improved = True
         while improved and evaluations < budget:
             improved = False
-            for name in SEARCH[algorithm]:
+            for name in SEARCH[algorithm] if names is None else names:
                 for f in (factor, 1.0 / factor):
                     if evaluations >= budget:
                         break
