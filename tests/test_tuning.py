@@ -113,3 +113,15 @@ def test_a_candidate_inside_the_bounds_beats_any_outside() -> None:
     assert improves((0.2, math.inf), (0.3, math.inf))  # less far out
     assert not improves((0.3, math.inf), (0.3, math.inf))
     assert improves((0.0, 0.9), (0.0, 1.0)) and not improves((0.0, 0.99999), (0.0, 1.0))
+
+
+def test_a_scenario_adds_its_searched_gains_after_their_anchor() -> None:
+    """On the rig NDO-ANC's compensator target is searched right after k_3; elsewhere (no
+    valve model, where it does nothing) the search is SEARCH unchanged."""
+    from ehss_fmu.study.tuning import SEARCH, searched
+
+    rig = searched("rig", "ndo_anc")
+    assert rig.index("valve_omega_f") == rig.index("k_3") + 1
+    assert tuple(n for n in rig if n != "valve_omega_f") == SEARCH["ndo_anc"]
+    for scenario, alg in (("paper", "ndo_anc"), ("family", "ndo_anc"), ("rig", "pid")):
+        assert searched(scenario, alg) == SEARCH[alg]

@@ -195,11 +195,11 @@ def test_stress_run_carries_the_valve_the_gains_are_designed_for() -> None:
     assert max(constraint_stress("ndo_anc", gains=g).margins().values()) < 1.0
 
 
-def _rig_draw_2000(gains, reference: str) -> tuple[float, float]:
-    """(mean error [m], largest max|x|/c) of NDO-ANC with ``gains`` on rig draw 2000."""
+def _rig_draw(gains, reference: str, seed: int = 2000) -> tuple[float, float]:
+    """(mean error [m], largest max|x|/c) of NDO-ANC with ``gains`` on rig draw ``seed``."""
     ctrl = make_controller("ndo_anc", gains, velocity_source="estimated")
     r = simulate(
-        ctrl, reference, 1.0, plant=rig_plant(2000), sensors=RIG_SENSORS.replace(seed=2000)
+        ctrl, reference, 1.0, plant=rig_plant(seed), sensors=RIG_SENSORS.replace(seed=seed)
     )
     assert r.error is None
     return r.indices(0.5).as_dict()["mu_e"], max(r.margins().values())
@@ -211,16 +211,21 @@ def test_the_valve_model_restores_a_fast_pressure_loop_on_a_rig_draw() -> None:
     the mean error a fraction of what the same gains give without it (0.24 against
     5.6 mm when measured)."""
     fast = NDOANCGains().replace(**RIG_DESIGN["ndo_anc"], k_2=9.375, kappa_1=6400.0)
-    with_model = _rig_draw_2000(fast, "sine")
-    without = _rig_draw_2000(fast.replace(valve_omega=0.0), "sine")
+    with_model = _rig_draw(fast, "sine")
+    without = _rig_draw(fast.replace(valve_omega=0.0), "sine")
     assert with_model[1] < 1.0
     assert with_model[0] < 0.1 * without[0]
 
 
 def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
-    """The rig's NDO-ANC gains (tuned with the valve model) on rig draw 2000, arctan_sine:
-    inside every bound with the model; the same gains without it reach a bound (on the
-    slow references they would track better without it: docs/rig.md, the ablation)."""
+    """The rig's NDO-ANC gains (tuned with the valve model) on rig draws 2000-2003,
+    arctan_sine: inside every bound with the model, and a lower mean error than the same
+    gains without it, which reach a bound on most draws (19 of the 20 test draws when
+    measured; on the slow references they track better without it: docs/rig.md)."""
     g = rig_gains("ndo_anc")
-    assert _rig_draw_2000(g, "arctan_sine")[1] < 1.0
-    assert _rig_draw_2000(g.replace(valve_omega=0.0), "arctan_sine")[1] >= 1.0
+    seeds = (2000, 2001, 2002, 2003)
+    with_model = [_rig_draw(g, "arctan_sine", k) for k in seeds]
+    without = [_rig_draw(g.replace(valve_omega=0.0), "arctan_sine", k) for k in seeds]
+    assert all(m < 1.0 for _, m in with_model)
+    assert all(a[0] < b[0] for a, b in zip(with_model, without, strict=True))
+    assert sum(m >= 1.0 for _, m in without) >= 3

@@ -357,19 +357,28 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
 }
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (
-    "retuned for the rig on 2026-12-17 by `ehss tune --scenario rig --train 200-211 "
+    "retuned for the rig on 2026-12-18 by `ehss tune --scenario rig --train 200-211 "
     "--test 2000-2019 --budget 40` (rule worst, the same budget and the same 12 training "
-    "draws for all five, NDO-ANC with the valve in its design, RIG_DESIGN; 17 min here). "
-    "The earlier tuning on the 6 draws 200-205 (2026-12-14, and NDO-ANC's on 2026-12-17) "
-    "missed the high-gain plants on which NDO-ANC's pressure loop cycled (docs/rig.md)"
+    "draws for all five, NDO-ANC with the valve in its design, RIG_DESIGN, and its "
+    "compensator target valve_omega_f searched after k_3; 19 min here). The 2026-12-17 "
+    "tuning (valve_omega_f fixed at 1500) left NDO-ANC behind PID on the low-k_v plants "
+    "on arctan_sine; the 6-draw tunings of 2026-12-14/17 missed the high-gain plants on "
+    "which its pressure loop cycled (docs/rig.md)"
 )
 #: Gains retuned for the virtual rig (docs/rig.md): per algorithm, the fields that differ
-#: from its defaults (the tuning's gains.json, copied). Before 2026-12-17 (6 training
-#: draws): NDO-ANC k_1 66, k_2 9.375, k_3 93.75, kappa_1 400 (no valve model); ANC k_1
-#: 1.03125, k_2 12000, k_3 4504, a_1 0.16; SMC eta 560, phi 4.096; BC and PID as now.
+#: from its defaults (the tuning's gains.json, copied). On 2026-12-17 (valve_omega_f not
+#: searched): NDO-ANC k_1 16.5, kappa_1 6.25, valve_omega_f 1500, the others as now. Before
+#: (6 training draws): NDO-ANC k_1 66, k_2 9.375, k_3 93.75, kappa_1 400 (no valve model);
+#: ANC k_1 1.03125, k_2 12000, k_3 4504, a_1 0.16; SMC eta 560, phi 4.096; BC and PID as now.
 RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
-    # NDO-ANC with the valve in its design (RIG_DESIGN).
-    "ndo_anc": {**RIG_DESIGN["ndo_anc"], "k_1": 16.5, "k_2": 150.0, "k_3": 375.0, "kappa_1": 6.25},
+    # NDO-ANC with the valve in its design (RIG_DESIGN), its spool placed at 6000 rad/s.
+    "ndo_anc": {
+        **RIG_DESIGN["ndo_anc"],
+        "k_1": 66.0,
+        "k_2": 150.0,
+        "k_3": 375.0,
+        "valve_omega_f": 6000.0,
+    },
     # ANC: the least-excess gains of the budget (none inside every bound on the training
     # draws); on the test draws they reach a bound on arctan_sine only.
     "anc": {"k_1": 1.03125, "k_2": 46.875, "k_3": 281.5, "a_1": 0.04},
