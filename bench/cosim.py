@@ -299,9 +299,12 @@ def _null_model_description(identifier: str, variables: list) -> str:
     rows, outputs = [], []
     for i, (name, causality, variability, initial, start) in enumerate(variables):
         init = f' initial="{initial}"' if initial else ""
+        # FMI 2.0: no start for initial = calculated (an output's default initial).
+        calculated = initial == "calculated" or (causality == "output" and not initial)
+        real = "<Real/>" if calculated else f'<Real start="{start!r}"/>'
         rows.append(
             f'    <ScalarVariable name="{name}" valueReference="{i}" causality="{causality}" '
-            f'variability="{variability}"{init}><Real start="{start!r}"/></ScalarVariable>'
+            f'variability="{variability}"{init}>{real}</ScalarVariable>'
         )
         if causality == "output":
             outputs.append(f'      <Unknown index="{i + 1}"/>')
@@ -551,6 +554,9 @@ def _wanted(rows: set[str] | None, key: str) -> bool:
     return rows is None or key.strip("()") in rows
 
 
+#: What ``--rows`` can name: the cases' keys without brackets, and the other sections.
+ROW_KEYS = ("a", "a1", "a2", "b", "b-floor C", "b-floor pythonfmu", "c", "d", "d-floor C")
+ROW_KEYS += ("d-floor pythonfmu", "e", "steps", "py", "accuracy")
 #: The rows whose set-up is large: their stepping-only rate is printed.
 STEADY = ("(a)", "(b)", "(d)", "(b-floor C)", "(b-floor pythonfmu)")
 STEADY += ("(d-floor C)", "(d-floor pythonfmu)")
@@ -607,7 +613,8 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str, rows: set[str] | None
 
     fmpy_ssp = fmpy_package(ssp)
     floors_dir = tempfile.TemporaryDirectory(prefix="bench_null_")
-    null = null_packages(ssp, Path(floors_dir.name))
+    wants_floor = rows is None or any("floor" in r for r in rows)
+    null = null_packages(ssp, Path(floors_dir.name)) if wants_floor else {}
 
     def on_null(run, kind: str, *args):
         def case(t: float) -> None:
@@ -690,6 +697,9 @@ def main() -> None:
     parser.add_argument("--only-python", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     rows = None if args.rows == "all" else {r.strip() for r in args.rows.split(",")}
+    unknown = sorted((rows or set()) - set(ROW_KEYS))
+    if unknown:
+        parser.error(f"--rows: unknown {', '.join(unknown)}; allowed: {', '.join(ROW_KEYS)}")
     from ehss_fmu.fmi.build import ensure_built
 
     try:

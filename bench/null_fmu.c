@@ -6,8 +6,10 @@
  *
  *     gcc -O2 -shared -fPIC -I<fmpy>/c-code -DNULL_NVARS=<n> -DNULL_STARTS=<a,b,...>
  *
- * against the FMI 2.0 headers that fmpy ships (not part of this repository). Only the
- * common and co-simulation functions are exported; the others answer fmi2Error.
+ * against the FMI 2.0 headers that fmpy ships (not part of this repository). The common
+ * and co-simulation functions are exported; the optional ones it does not support (FMU
+ * state, derivatives, asynchronous steps) answer fmi2Error. fmi2Reset restores the starts
+ * and the time to 0.
  */
 #include <stdlib.h>
 #include <string.h>
@@ -63,6 +65,7 @@ fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
 
 fmi2Status fmi2Reset(fmi2Component c) {
     memcpy(((Instance *)c)->values, starts, sizeof(starts));
+    ((Instance *)c)->time = 0.0;
     return fmi2OK;
 }
 

@@ -9,13 +9,17 @@ import pytest
 from ehss_fmu.control.factory import default_gains
 from ehss_fmu.model.plant import paper_plant
 from ehss_fmu.study.tuning import (
+    SEARCH,
+    SEARCH_EXTRA,
     Run,
     Scenario,
     check_seeds,
     cost_of,
+    descend,
     format_seeds,
     parse_seeds,
     run_indices,
+    searched,
     summary,
     tune,
 )
@@ -115,13 +119,34 @@ def test_a_candidate_inside_the_bounds_beats_any_outside() -> None:
     assert improves((0.0, 0.9), (0.0, 1.0)) and not improves((0.0, 0.99999), (0.0, 1.0))
 
 
-def test_a_scenario_adds_its_searched_gains_after_their_anchor() -> None:
+def test_a_scenario_adds_its_searched_gains_after_their_anchor(monkeypatch) -> None:
     """On the rig NDO-ANC's compensator target is searched right after k_3; elsewhere (no
-    valve model, where it does nothing) the search is SEARCH unchanged."""
-    from ehss_fmu.study.tuning import SEARCH, searched
-
+    valve model, where it does nothing) the search is SEARCH unchanged; a bad extra is
+    named."""
     rig = searched("rig", "ndo_anc")
     assert rig.index("valve_omega_f") == rig.index("k_3") + 1
     assert tuple(n for n in rig if n != "valve_omega_f") == SEARCH["ndo_anc"]
     for scenario, alg in (("paper", "ndo_anc"), ("family", "ndo_anc"), ("rig", "pid")):
         assert searched(scenario, alg) == SEARCH[alg]
+    monkeypatch.setitem(SEARCH_EXTRA, "x", {"pid": {"a": "k_p", "b": "k_p"}})
+    assert searched("x", "pid")[:3] == ("k_p", "a", "b")  # in the order given
+    monkeypatch.setitem(SEARCH_EXTRA, "x", {"pid": {"a": "k_q"}})
+    with pytest.raises(ValueError, match="'a' follows 'k_q', which is not searched"):
+        searched("x", "pid")
+    monkeypatch.setitem(SEARCH_EXTRA, "x", {"pid": {"k_d": "k_p"}})
+    with pytest.raises(ValueError, match="'k_d' is searched already"):
+        searched("x", "pid")
+
+
+def test_descent_scales_the_names_it_is_given() -> None:
+    """A cost that only valve_omega_f lowers: the rig's search moves it, the plain one
+    (SEARCH, without it) cannot; no simulation."""
+    start = default_gains("ndo_anc").replace(valve_omega_f=1500.0)
+
+    def cost(g):
+        return 0.0, abs(math.log(g.valve_omega_f / 6000.0))
+
+    moved = descend("ndo_anc", cost, 30, lambda _: None, start, searched("rig", "ndo_anc"))
+    assert moved.gains.valve_omega_f == 6000.0 and moved.cost < moved.start_cost
+    plain = descend("ndo_anc", cost, 30, lambda _: None, start)
+    assert plain.gains.valve_omega_f == 1500.0 and plain.cost == plain.start_cost

@@ -221,7 +221,10 @@ def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
     """The rig's NDO-ANC gains (tuned with the valve model) on rig draws 2000-2003,
     arctan_sine: inside every bound with the model, and a lower mean error than the same
     gains without it, which reach a bound on most draws (19 of the 20 test draws when
-    measured; on the slow references they track better without it: docs/rig.md)."""
+    measured; on the slow references they track better without it: docs/rig.md). The
+    slack, measured: with the model max|x|/c 0.94-0.99 and mu_e 6.6-7.1 mm; without it
+    max|x|/c 0.998, 1.020, 1.046, 1.027 and mu_e 8.3-10.2 mm, so the last assertion holds
+    by 2-5 % on three draws: a change of that size in the law is worth a look."""
     g = rig_gains("ndo_anc")
     seeds = (2000, 2001, 2002, 2003)
     with_model = [_rig_draw(g, "arctan_sine", k) for k in seeds]

@@ -349,7 +349,8 @@ GAINS: dict[str, type] = {
 }
 
 
-#: Design constants (not searched) an algorithm's rig gains start from: NDO-ANC carries
+#: Design constants an algorithm's rig gains start from (the rig's tuning searches
+#: valve_omega_f from this value, tuning.SEARCH_EXTRA; the rest it keeps): NDO-ANC carries
 #: the rig's servo-valve model and the lag its compensated spool follows (docs/rig.md,
 #: "The valve in the design"); the others none.
 RIG_DESIGN: dict[str, dict[str, float]] = {

@@ -79,8 +79,9 @@ SEARCH: dict[str, tuple[str, ...]] = {
         "gamma_1", "gamma_2", "gamma_3",
     ),
 }  # fmt: skip
-#: Design constants (not searched) per scenario and algorithm: the descent starts from the
-#: defaults with these (the rig's NDO-ANC carries the rig's valve model, docs/rig.md).
+#: Design constants per scenario and algorithm: the descent starts from the defaults with
+#: these (the rig's NDO-ANC carries the rig's valve model, docs/rig.md); it searches those
+#: of them named in :data:`SEARCH_EXTRA`.
 DESIGN: dict[str, dict[str, dict[str, float]]] = {"rig": RIG_DESIGN}
 #: Gains searched only in a scenario, each after the named gain of :data:`SEARCH`: where
 #: NDO-ANC carries a valve model, the lag its compensated spool follows (valve_omega_f)
@@ -320,8 +321,17 @@ def searched(scenario: str, algorithm: str) -> tuple[str, ...]:
     """The gains the descent scales for ``algorithm`` in ``scenario``, in order: its
     :data:`SEARCH`, with the scenario's :data:`SEARCH_EXTRA` inserted after their anchors."""
     names = list(SEARCH[algorithm])
+    last: dict[str, str] = {}  # anchor -> the name inserted after it last (keeps the order)
     for name, after in SEARCH_EXTRA.get(scenario, {}).get(algorithm, {}).items():
-        names.insert(names.index(after) + 1, name)
+        if name in names:
+            raise ValueError(f"{scenario}: {algorithm}'s extra gain {name!r} is searched already")
+        if after not in names:
+            raise ValueError(
+                f"{scenario}: {algorithm}'s extra gain {name!r} follows {after!r}, which is not "
+                f"searched; allowed: {', '.join(SEARCH[algorithm])}"
+            )
+        names.insert(names.index(last.get(after, after)) + 1, name)
+        last[after] = name
     return tuple(names)
 
 
@@ -557,6 +567,7 @@ def tune_study(
                     "J defaults": t.start_cost,
                     "J tuned": t.cost,
                     "evaluations": t.evaluations,
+                    "searched": ", ".join(searched(sc.name, a)),
                     "changes": "; ".join(t.changes) or "none",
                 }
                 for a, t in tuned.items()

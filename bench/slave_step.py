@@ -1,0 +1,142 @@
+"""Benchmark: what one ``fmi2DoStep`` of our FMUs costs, beside a bare pythonfmu slave's.
+
+Each FMU is instantiated through fmpy and initialised with its defaults (the plant at rest,
+the controller on ``arctan_sine`` with its inputs held at their start values, so that it
+commands its limit), then stepped ``--steps`` times through the raw ctypes function
+(``fmi2DoStep`` without fmpy's wrapper), interleaved over ``--repeat`` rounds with two bare
+``pythonfmu.Fmi2Slave`` FMUs that register the same connected variables and do nothing in
+``do_step`` (bench/cosim.py's null pythonfmu pair). Then the in-process pieces of a step
+(no FMI): the plant's ``Plant.step`` and ``flow``, the sensors, the reference jet, the
+controller's ``step`` and the copy of its internals. Prints best and median per call [us].
+
+Usage::
+
+    python bench/slave_step.py [--steps 2000] [--repeat 5] [--out build]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+import timeit
+import zipfile
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import cosim
+
+from ehss_fmu.control import make_controller
+from ehss_fmu.fmi.build import ensure_built
+from ehss_fmu.model.params import SensorParams
+from ehss_fmu.model.plant import Plant, PlantModel
+from ehss_fmu.model.sensors import Sensors
+from ehss_fmu.signals import SIGNALS
+
+STEP = 1e-3
+
+
+def open_fmu(path: Path, name: str) -> FMU2Slave:
+    """The FMU at ``path`` instantiated and initialised with its defaults."""
+    md = read_model_description(path)
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=extract(path),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    return fmu
+
+
+def fmi_steps(ssp: Path, steps: int, repeat: int) -> dict[str, list[float]]:
+    """Per FMU, the cost [us] of one raw ``fmi2DoStep`` in each round."""
+    work = Path(tempfile.mkdtemp(prefix="bench_slave_"))
+    variables = cosim._connected(ssp)
+    files = {}
+    with zipfile.ZipFile(ssp) as zf:
+        for comp in ("plant", "controller"):
+            zf.extract(f"resources/{comp}.fmu", work / "ours")
+            files[f"ours: {comp}"] = work / "ours" / "resources" / f"{comp}.fmu"
+            ident = cosim.NULL_IDS["pythonfmu"][comp]
+            files[f"bare pythonfmu: {comp}"] = cosim.null_pythonfmu_fmu(
+                work, ident, variables[comp]
+            )
+    fmus = {label: open_fmu(path, label.split(": ")[1]) for label, path in files.items()}
+    out: dict[str, list[float]] = {label: [] for label in fmus}
+    t = 0.0
+    for _ in range(repeat):
+        for label, fmu in fmus.items():
+            do_step, component = fmu.fmi2DoStep, fmu.component
+            t0 = time.perf_counter()
+            for k in range(steps):
+                do_step(component, t + k * STEP, STEP, 1)
+            out[label].append((time.perf_counter() - t0) / steps * 1e6)
+        t += steps * STEP
+    for fmu in fmus.values():
+        fmu.terminate()
+        fmu.freeInstance()
+    return out
+
+
+def core_pieces(steps: int, repeat: int) -> dict[str, list[float]]:
+    """The cost [us] of each in-process piece of the two slaves' steps, per round."""
+    plant = Plant(PlantModel())
+    sensors = Sensors(SensorParams())
+    controller = make_controller("ndo_anc")
+    reference = SIGNALS["arctan_sine"]()
+    clock = [0.0]
+    values: dict[str, float] = {}
+
+    def plant_step() -> None:
+        plant.step(clock[0], STEP, 1.0, 0.0)
+        clock[0] += STEP
+
+    def controller_step() -> None:
+        controller.step(clock[0], plant.state, reference(clock[0]))
+        clock[0] += STEP
+
+    pieces = {
+        "Plant.step (1 ms, u = 1 V)": plant_step,
+        "Plant.flow": lambda: plant.flow(1.0),
+        "Sensors.measure": lambda: sensors.measure(0.01, 1e5),
+        "reference jet (arctan_sine)": lambda: reference(0.123),
+        "NDO-ANC step": controller_step,
+        "internals copied into the values": lambda: values.update(controller.internals()),
+    }
+    return {
+        name: [t / steps * 1e6 for t in timeit.repeat(fn, number=steps, repeat=repeat)]
+        for name, fn in pieces.items()
+    }
+
+
+def main() -> None:
+    """Measure and print."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--out", type=Path, default=Path("build"))
+    args = parser.parse_args()
+    ssp = ensure_built(args.out)["ssp"]
+    for title, result in (
+        (
+            f"one raw fmi2DoStep, {args.steps} calls per round",
+            fmi_steps(ssp, args.steps, args.repeat),
+        ),
+        ("in-process pieces of a step", core_pieces(args.steps, args.repeat)),
+    ):
+        print(f"# {title}, best / median of {args.repeat} rounds [us]")
+        for label, costs in result.items():
+            print(f"{label:40s} {min(costs):7.2f} / {statistics.median(costs):7.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
