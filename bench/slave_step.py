@@ -7,7 +7,9 @@ commands its limit), then stepped ``--steps`` times through the raw ctypes funct
 ``pythonfmu.Fmi2Slave`` FMUs that register the same connected variables and do nothing in
 ``do_step`` (bench/cosim.py's null pythonfmu pair). Then the in-process pieces of a step
 (no FMI): the plant's ``Plant.step`` and ``flow``, the sensors, the reference jet, the
-controller's ``step`` and the copy of its internals. Prints best and median per call [us].
+controller's ``step`` and the copy of its internals; and the two slave classes built
+in-process in a closed loop on ``arctan_sine``, each ``do_step`` beside the core step inside
+it (their difference: the slave's own Python). Prints best and median per call [us].
 
 Usage::
 
@@ -118,6 +120,57 @@ def core_pieces(steps: int, repeat: int) -> dict[str, list[float]]:
     }
 
 
+def slave_bookkeeping(steps: int, repeat: int) -> dict[str, list[float]]:
+    """Per slave, the cost [us] of its ``do_step`` and of the core step inside it, in-process
+    (no FMI: the slave classes built directly), in a closed loop of the two on
+    ``arctan_sine``: the difference is the slave's own Python around its core."""
+    root = Path(__file__).resolve().parent.parent
+    sys.path.insert(0, str(root))
+    from controller_fmu.ehss_controller import EhssController
+    from plant_fmu.ehss_plant import EhssPlant
+
+    ctrl = EhssController(instance_name="c", resources=str(root))
+    plant = EhssPlant(instance_name="p", resources=str(root))
+    for slave in (ctrl, plant):
+        slave.enter_initialization_mode()
+        slave.exit_initialization_mode()
+    cv, pv = ctrl.values, plant.values
+    spent = {"controller core": 0.0, "plant core": 0.0}
+
+    def timed(fn, key):
+        def wrapper(*args):
+            t0 = time.perf_counter()
+            out = fn(*args)
+            spent[key] += time.perf_counter() - t0
+            return out
+
+        return wrapper
+
+    ctrl.do_step(0.0, STEP)  # builds the controller
+    ctrl.controller.step = timed(ctrl.controller.step, "controller core")
+    plant.plant.step = timed(plant.plant.step, "plant core")
+    out: dict[str, list[float]] = {
+        k: [] for k in ("controller do_step", "controller core", "plant do_step", "plant core")
+    }
+    t = STEP
+    for _ in range(repeat):
+        spent.update({"controller core": 0.0, "plant core": 0.0})
+        wall = {"controller do_step": 0.0, "plant do_step": 0.0}
+        for _ in range(steps):
+            cv["y"], cv["v"], cv["p_L"] = pv["y"], pv["v"], pv["p_L"]
+            pv["u"] = cv["u"]
+            t0 = time.perf_counter()
+            ctrl.do_step(t, STEP)
+            t1 = time.perf_counter()
+            plant.do_step(t, STEP)
+            wall["controller do_step"] += t1 - t0
+            wall["plant do_step"] += time.perf_counter() - t1
+            t += STEP
+        for key, total in (*wall.items(), *spent.items()):
+            out[key].append(total / steps * 1e6)
+    return out
+
+
 def main() -> None:
     """Measure and print."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -132,6 +185,7 @@ def main() -> None:
             fmi_steps(ssp, args.steps, args.repeat),
         ),
         ("in-process pieces of a step", core_pieces(args.steps, args.repeat)),
+        ("in-process slaves in a closed loop", slave_bookkeeping(args.steps, args.repeat)),
     ):
         print(f"# {title}, best / median of {args.repeat} rounds [us]")
         for label, costs in result.items():
