@@ -68,6 +68,7 @@ import time
 import zipfile
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,56 +140,62 @@ LOOP_NAMES = {
 }
 
 
-def fmpy_pair_loop(
-    fmu_files: dict[str, Path],
-    stop: float,
-    params: dict[str, dict[str, object]],
-    names: dict[str, tuple[str, ...]] = LOOP_NAMES,
-) -> None:
-    """Two FMUs (``plant``, ``controller``) in a hand-written fmpy loop: Jacobi, per step
-    one setReal, doStep and getReal per FMU (5 values read). Unpacks them in every run."""
+def open_fmu(
+    path: Path, name: str, stop: float | None = None, params: dict[str, object] | None = None
+) -> tuple[Any, dict[str, tuple[int, str]]]:
+    """The FMU at ``path`` unpacked, instantiated and initialised through fmpy, with
+    ``params`` (name -> value) set in initialisation mode; and its name -> (value
+    reference, type)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    fmus, vrs = {}, {}
-    for name in ("plant", "controller"):
-        path = str(fmu_files[name])
-        md = read_model_description(path)
-        vrs[name] = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
-        fmu = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=extract(path),
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName=name,
+    md = read_model_description(str(path))
+    vrs = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=extract(str(path)),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0, stopTime=stop)
+    fmu.enterInitializationMode()
+    for key, value in (params or {}).items():
+        vr, kind = vrs[key]
+        {"Real": fmu.setReal, "Integer": fmu.setInteger, "String": fmu.setString}[kind](
+            [vr], [value]
         )
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0, stopTime=stop)
-        fmu.enterInitializationMode()
-        for key, value in params.get(name, {}).items():
-            vr, kind = vrs[name][key]
-            {"Real": fmu.setReal, "Integer": fmu.setInteger, "String": fmu.setString}[kind](
-                [vr], [value]
-            )
-        fmu.exitInitializationMode()
-        fmus[name] = fmu
+    fmu.exitInitializationMode()
+    return fmu, vrs
+
+
+def fmpy_pair_loop(
+    fmu_files: dict[str, Path], stop: float, params: dict[str, dict[str, object]]
+) -> None:
+    """Two FMUs (``plant``, ``controller``) in a hand-written fmpy loop: Jacobi, per step
+    one setReal, doStep and getReal per FMU (5 values read). Unpacks them in every run."""
+    opened = {
+        name: open_fmu(fmu_files[name], name, stop, params.get(name))
+        for name in ("plant", "controller")
+    }
+    fmus = {name: fmu for name, (fmu, _) in opened.items()}
+    vrs = {name: table for name, (_, table) in opened.items()}
     plant, ctrl = fmus["plant"], fmus["controller"]
-    p_out = [vrs["plant"][n][0] for n in names["p_out"]]
-    c_in = [vrs["controller"][n][0] for n in names["c_in"]]
-    c_out = [vrs["controller"][n][0] for n in names["c_out"]]
-    p_in = [vrs["plant"][n][0] for n in names["p_in"]]
-    n_in = len(p_in)
+    p_out = [vrs["plant"][n][0] for n in LOOP_NAMES["p_out"]]
+    c_in = [vrs["controller"][n][0] for n in LOOP_NAMES["c_in"]]
+    c_out = [vrs["controller"][n][0] for n in LOOP_NAMES["c_out"]]
+    p_in = [vrs["plant"][n][0] for n in LOOP_NAMES["p_in"]]
     n = round(stop / STEP)
-    log = np.empty((n + 1, len(p_out) + len(c_out)))
-    split = len(p_out)
+    log = np.empty((n + 1, 5))
     x = plant.getReal(p_out)
     u = ctrl.getReal(c_out)
     for k in range(n + 1):
-        log[k, :split], log[k, split:] = x, u
+        log[k, :3], log[k, 3:] = x, u
         if k == n:
             break
         t = k * STEP
         ctrl.setReal(c_in, x)
-        plant.setReal(p_in, u[:n_in])
+        plant.setReal(p_in, u[:1])
         ctrl.doStep(t, STEP)
         plant.doStep(t, STEP)
         x = plant.getReal(p_out)
@@ -373,50 +380,19 @@ def null_pythonfmu_fmu(folder: Path, identifier: str, variables: list) -> Path:
 
 
 def null_ssp(folder: Path, name: str, fmus: dict[str, Path], variables: dict) -> Path:
-    """A package of the null pair, wired as ``ehss.ssp`` (its connections, step size)."""
-    from ehss_fmu.fmi.ssp import CONNECTIONS, FMU_TYPE, NS
+    """A package of the null pair, wired as ``ehss.ssp`` (its connections, step size, the
+    same SSD writer), without parameter sets."""
+    from ehss_fmu.fmi.ssp import CONNECTIONS, component_element, ssd_document
 
-    comps = []
-    for comp in ("controller", "plant"):
-        connectors = "\n".join(
-            f'    <ssd:Connector name="{v[0]}" kind="{v[1]}"><ssc:Real/></ssd:Connector>'
-            for v in variables[comp]
-        )
-        comps.append(
-            f'   <ssd:Component name="{comp}" type="{FMU_TYPE}" source="resources/{comp}.fmu">\n'
-            f"   <ssd:Connectors>\n{connectors}\n   </ssd:Connectors>\n   </ssd:Component>"
-        )
-    wiring = "\n".join(
-        f'  <ssd:Connection startElement="{a}" startConnector="{b}" '
-        f'endElement="{c}" endConnector="{d}"/>'
-        for a, b, c, d in CONNECTIONS
-    )
-    elements = "\n".join(comps)
-    ssd = f"""<?xml version="1.0" encoding="UTF-8"?>
-<ssd:SystemStructureDescription name="{name}" version="1.0"
-  {NS}>
- <ssd:System name="Root">
-  <ssd:Elements>
-{elements}
-  </ssd:Elements>
-  <ssd:Connections>
-{wiring}
-  </ssd:Connections>
- </ssd:System>
- <ssd:DefaultExperiment startTime="0">
-  <ssd:Annotations>
-   <ssc:Annotation type="com.opensimulationplatform">
-    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP:g}"/></osp:Algorithm>
-   </ssc:Annotation>
-  </ssd:Annotations>
- </ssd:DefaultExperiment>
-</ssd:SystemStructureDescription>
-"""
+    elements = [
+        component_element(comp, [(v[0], v[1]) for v in variables[comp]])
+        for comp in ("controller", "plant")
+    ]
     sub = folder / name
     sub.mkdir()
     path = sub / f"{name}.ssp"
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("SystemStructure.ssd", ssd)
+        zf.writestr("SystemStructure.ssd", ssd_document(name, elements, CONNECTIONS))
         for comp, fmu in fmus.items():
             zf.write(fmu, f"resources/{comp}.fmu")
     return path

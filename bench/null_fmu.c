@@ -90,36 +90,18 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 }
 
 /* No Integer, Boolean or String variables: only empty requests succeed. */
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                          fmi2Integer value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                          fmi2Boolean value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                         fmi2String value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                          const fmi2Integer value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                          const fmi2Boolean value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                         const fmi2String value[]) {
-    (void)c, (void)vr, (void)value;
-    return n ? fmi2Error : fmi2OK;
-}
+#define NO_VALUES(function, qualifier, type)                                               \
+    fmi2Status function(fmi2Component c, const fmi2ValueReference vr[], size_t n,           \
+                        qualifier type value[]) {                                           \
+        (void)c, (void)vr, (void)value;                                                     \
+        return n ? fmi2Error : fmi2OK;                                                      \
+    }
+NO_VALUES(fmi2GetInteger, , fmi2Integer)
+NO_VALUES(fmi2GetBoolean, , fmi2Boolean)
+NO_VALUES(fmi2GetString, , fmi2String)
+NO_VALUES(fmi2SetInteger, const, fmi2Integer)
+NO_VALUES(fmi2SetBoolean, const, fmi2Boolean)
+NO_VALUES(fmi2SetString, const, fmi2String)
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
     (void)c, (void)state;

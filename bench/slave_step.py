@@ -27,36 +27,20 @@ import timeit
 import zipfile
 from pathlib import Path
 
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/cosim.py
+sys.path.insert(1, str(Path(__file__).resolve().parent.parent))  # the slave modules
 import cosim
 
+from controller_fmu.ehss_controller import EhssController
 from ehss_fmu.control import make_controller
 from ehss_fmu.fmi.build import ensure_built
 from ehss_fmu.model.params import SensorParams
 from ehss_fmu.model.plant import Plant, PlantModel
 from ehss_fmu.model.sensors import Sensors
 from ehss_fmu.signals import SIGNALS
+from plant_fmu.ehss_plant import EhssPlant
 
 STEP = 1e-3
-
-
-def open_fmu(path: Path, name: str) -> FMU2Slave:
-    """The FMU at ``path`` instantiated and initialised with its defaults."""
-    md = read_model_description(path)
-    fmu = FMU2Slave(
-        guid=md.guid,
-        unzipDirectory=extract(path),
-        modelIdentifier=md.coSimulation.modelIdentifier,
-        instanceName=name,
-    )
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    return fmu
 
 
 def fmi_steps(ssp: Path, steps: int, repeat: int) -> dict[str, list[float]]:
@@ -72,7 +56,7 @@ def fmi_steps(ssp: Path, steps: int, repeat: int) -> dict[str, list[float]]:
             files[f"bare pythonfmu: {comp}"] = cosim.null_pythonfmu_fmu(
                 work, ident, variables[comp]
             )
-    fmus = {label: open_fmu(path, label.split(": ")[1]) for label, path in files.items()}
+    fmus = {label: cosim.open_fmu(path, label.split(": ")[1])[0] for label, path in files.items()}
     out: dict[str, list[float]] = {label: [] for label in fmus}
     t = 0.0
     for _ in range(repeat):
@@ -125,10 +109,6 @@ def slave_bookkeeping(steps: int, repeat: int) -> dict[str, list[float]]:
     (no FMI: the slave classes built directly), in a closed loop of the two on
     ``arctan_sine``: the difference is the slave's own Python around its core."""
     root = Path(__file__).resolve().parent.parent
-    sys.path.insert(0, str(root))
-    from controller_fmu.ehss_controller import EhssController
-    from plant_fmu.ehss_plant import EhssPlant
-
     ctrl = EhssController(instance_name="c", resources=str(root))
     plant = EhssPlant(instance_name="p", resources=str(root))
     for slave in (ctrl, plant):

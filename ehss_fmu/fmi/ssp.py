@@ -28,6 +28,7 @@ drift.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Sequence
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
@@ -129,18 +130,69 @@ def parameter_sets() -> dict[str, str]:
 
 def _connectors(
     table: list[Variable], component: str, fed_only: bool, connections: tuple = ()
-) -> str:
+) -> list[tuple[str, str]]:
+    """(name, kind) of a component's connectors: every output, and its inputs (only those
+    a connection feeds if ``fed_only``)."""
     fed = {(end, connector) for _, _, end, connector in connections}
-    rows = []
-    for v in table:
-        if v.causality == "output" or (
-            v.causality == "input" and (not fed_only or (component, v.name) in fed)
-        ):
-            rows.append(
-                f'    <ssd:Connector name="{v.name}" kind="{v.causality}">'
-                "<ssc:Real/></ssd:Connector>"
-            )
-    return "\n".join(rows)
+    return [
+        (v.name, v.causality)
+        for v in table
+        if v.causality == "output"
+        or (v.causality == "input" and (not fed_only or (component, v.name) in fed))
+    ]
+
+
+def component_element(
+    name: str, connectors: Iterable[tuple[str, str]], parameter_set: str | None = None
+) -> str:
+    """The SSD element of FMU component ``name`` (``resources/<name>.fmu``): its Real
+    connectors ``(name, kind)`` and, if given, the ``.ssv`` bound from ``resources/``."""
+    rows = "\n".join(
+        f'    <ssd:Connector name="{c}" kind="{kind}"><ssc:Real/></ssd:Connector>'
+        for c, kind in connectors
+    )
+    binding = (
+        ""
+        if parameter_set is None
+        else "   <ssd:ParameterBindings>\n"
+        f'    <ssd:ParameterBinding source="resources/{parameter_set}"/>\n'
+        "   </ssd:ParameterBindings>\n"
+    )
+    return (
+        f'   <ssd:Component name="{name}" type="{FMU_TYPE}" source="resources/{name}.fmu">\n'
+        f"   <ssd:Connectors>\n{rows}\n   </ssd:Connectors>\n{binding}   </ssd:Component>"
+    )
+
+
+def ssd_document(name: str, elements: Sequence[str], connections: tuple) -> str:
+    """An SSD of the ``elements`` (:func:`component_element`) wired by ``connections``,
+    with the default experiment and libcosim's fixed-step annotation (:data:`STEP_SIZE`)."""
+    wiring = "\n".join(
+        f'  <ssd:Connection startElement="{a}" startConnector="{b}" '
+        f'endElement="{c}" endConnector="{d}"/>'
+        for a, b, c, d in connections
+    )
+    body = "\n".join(elements)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription name="{name}" version="1.0"
+  {NS}>
+ <ssd:System name="Root">
+  <ssd:Elements>
+{body}
+  </ssd:Elements>
+  <ssd:Connections>
+{wiring}
+  </ssd:Connections>
+ </ssd:System>
+ <ssd:DefaultExperiment startTime="{START_TIME:g}" stopTime="{STOP_TIME:g}">
+  <ssd:Annotations>
+   <ssc:Annotation type="com.opensimulationplatform">
+    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP_SIZE:g}"/></osp:Algorithm>
+   </ssc:Annotation>
+  </ssd:Annotations>
+ </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
 
 
 #: (start component, start connector, end component, end connector).
@@ -173,50 +225,13 @@ def system_description(
     input connector to the source of the last connection it saw (docs/design.md).
     ``connections``: :data:`CONNECTIONS` (true outputs) or :data:`RIG_CONNECTIONS`.
     """
-
-    def binding(source: str) -> str:
-        return (
-            "   <ssd:ParameterBindings>\n"
-            f'    <ssd:ParameterBinding source="resources/{source}"/>\n'
-            "   </ssd:ParameterBindings>"
-        )
-
-    wiring = "\n".join(
-        f'  <ssd:Connection startElement="{a}" startConnector="{b}" '
-        f'endElement="{c}" endConnector="{d}"/>'
-        for a, b, c, d in connections
-    )
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<ssd:SystemStructureDescription name="ehss" version="1.0"
-  {NS}>
- <ssd:System name="Root">
-  <ssd:Elements>
-   <ssd:Component name="controller" type="{FMU_TYPE}" source="resources/controller.fmu">
-   <ssd:Connectors>
-{_connectors(controller_table(), "controller", fed_inputs_only, connections)}
-   </ssd:Connectors>
-{binding(controller_set)}
-   </ssd:Component>
-   <ssd:Component name="plant" type="{FMU_TYPE}" source="resources/plant.fmu">
-   <ssd:Connectors>
-{_connectors(plant_table(), "plant", fed_inputs_only, connections)}
-   </ssd:Connectors>
-{binding(plant_set)}
-   </ssd:Component>
-  </ssd:Elements>
-  <ssd:Connections>
-{wiring}
-  </ssd:Connections>
- </ssd:System>
- <ssd:DefaultExperiment startTime="{START_TIME:g}" stopTime="{STOP_TIME:g}">
-  <ssd:Annotations>
-   <ssc:Annotation type="com.opensimulationplatform">
-    <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{STEP_SIZE:g}"/></osp:Algorithm>
-   </ssc:Annotation>
-  </ssd:Annotations>
- </ssd:DefaultExperiment>
-</ssd:SystemStructureDescription>
-"""
+    tables = {"controller": controller_table(), "plant": plant_table()}
+    sets = {"controller": controller_set, "plant": plant_set}
+    elements = [
+        component_element(c, _connectors(tables[c], c, fed_inputs_only, connections), sets[c])
+        for c in ("controller", "plant")
+    ]
+    return ssd_document("ehss", elements, connections)
 
 
 def rig_system_description(fed_inputs_only: bool = False) -> str:

@@ -320,18 +320,18 @@ def tune(
 def searched(scenario: str, algorithm: str) -> tuple[str, ...]:
     """The gains the descent scales for ``algorithm`` in ``scenario``, in order: its
     :data:`SEARCH`, with the scenario's :data:`SEARCH_EXTRA` inserted after their anchors."""
-    names = list(SEARCH[algorithm])
-    last: dict[str, str] = {}  # anchor -> the name inserted after it last (keeps the order)
-    for name, after in SEARCH_EXTRA.get(scenario, {}).get(algorithm, {}).items():
-        if name in names:
+    extra = SEARCH_EXTRA.get(scenario, {}).get(algorithm, {})
+    for name, after in extra.items():
+        if name in SEARCH[algorithm]:
             raise ValueError(f"{scenario}: {algorithm}'s extra gain {name!r} is searched already")
-        if after not in names:
+        if after not in SEARCH[algorithm]:
             raise ValueError(
                 f"{scenario}: {algorithm}'s extra gain {name!r} follows {after!r}, which is not "
                 f"searched; allowed: {', '.join(SEARCH[algorithm])}"
             )
-        names.insert(names.index(last.get(after, after)) + 1, name)
-        last[after] = name
+    names = []
+    for anchor in SEARCH[algorithm]:
+        names += [anchor, *(name for name, after in extra.items() if after == anchor)]
     return tuple(names)
 
 
@@ -350,6 +350,7 @@ def descend(
     ``cost(gains) = (excess over the bounds, J)``; after an improvement the sweep starts
     again; it stops after ``budget`` evaluations.
     """
+    names = SEARCH[algorithm] if names is None else names
     evaluations = 0
 
     def evaluate(gains: Any) -> tuple[float, float]:
@@ -365,7 +366,7 @@ def descend(
         improved = True
         while improved and evaluations < budget:
             improved = False
-            for name in SEARCH[algorithm] if names is None else names:
+            for name in names:
                 for f in (factor, 1.0 / factor):
                     if evaluations >= budget:
                         break
