@@ -6,13 +6,16 @@ Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seco
     recorded, the path of ``ehss run``; the package unpacked once per process), (a1) the
     same as the first run of a package in a process (unpacked into a fresh folder), (a2)
     the same as (a) with the FMI shim's fast values off (every get/set through Python),
+    (a3) the same as (a) with the master's Python stepping loop instead of its compiled one
+    (:mod:`ehss_fmu.cosim.stepper`),
     (b) the FMU pair in a plain fmpy loop (Jacobi, reading the 4 connected outputs and
     y_d: 5 values per step; it unpacks the FMUs in every run), (c) the in-process
     core loop, (d) libcosim on the same ``.ssp``, (e) ``fmpy.ssp.simulate_ssp`` on it
     with the parameter sets passed explicitly (it ignores ParameterBindings). Each is
     run ``--repeat`` times in this one process; the best time counts.
 
-The host floors, each run right after its row: (b-floor C) the same loop as (b)
+The host floors, each run right after its row: (a-floor C) and (a-floor pythonfmu) our
+master on the two null pairs below, (b-floor C) the same loop as (b)
 (:func:`fmpy_pair_loop`: the same fmpy calls per step) on two null C FMUs
 (``bench/null_fmu.c``, compiled at bench time into a temporary folder against the FMI 2.0
 headers fmpy ships: values in an array, get/set copy, ``fmi2DoStep`` does nothing) with the
@@ -21,8 +24,8 @@ descriptions; no parameters), (b-floor pythonfmu) the same on two bare
 ``pythonfmu.Fmi2Slave`` subclasses with those Real variables and an empty ``do_step``,
 built by plain pythonfmu (its binary, without our FMI shim), (d-floor C) and (d-floor
 pythonfmu) libcosim on the two null pairs, each packed in an ``.ssp`` wired as ours
-(:data:`ehss_fmu.fmi.ssp.CONNECTIONS`, 1 ms step). Then each of (b), (d) against its
-floors (speed ratios, whole run and stepping only) and its step decomposed: the host's
+(:data:`ehss_fmu.fmi.ssp.CONNECTIONS`, 1 ms step). Then each of (a), (b), (d) against
+its floors (speed ratios, whole run and stepping only) and its step decomposed: the host's
 cost per step (the C floor, stepping only), the set-ups, pythonfmu's extra per step (its
 floor less the C floor) and the row's own beyond the pythonfmu floor (negative where our
 shim beats plain pythonfmu).
@@ -88,21 +91,32 @@ def best_of(fn, repeat: int) -> tuple[float, float, float]:
     return min(walls), max(walls), min(cpus)
 
 
-def run_master(ssp: Path, stop: float, fresh: bool = False, fast_values: bool = True) -> None:
+def run_master(
+    ssp: Path,
+    stop: float,
+    fresh: bool = False,
+    fast_values: bool = True,
+    compiled_loop: bool = True,
+) -> None:
     """``run_ssp`` with its defaults (the process's unpacked copy of the package).
 
     ``fresh``: unpack into a new folder, as the first run of a package in a process does
     (new FMU binaries loaded, model descriptions parsed). ``fast_values=False``: the FMUs
     answer every get/set in Python (``EHSS_NO_FAST_VALUES``, read when an instance is made).
+    ``compiled_loop=False``: the master steps with its Python loop, not the compiled one
+    (:mod:`ehss_fmu.cosim.stepper`).
     """
     import tempfile
 
+    from ehss_fmu.cosim import stepper
     from ehss_fmu.cosim.master import run_ssp
     from ehss_fmu.fmi.slave import NO_FAST_VALUES
 
     before = os.environ.get(NO_FAST_VALUES)
     if not fast_values:
         os.environ[NO_FAST_VALUES] = "1"
+    loop_before = stepper.enabled()
+    stepper.set_enabled(compiled_loop and loop_before)
     try:
         if fresh:
             with tempfile.TemporaryDirectory(prefix="bench_fresh_") as folder:
@@ -110,6 +124,7 @@ def run_master(ssp: Path, stop: float, fresh: bool = False, fast_values: bool = 
         else:
             result = run_ssp(ssp, stop_time=stop)
     finally:
+        stepper.set_enabled(loop_before)
         if before is None:
             os.environ.pop(NO_FAST_VALUES, None)
         else:
@@ -531,13 +546,16 @@ def _wanted(rows: set[str] | None, key: str) -> bool:
 
 
 #: What ``--rows`` can name: the cases' keys without brackets, and the other sections.
-ROW_KEYS = ("a", "a1", "a2", "b", "b-floor C", "b-floor pythonfmu", "c", "d", "d-floor C")
+ROW_KEYS = ("a", "a1", "a2", "a3", "a-floor C", "a-floor pythonfmu")
+ROW_KEYS += ("b", "b-floor C", "b-floor pythonfmu", "c", "d", "d-floor C")
 ROW_KEYS += ("d-floor pythonfmu", "e", "steps", "py", "accuracy")
 #: The rows whose set-up is large: their stepping-only rate is printed.
-STEADY = ("(a)", "(b)", "(d)", "(b-floor C)", "(b-floor pythonfmu)")
+STEADY = ("(a)", "(a3)", "(a-floor C)", "(a-floor pythonfmu)")
+STEADY += ("(b)", "(d)", "(b-floor C)", "(b-floor pythonfmu)")
 STEADY += ("(d-floor C)", "(d-floor pythonfmu)")
 #: The rows that run on the calling thread only (libcosim steps on worker threads).
-ON_THREAD = ("(a)", "(a1)", "(a2)", "(b)", "(c)", "(b-floor C)", "(b-floor pythonfmu)")
+ON_THREAD = ("(a)", "(a1)", "(a2)", "(a3)", "(a-floor C)", "(a-floor pythonfmu)")
+ON_THREAD += ("(b)", "(c)", "(b-floor C)", "(b-floor pythonfmu)")
 
 
 def _floor_summary(stop: float, runs: dict[str, tuple[float, float]], tag: str) -> None:
@@ -549,7 +567,7 @@ def _floor_summary(stop: float, runs: dict[str, tuple[float, float]], tag: str) 
         wall, set_up = runs.get(key, (0.0, 0.0))
         return 1e6 * (wall - set_up) / n if 0.0 < set_up < wall else None
 
-    for row, host in (("(b)", "b"), ("(d)", "d")):
+    for row, host in (("(a)", "a"), ("(b)", "b"), ("(d)", "d")):
         c_key, py_key = f"({host}-floor C)", f"({host}-floor pythonfmu)"
         if c_key not in runs and py_key not in runs:
             continue
@@ -573,11 +591,11 @@ def _floor_summary(stop: float, runs: dict[str, tuple[float, float]], tag: str) 
         if py_step is not None and own is not None:
             parts.append(f"{row} beyond the pythonfmu floor {own - py_step:.1f} us/step")
         print(f"{row} decomposition [{tag}]: " + "; ".join(parts), flush=True)
-    if "(b-floor pythonfmu)" in runs or "(d-floor pythonfmu)" in runs:
+    if any(f"({h}-floor pythonfmu)" in runs for h in "abd"):
         print(
             "    (the pythonfmu floor is plain pythonfmu's binary: every get/set through "
             "Python, a thread state made per call from libcosim's workers; our FMUs' FMI "
-            "shim answers get/set in C and keeps one per thread, so (b) and (d) may beat it)",
+            "shim answers get/set in C and keeps one per thread, so (a), (b) and (d) may beat it)",
             flush=True,
         )
 
@@ -604,6 +622,9 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str, rows: set[str] | None
         "(a) FMU pair, our master": lambda t: run_master(ssp, t),
         "(a1) our master, first run of package": lambda t: run_master(ssp, t, fresh=True),
         "(a2) our master, no fast values": lambda t: run_master(ssp, t, fast_values=False),
+        "(a3) our master, Python stepping loop": lambda t: run_master(ssp, t, compiled_loop=False),
+        "(a-floor C) our master, null C": on_null(run_master, "C"),
+        "(a-floor pythonfmu) our master, null": on_null(run_master, "pythonfmu"),
         "(b) FMU pair, plain fmpy loop": lambda t: plain_fmpy_loop(ssp, t),
         "(b-floor C) plain fmpy loop, null C": on_null(plain_fmpy_loop, "C", False),
         "(b-floor pythonfmu) plain fmpy loop, null": on_null(plain_fmpy_loop, "pythonfmu", False),

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from operator import itemgetter
 
+import numpy as np
+
 from ehss_fmu.control import make_controller
 from ehss_fmu.control.gains import GAINS
 from ehss_fmu.control.step_range import check_step
@@ -17,6 +19,8 @@ MEASURED = ("y", "v", "p_L")
 EXTERNAL = ("y_ref", "dy_ref", "ddy_ref")
 #: The bound inputs' values as one tuple (a C-level lookup per step).
 _bound_key = itemgetter(*BOUND_INPUTS)
+#: Samples of a built-in reference evaluated at once (its numpy jets) when a step needs one.
+JET_BLOCK = 256
 
 
 class EhssController(EhssSlave):
@@ -31,7 +35,6 @@ class EhssController(EhssSlave):
         "start_time",
         "groups",
         "ready",
-        "next_jet",
         "bounds",
         "bound_inputs",
         "warned",
@@ -47,9 +50,9 @@ class EhssController(EhssSlave):
         self.start_time = 0.0
         self.groups: dict = {}
         self.ready = False  # parameters accepted in exit_initialization_mode
-        # (t, jet) of the built-in reference at the end of the last step: the next step
-        # starts there, so the jet is evaluated once per step.
-        self.next_jet: tuple[float, tuple] | None = None
+        # (reference, h, k_b, jets at t_start + (k_b + j) h): a block of the built-in
+        # reference's samples, evaluated at once (derived data: not in the FMU state).
+        self.jet_block: tuple | None = None
         self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
@@ -76,7 +79,7 @@ class EhssController(EhssSlave):
             self.bound_inputs = None
             self.warned = set()
             self.controller = None  # built at the first do_step, with its step size
-            self.next_jet = None
+            self.jet_block = None
             self.values["u"] = 0.0
             jet = self._reference_jet(self.start_time, None)
             self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
@@ -140,11 +143,33 @@ class EhssController(EhssSlave):
 
     def _reference_jet(self, t: float, h: float | None):
         if self.reference is not None:
-            return self.reference(t)
+            return self.reference(t) if h is None else self._block_jet(t, h)
         values = self.values
         # External reference: the third derivative from successive ddy_ref samples.
         dddy = 0.0 if (self.ddy_prev is None or not h) else (values["ddy_ref"] - self.ddy_prev) / h
         return (values["y_ref"], values["dy_ref"], values["ddy_ref"], dddy)
+
+    def _block_jet(self, t: float, h: float) -> tuple:
+        """The built-in reference's jet at ``t`` = t_k = t_start + k h [s], from a block
+        of JET_BLOCK samples t_start + j h evaluated at once (numpy). A sample's time does
+        not depend on the block it falls in, so a replay from a saved FMU state is bit
+        for bit the same. A master's t_k may differ from t_start + k h in the last bit
+        (1e-9 h is accepted); a time off the grid gets the jet at that time."""
+        t_start = self.start_time
+        k = round((t - t_start) / h)
+        if abs(t_start + k * h - t) > 1e-9 * h:
+            return self.reference(t)
+        block = self.jet_block
+        if not (
+            block is not None
+            and block[0] is self.reference
+            and block[1] == h
+            and block[2] <= k < block[2] + JET_BLOCK
+        ):
+            jets = self.reference.jets(t_start + (k + np.arange(JET_BLOCK)) * h)
+            block = (self.reference, h, k, list(zip(*(c.tolist() for c in jets), strict=True)))
+            self.jet_block = block
+        return block[3][k - block[2]]
 
     def _first_step(self, step_size: float) -> bool:
         """Check the step against the measured stable range; build the controller."""
@@ -214,12 +239,8 @@ class EhssController(EhssSlave):
             if problem:
                 self.log_error(f"controller: {problem}")
                 return False
-        cached = self.next_jet
-        # The master's t_k = t_0 + k h may differ from t_k-1 + h in the last bit.
-        if cached is not None and abs(cached[0] - current_time) <= 1e-9 * step_size:
-            jet = cached[1]
-        else:
-            jet = self._reference_jet(current_time, step_size)
+        # The controller's fixed step (a master's step sizes may differ in the last bit).
+        jet = self._reference_jet(current_time, self.h)
         self.ddy_prev = values["ddy_ref"]
         u = self.controller.step(current_time, meas, jet)
         for name in self.controller.shaped():
@@ -237,10 +258,7 @@ class EhssController(EhssSlave):
         values["u"] = u
         values["e"] = meas[0] - jet[0]
         values.update(self.controller.internals())
-        t_next = current_time + step_size
-        nxt = self._reference_jet(t_next, step_size)
-        if self.reference is not None:  # not an external one: it depends on the next inputs
-            self.next_jet = (t_next, nxt)
+        nxt = self._reference_jet(current_time + step_size, self.h)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .control.gains import ALGORITHMS
+from .cosim import stepper
 from .cosim.crosscheck import write_artefacts
 from .cosim.validate import validate
 from .experiment import ORDERS, STEADY_FROM, STOP_TIME
@@ -183,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         if code == 0:  # the cross-check artefacts beside each FMU (docs/robustness.md)
             for name, files in write_artefacts(args.out).items():
                 print(f"{name:10s} " + " ".join(str(p) for p in files.values()))
+            if stepper.available():  # the master's compiled loop (else its Python loop)
+                print(f"{'stepper':10s} {stepper.library()}")
         return code
     if args.command == "run":
         overrides = dict(parse_assignment(s) for s in args.set)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -117,19 +117,30 @@ def simulate(
     controller.reset()
     n = round(t_end / h)
     names = controller.INTERNALS
+
+    def through_dict() -> list[float]:
+        d = controller.internals()
+        return [d[name] for name in names]
+
+    # An object with only the interface's internals() is recorded through its dict.
+    internal_values = getattr(controller, "internal_values", None) or through_dict
     t_arr = np.arange(n + 1) * h
     # Rows as Python tuples/lists, one array at the end: numpy scalars on the hot path
     # (a numpy time, row assignments) cost more than the arithmetic they carry.
     rows: list[tuple[float, ...]] = []
-    internal_rows: list[list[float]] = []
+    internal_rows: list[Sequence[float]] = []
     u_prev = 0.0
     error = None
     k_done = n
     jacobi = order == "jacobi"
+    # A built-in signal evaluates its jets for the whole run at once (the same values:
+    # signals.py); any other callable is called at each sample.
+    jets = getattr(ref, "jets", None)
+    table = list(zip(*(c.tolist() for c in jets(t_arr)), strict=True)) if jets else None
     for k in range(n + 1):
         t = k * h  # the same double as t_arr[k], as a float
         x = plant_block.state
-        r = ref(t)
+        r = table[k] if table is not None else ref(t)
         if bound_schedule is not None:
             b = bound_schedule(t)
             if b != bounds:
@@ -144,8 +155,7 @@ def simulate(
         u_apply = u_prev if jacobi else u_k
         rows.append((x[0], x[1], x[2], u_apply, r[0], r[1]))
         if names:
-            d = controller.internals()
-            internal_rows.append([d[name] for name in names])
+            internal_rows.append(internal_values())
         u_prev = u_k
         if k == n:
             break

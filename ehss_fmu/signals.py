@@ -12,6 +12,11 @@ quasi_sine   c - a cos(2 pi f t) (1 - exp(-r t))                  c = a = 25 mm,
 (The paper prints ``60 arctan(sin(20 pi t))``, i.e. f = 10 Hz; kept as printed.) Each
 signal returns the jet ``(y_d, dy_d, ddy_d, dddy_d)`` in m, m/s, m/s2, m/s3, computed
 with Leibniz' and Faa di Bruno's rules (no numerical differentiation).
+
+One formula per signal serves a time and an array of times: ``signal(t)`` evaluates it
+with :mod:`math`, ``signal.jets(times)`` with numpy's ufuncs on every time at once (the
+in-process loop's references for a whole run; numpy's sin/cos/exp/arctan may differ from
+libm's in the last bit).
 """
 
 from __future__ import annotations
@@ -21,10 +26,36 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from .parameters import ParamSet, nonnegative, param
 
 Jet = tuple[float, float, float, float]
 TWO_PI = 2.0 * math.pi
+
+
+class _Functions:
+    """The elementary functions a formula evaluates with: libm's for a time, numpy's for
+    an array of times."""
+
+    def __init__(self, sin: Any, cos: Any, exp: Any, atan: Any):
+        self.sin, self.cos, self.exp, self.atan = sin, cos, exp, atan
+
+
+SCALAR = _Functions(math.sin, math.cos, math.exp, math.atan)
+ARRAY = _Functions(np.sin, np.cos, np.exp, np.arctan)
+
+
+class Signal(ParamSet):
+    """A reference: ``signal(t)`` is the jet at t [s]; :meth:`jets` the jets at many."""
+
+    def __call__(self, t: float, fn: _Functions = SCALAR) -> Jet:  # pragma: no cover
+        raise NotImplementedError
+
+    def jets(self, times: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(y_d, dy_d, ddy_d, dddy_d) at every time of ``times`` [s], as float arrays."""
+        t = np.asarray(times, dtype=float)
+        return tuple(np.broadcast_to(np.asarray(c, dtype=float), t.shape) for c in self(t, ARRAY))
 
 
 def _product(a: Jet, b: Jet) -> Jet:
@@ -37,8 +68,8 @@ def _product(a: Jet, b: Jet) -> Jet:
     )
 
 
-def _sin_jet(amplitude: float, omega: float, t: float) -> Jet:
-    s, c = math.sin(omega * t), math.cos(omega * t)
+def _sin_jet(amplitude: float, omega: float, t: float, fn: _Functions = SCALAR) -> Jet:
+    s, c = fn.sin(omega * t), fn.cos(omega * t)
     return (
         amplitude * s,
         amplitude * omega * c,
@@ -47,32 +78,33 @@ def _sin_jet(amplitude: float, omega: float, t: float) -> Jet:
     )
 
 
-def _rise_jet(rate: float, t: float) -> Jet:
+def _rise_jet(rate: float, t: float, fn: _Functions = SCALAR) -> Jet:
     """1 - exp(-r t) and its derivatives."""
-    e = math.exp(-rate * t)
+    e = fn.exp(-rate * t)
     return (1.0 - e, rate * e, -(rate**2) * e, rate**3 * e)
 
 
 @dataclass(frozen=True)
-class ArctanSine(ParamSet):
+class ArctanSine(Signal):
     """a atan(sin(2 pi f t)) (1 - exp(-r t)): the paper's simulation signal (Fig. 2)."""
 
     amplitude: float = param(0.06, "m", "a", "gain of the arctan", lo=0.0)
     frequency: float = nonnegative(10.0, "Hz", "f", "frequency of the inner sine")
     rise_rate: float = nonnegative(8.0, "1/s", "r", "rate of the start-up envelope")
 
-    def __call__(self, t: float) -> Jet:
+    def __call__(self, t: float, fn: _Functions = SCALAR) -> Jet:
         w = TWO_PI * self.frequency
-        s = _sin_jet(1.0, w, t)
+        s = _sin_jet(1.0, w, t, fn)
         q = 1.0 + s[0] * s[0]
-        d1, d2, d3 = 1.0 / q, -2.0 * s[0] / q**2, (6.0 * s[0] ** 2 - 2.0) / q**3
+        # Products, not powers: numpy's and libm's pow may differ in the last bit.
+        d1, d2, d3 = 1.0 / q, -2.0 * s[0] / (q * q), (6.0 * s[0] * s[0] - 2.0) / (q * q * q)
         inner = (
-            math.atan(s[0]),
+            fn.atan(s[0]),
             d1 * s[1],
-            d2 * s[1] ** 2 + d1 * s[2],
-            d3 * s[1] ** 3 + 3.0 * d2 * s[1] * s[2] + d1 * s[3],
+            d2 * s[1] * s[1] + d1 * s[2],
+            d3 * s[1] * s[1] * s[1] + 3.0 * d2 * s[1] * s[2] + d1 * s[3],
         )
-        y = _product(inner, _rise_jet(self.rise_rate, t))
+        y = _product(inner, _rise_jet(self.rise_rate, t, fn))
         return (
             self.amplitude * y[0],
             self.amplitude * y[1],
@@ -82,18 +114,18 @@ class ArctanSine(ParamSet):
 
 
 @dataclass(frozen=True)
-class Sine(ParamSet):
+class Sine(Signal):
     """a sin(2 pi f t): the paper's first experiment (Fig. 4)."""
 
     amplitude: float = param(0.06, "m", "a", "amplitude", lo=0.0)
     frequency: float = nonnegative(1.0, "Hz", "f", "frequency")
 
-    def __call__(self, t: float) -> Jet:
-        return _sin_jet(self.amplitude, TWO_PI * self.frequency, t)
+    def __call__(self, t: float, fn: _Functions = SCALAR) -> Jet:
+        return _sin_jet(self.amplitude, TWO_PI * self.frequency, t, fn)
 
 
 @dataclass(frozen=True)
-class Multisine(ParamSet):
+class Multisine(Signal):
     """a_1 sin(2 pi f_1 t) + a_2 sin(2 pi f_2 t): the paper's Fig. 5."""
 
     amplitude_1: float = param(0.05, "m", "a_1", "amplitude of the first tone", lo=0.0)
@@ -101,14 +133,14 @@ class Multisine(ParamSet):
     amplitude_2: float = param(0.03, "m", "a_2", "amplitude of the second tone", lo=0.0)
     frequency_2: float = nonnegative(2.0, "Hz", "f_2", "frequency of the second tone")
 
-    def __call__(self, t: float) -> Jet:
-        a = _sin_jet(self.amplitude_1, TWO_PI * self.frequency_1, t)
-        b = _sin_jet(self.amplitude_2, TWO_PI * self.frequency_2, t)
+    def __call__(self, t: float, fn: _Functions = SCALAR) -> Jet:
+        a = _sin_jet(self.amplitude_1, TWO_PI * self.frequency_1, t, fn)
+        b = _sin_jet(self.amplitude_2, TWO_PI * self.frequency_2, t, fn)
         return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
 
 
 @dataclass(frozen=True)
-class QuasiSine(ParamSet):
+class QuasiSine(Signal):
     """c - a cos(2 pi f t) (1 - exp(-r t)): the paper's Fig. 6 (starts at c)."""
 
     offset: float = param(0.025, "m", "c", "offset")
@@ -116,11 +148,11 @@ class QuasiSine(ParamSet):
     frequency: float = nonnegative(2.0, "Hz", "f", "frequency")
     rise_rate: float = nonnegative(1.0, "1/s", "r", "rate of the start-up envelope")
 
-    def __call__(self, t: float) -> Jet:
+    def __call__(self, t: float, fn: _Functions = SCALAR) -> Jet:
         w = TWO_PI * self.frequency
-        c, s = math.cos(w * t), math.sin(w * t)
+        c, s = fn.cos(w * t), fn.sin(w * t)
         cos_jet = (c, -w * s, -(w**2) * c, w**3 * s)
-        y = _product(cos_jet, _rise_jet(self.rise_rate, t))
+        y = _product(cos_jet, _rise_jet(self.rise_rate, t, fn))
         a = self.amplitude
         return (self.offset - a * y[0], -a * y[1], -a * y[2], -a * y[3])
 

@@ -126,6 +126,33 @@ def test_slave_get_set_real_equal_pythonfmu_s() -> None:
                 slave.set_real([vr], [1.0])
 
 
+def test_reference_block_survives_a_jittering_step_size() -> None:
+    """The controller slave evaluates its built-in reference in blocks of samples
+    (``JET_BLOCK``). libcosim passes step sizes that differ from 1 ms in the last bit from
+    step to step; keyed on that, the block was refilled at every step (libcosim at 3.5x
+    instead of 8-9x real time, 2026-12-18). Its jets, the ones of a steady step size."""
+    from controller_fmu.ehss_controller import JET_BLOCK, EhssController
+
+    runs = []
+    for jitter in (False, True):
+        slave = EhssController(instance_name="probe", resources=str(ROOT))
+        slave.enter_initialization_mode()
+        slave.values["reference"] = "arctan_sine"
+        slave.exit_initialization_mode()
+        blocks, out = [], []  # every block kept alive: their ids stay distinct
+        t = 0.0
+        for k in range(600):
+            # The first step fixes the controller's h; later ones jitter by an ulp.
+            h = (0.0009999999999999992, 0.0010000000000000009)[k % 2] if jitter and k else 1e-3
+            assert slave.do_step(t, h)
+            blocks.append(slave.jet_block)
+            out.append((slave.values["u"], slave.values["y_d"], slave.values["dy_d"]))
+            t = (k + 1) * 1e-3
+        assert len({id(b) for b in blocks}) <= 600 // JET_BLOCK + 2, jitter
+        runs.append(out)
+    assert runs[0] == runs[1]
+
+
 def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
     exe = Path(sys.executable).with_name("fmpy")
     fmpy_cli = str(exe) if exe.exists() else shutil.which("fmpy")
@@ -210,6 +237,40 @@ def test_failure_mid_run_keeps_samples_up_to_it(fmu_dir: Path) -> None:
     )
     assert result.error is not None and "input y_ref = nan" in result.error
     assert "component 'controller'" in result.error
+
+
+@pytest.mark.parametrize(
+    ("order", "overrides"),
+    [
+        ("jacobi", {}),
+        ("gauss_seidel", {"controller.reference": "arctan_sine"}),
+        ("jacobi", {"controller.reference": "external", "controller.y_ref": math.nan}),
+    ],
+)
+def test_compiled_stepping_loop_equals_the_python_loop(
+    fmu_dir: Path, order: str, overrides: dict
+) -> None:
+    """The master's C loop (ehss_fmu.cosim.stepper) and its Python twin: the same FMU
+    calls, so the same record bit for bit, the same error and the same log."""
+    from ehss_fmu.cosim import stepper
+
+    if not stepper.available():
+        pytest.skip("no C compiler")
+    runs, before = [], stepper.enabled()
+    try:
+        for on in (True, False):
+            stepper.set_enabled(on)
+            runs.append(
+                run_ssp(fmu_dir / "ehss.ssp", overrides=overrides, stop_time=0.2, order=order)
+            )
+    finally:
+        stepper.set_enabled(before)
+    fast, slow = runs
+    assert fast.data.dtype == slow.data.dtype and len(fast.data) == len(slow.data)
+    for name in fast.data.dtype.names:
+        np.testing.assert_array_equal(fast.data[name], slow.data[name], err_msg=name)
+    assert fast.error == slow.error and fast.log == slow.log
+    assert (fast.error is None) == ("controller.y_ref" not in overrides)
 
 
 def test_committed_generated_files_are_current() -> None:

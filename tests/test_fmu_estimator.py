@@ -99,12 +99,13 @@ def test_controller_fmu_ignores_v_when_estimated(fmu_dir: Path) -> None:
     assert u_true == _commands(fmu_dir, "estimated", garbage, log)
     assert u_true == _commands(fmu_dir, "estimated", nan, log)
     # Bit for bit the core's controller fed the same samples. The slave evaluates the
-    # built-in reference at t_k-1 + h (its cached jet), which may differ from k h in the
-    # last bit; so does the replay (fed open loop, the law amplifies a 1-ulp difference).
+    # built-in reference's numpy jets on the grid t_start + k h; so does the replay (fed
+    # open loop, the law amplifies a 1-ulp difference, and numpy's sin may differ from
+    # libm's in the last bit on some machines).
     ref = make_reference("multisine")
     law = make_controller("ndo_anc", velocity_source="estimated")
-    t_jet = [0.0] + [(k - 1) * H + H for k in range(1, len(true))]
-    assert u_true == [law.step(k * H, m, ref(t_jet[k])) for k, m in enumerate(true)]
+    jets = list(zip(*(c.tolist() for c in ref.jets(np.arange(len(true)) * H)), strict=True))
+    assert u_true == [law.step(k * H, m, jets[k]) for k, m in enumerate(true)]
     # With the measured velocity, garbage changes u and NaN is refused with its name.
     assert _commands(fmu_dir, "measured", true, log) != u_true
     assert "input v = nan" in _commands(fmu_dir, "measured", nan, log)

@@ -43,3 +43,32 @@ def test_unknown_reference_and_parameter_are_named() -> None:
         make_reference("sine", amp=1.0)
     with pytest.raises(ValueError, match=r"sine\.frequency"):
         make_reference("sine", frequency=-1.0)
+
+
+@pytest.mark.parametrize("name", list(SIGNALS))
+def test_jets_of_many_times_equal_the_jet_of_each(name: str) -> None:
+    """The one formula, evaluated with numpy on an array (what the in-process loop uses)
+    and with math per time (what the controller FMU uses): equal to the last bits (the
+    two libraries' elementary functions may differ by an ulp; on the project VM they are
+    bit-identical)."""
+    ref = make_reference(name)
+    times = np.arange(5001) * 1e-3 + 0.0005 * (name == "sine")
+    many = ref.jets(times)
+    for order in range(4):
+        each = np.array([ref(float(t))[order] for t in times])
+        scale = np.max(np.abs(each))
+        assert many[order].shape == times.shape
+        assert np.max(np.abs(many[order] - each)) <= 4e-16 * scale, (name, order)
+
+
+def test_loop_gives_a_plain_callable_reference_the_same_run() -> None:
+    """The loop's jets of a whole run (a built-in signal) and a reference called at each
+    sample (any callable) drive the same run."""
+    from ehss_fmu.loop import simulate
+
+    ref = make_reference("arctan_sine")
+    table = simulate("ndo_anc", ref, 0.3)
+    called = simulate("ndo_anc", lambda t: ref(t), 0.3)
+    for name in ("y", "v", "p_L", "u", "y_d"):
+        a, b = getattr(table, name), getattr(called, name)
+        assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b)), name

@@ -60,6 +60,7 @@ import ctypes
 import itertools
 import math
 from array import array
+from collections.abc import Sequence
 
 from ..model.params import PlantParams
 from ..scalar import clip
@@ -267,6 +268,7 @@ class Backstepping(Controller):
         self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
+        self._stale = False  # the compiled step's internals not yet copied into _last
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
         self._compiled = kernel_enabled()
@@ -439,7 +441,7 @@ class Backstepping(Controller):
             st[_IN_Y], st[_IN_V], st[_IN_P] = measurements
             st[_IN_R0], st[_IN_R1], st[_IN_R2], st[_IN_R3] = reference
             u = fn(const, view)
-            self._last.update(zip(self.INTERNALS, st[_OUT0:], strict=True))
+            self._stale = True  # internals() reads them from the kernel's state on demand
             if self.valve is not None:
                 u = self.valve.command(u, *self._valve_range)
                 if self.valve_input:
@@ -581,4 +583,15 @@ class Backstepping(Controller):
         (m/s, m/s2) and V; Dhat_i in those of dx_i/dt; theta_i in m2/s3, m2/s5, m2/s7.
         The same dict, updated by every step: copy what you keep.
         """
+        if self._stale:
+            self._last.update(zip(self.INTERNALS, self._kstate[_OUT0:], strict=True))
+            self._stale = False
         return self._last
+
+    def internal_values(self) -> Sequence[float]:
+        """The internals in the order of :attr:`INTERNALS`, a copy (the compiled step's
+        straight from its state: no dict per step)."""
+        if self._stale:
+            return self._kstate[_OUT0:]
+        last = self._last
+        return [last[name] for name in self.INTERNALS]

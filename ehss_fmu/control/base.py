@@ -9,6 +9,8 @@ by the controller FMU and recorded by the in-process loop). Measurements are
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from .gains import Bounds
 
 Measurements = tuple[float, float, float]
@@ -36,6 +38,12 @@ class Controller:
     def internals(self) -> dict[str, float]:
         """Named internal signals of the last step (for plots and tests)."""
         return {}
+
+    def internal_values(self) -> list[float] | Sequence[float]:
+        """The values of :meth:`internals` in the order of :attr:`INTERNALS` (what a
+        recorder keeps per step; a subclass may return them without building the dict)."""
+        d = self.internals()
+        return [d[name] for name in self.INTERNALS]
 
     def set_bounds(self, bounds: Bounds) -> None:
         """Take new bounds (the current value of time-varying ones); here only u's range."""

@@ -34,7 +34,7 @@ import tempfile
 import threading
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
-from ctypes import byref, c_double, c_uint
+from ctypes import byref, c_double, c_long, c_uint
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
@@ -56,6 +56,7 @@ from fmpy.ssp.ssd import read_ssd, read_ssv
 
 from ..experiment import ORDERS, START_TIME, STOP_TIME
 from ..results import RunResult, structured
+from . import stepper
 
 _OSP = "{http://opensimulationplatform.com/SSP/OSPAnnotations}"
 _SSD = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
@@ -65,8 +66,19 @@ class MasterError(Exception):
     """A problem found before or during a co-simulation, with a message that names it."""
 
 
-def _callbacks(sink: list[tuple[str, int, str]]):
-    """fmi2 callbacks whose logger appends (instance, status, message) to ``sink``."""
+class _Log(list):
+    """The FMUs' messages, (instance, status, message), with their count as a C long (the
+    compiled loop reads it to know which messages a failed step logged)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.counter = c_long(0)
+
+
+def _callbacks(sink: list):
+    """fmi2 callbacks whose logger appends (instance, status, message) to ``sink`` (and
+    keeps the counter of a :class:`_Log`)."""
+    counter = sink.counter if isinstance(sink, _Log) else None
 
     def logger(env, instance, status, category, message):
         sink.append(
@@ -76,6 +88,8 @@ def _callbacks(sink: list[tuple[str, int, str]]):
                 (message or b"").decode("utf-8", "replace"),
             )
         )
+        if counter is not None:
+            counter.value = len(sink)
 
     callbacks = fmi2CallbackFunctions()
     callbacks.logger = fmi2CallbackLoggerTYPE(logger)
@@ -310,7 +324,7 @@ def run_ssp(
     if ssd is None:
         ssd = _read_package(ssp)
     t0, h, n_steps = _experiment(ssp, start_time, stop_time, step_size)
-    sink: list[tuple[str, int, str]] = []
+    sink = _Log()
     callbacks = _callbacks(sink)
     components: dict[str, _Component] = {}
     try:
@@ -558,6 +572,11 @@ class _Port:
         self.get_real = _raw(fmu, "fmi2GetReal")
         self.set_real = _raw(fmu, "fmi2SetReal")
         self.do_step = _raw(fmu, "fmi2DoStep")
+        #: All three are bare ctypes calls (the compiled loop can call them directly).
+        self.raw = all(
+            stepper.function_address(fmu, n) is not None
+            for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")
+        )
         self.n_out, self.n_in = len(out_vrs), len(in_vrs)
         self.out_vrs = (c_uint * self.n_out)(*out_vrs)
         self.out = (c_double * self.n_out)()
@@ -583,6 +602,135 @@ class _Port:
         self.do_step(self.handle, t, h, fmi2True)
 
 
+def _step_python(
+    port_list: list[_Port],
+    seq_ports: list[_Port],
+    outs: dict[str, np.ndarray],
+    ins: dict[str, np.ndarray],
+    t0: float,
+    h: float,
+    n_steps: int,
+    order: str,
+    sink: list,
+    progress: Callable[[float], None] | None,
+) -> tuple[int, str | None]:
+    """The stepping loop in Python (the twin of ``csrc/stepper.c``): (k_done, error)."""
+    error = None
+    k_done = -1
+    next_report = 0.0
+    fed_ports = [p for p in port_list if p.n_in]
+    current = port_list[0]  # the component being called (for the error message)
+    for k in range(n_steps + 1):
+        t = t0 + k * h
+        before = len(sink)
+        try:
+            for port in port_list:
+                if port.n_out:
+                    outs[port.comp.name][k] = port.out_view
+            if order == "jacobi" or k == n_steps:
+                for port in fed_ports:
+                    current = port
+                    port.feed()
+                    ins[port.comp.name][k] = port.in_view
+                if k == n_steps:
+                    k_done = k
+                    break
+                for port in port_list:
+                    current = port
+                    port.step(t, h)
+                for port in port_list:
+                    current = port
+                    port.read()
+            else:
+                for port in seq_ports:
+                    current = port
+                    if port.n_in:
+                        port.feed()
+                        ins[port.comp.name][k] = port.in_view
+                    port.step(t, h)
+                    port.read()
+        except FMICallException as exc:
+            error = _step_failure(current, t, exc, sink[before:])
+            k_done = k - 1 if k > 0 else 0
+            break
+        k_done = k
+        if progress is not None and k / n_steps >= next_report:
+            progress(k / n_steps)
+            next_report += 0.02
+    return k_done, error
+
+
+def _step_failure(port: _Port, t: float, exc: FMICallException, logged: list) -> str:
+    """The error of a failed step: the FMU's own messages of that step, else all of them."""
+    name = port.comp.name
+    mine = [m for m in logged if m[0] == name] or logged
+    return str(_failure(port.comp, t, exc, mine))
+
+
+def _compiled_loop(
+    port_list: list[_Port], sequence: list[int], outs: dict[str, np.ndarray], ins: dict
+) -> stepper.Loop | None:
+    """The compiled loop over these ports, or None where the Python loop must run (not
+    built, switched off, or an FMU whose calls fmpy wraps)."""
+    if not stepper.enabled() or not all(p.raw for p in port_list):
+        return None
+    index = {id(p): i for i, p in enumerate(port_list)}
+    return stepper.Loop(
+        [
+            (
+                p.comp.fmu, p.handle, p.out_vrs, p.out, p.in_vrs, p.inp,
+                [(slot, index[id(src)], j) for slot, src, j in p.feeds],
+                outs[p.comp.name], ins[p.comp.name],
+            )
+            for p in port_list
+        ],
+        sequence,
+    )  # fmt: skip
+
+
+#: Communication points per call of the compiled loop without a progress callback (the
+#: interpreter gets control back between calls: Ctrl-C stays prompt).
+CHUNK = 5000
+
+
+def _step_compiled(
+    loop: stepper.Loop,
+    port_list: list[_Port],
+    t0: float,
+    h: float,
+    n_steps: int,
+    order: str,
+    sink: _Log,
+    progress: Callable[[float], None] | None,
+) -> tuple[int, str | None]:
+    """The stepping loop in C, in chunks that end where ``progress`` is due: (k_done,
+    error), as :func:`_step_python` returns them."""
+    jacobi = order == "jacobi"
+    k, next_report = 0, 0.0
+    while k <= n_steps:
+        k_to = min(n_steps, k + CHUNK - 1)
+        if progress is not None:  # the first k whose fraction reaches the next report
+            due = max(k, min(n_steps, math.ceil(next_report * n_steps)))
+            while due > k and (due - 1) / n_steps >= next_report:
+                due -= 1
+            while due < n_steps and due / n_steps < next_report:
+                due += 1
+            k_to = min(k_to, due)
+        if not loop.run(jacobi, t0, h, k, k_to, n_steps, sink.counter):
+            stop = loop.stop
+            exc = FMICallException(function=stepper.CALLS[stop.call], status=stop.status)
+            t = t0 + stop.k * h
+            error = _step_failure(port_list[stop.port], t, exc, sink[stop.logged :])
+            return (stop.k - 1 if stop.k > 0 else 0), error
+        if k_to == n_steps:
+            return n_steps, None
+        if progress is not None and k_to / n_steps >= next_report:
+            progress(k_to / n_steps)
+            next_report += 0.02
+        k = k_to + 1
+    return n_steps, None
+
+
 def _run(
     components: dict[str, _Component],
     links: list[Link],
@@ -592,7 +740,7 @@ def _run(
     n_steps: int,
     order: str,
     sequence: Iterable[str] | None,
-    sink: list,
+    sink: _Log,
     progress: Callable[[float], None] | None,
 ) -> RunResult:
     names = list(components)
@@ -628,54 +776,17 @@ def _run(
         if vrs:
             unfed.update(zip([(c, vr) for vr in vrs], components[c].fmu.getReal(vrs), strict=True))
 
-    error = None
-    k_done = -1
-    next_report = 0.0
     port_list = [ports[n] for n in names]
-    seq_ports = [ports[n] for n in seq]
-    fed_ports = [p for p in port_list if p.n_in]
-    current = port_list[0]  # the component being called (for the error message)
     for port in port_list:
         port.read()
-    for k in range(n_steps + 1):
-        t = t0 + k * h
-        before = len(sink)
-        try:
-            for port in port_list:
-                if port.n_out:
-                    outs[port.comp.name][k] = port.out_view
-            if order == "jacobi" or k == n_steps:
-                for port in fed_ports:
-                    current = port
-                    port.feed()
-                    ins[port.comp.name][k] = port.in_view
-                if k == n_steps:
-                    k_done = k
-                    break
-                for port in port_list:
-                    current = port
-                    port.step(t, h)
-                for port in port_list:
-                    current = port
-                    port.read()
-            else:
-                for port in seq_ports:
-                    current = port
-                    if port.n_in:
-                        port.feed()
-                        ins[port.comp.name][k] = port.in_view
-                    port.step(t, h)
-                    port.read()
-        except FMICallException as exc:
-            name = current.comp.name
-            logged = [m for m in sink[before:] if m[0] == name] or sink[before:]
-            error = str(_failure(current.comp, t, exc, logged))
-            k_done = k - 1 if k > 0 else 0
-            break
-        k_done = k
-        if progress is not None and k / n_steps >= next_report:
-            progress(k / n_steps)
-            next_report += 0.02
+    loop = _compiled_loop(port_list, [names.index(n) for n in seq], outs, ins)
+    if loop is not None:
+        k_done, error = _step_compiled(loop, port_list, t0, h, n_steps, order, sink, progress)
+    else:
+        seq_ports = [ports[n] for n in seq]
+        k_done, error = _step_python(
+            port_list, seq_ports, outs, ins, t0, h, n_steps, order, sink, progress
+        )
     if progress is not None and error is None:
         progress(1.0)
     rows = slice(0, k_done + 1)
