@@ -11,7 +11,7 @@ from ehss_fmu.control import make_controller
 from ehss_fmu.control.gains import GAINS
 from ehss_fmu.control.step_range import check_step
 from ehss_fmu.fmi.controller_variables import BOUND_INPUTS, controller_groups, controller_table
-from ehss_fmu.fmi.slave import EhssSlave, first_non_finite
+from ehss_fmu.fmi.slave import EhssSlave, dict_assigner, first_non_finite
 from ehss_fmu.fmi.variables import build_group
 from ehss_fmu.signals import make_reference
 
@@ -57,6 +57,7 @@ class EhssController(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
+        self.store_internals = None  # values[name] = ... for the controller's internals
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -184,6 +185,7 @@ class EhssController(EhssSlave):
             self.log_warning(f"controller: {message}")
         self.h = step_size
         self.controller = self._build(step_size)
+        self.store_internals = None  # made for this controller's internals at its first use
         return True
 
     def on_do_step(self, current_time, step_size):
@@ -257,7 +259,10 @@ class EhssController(EhssSlave):
             return False
         values["u"] = u
         values["e"] = meas[0] - jet[0]
-        values.update(self.controller.internals())
+        store = self.store_internals
+        if store is None:  # also after restoring a state into a fresh instance
+            store = self.store_internals = dict_assigner(self.controller.INTERNALS)
+        store(values, self.controller.internal_values())
         nxt = self._reference_jet(current_time + step_size, self.h)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

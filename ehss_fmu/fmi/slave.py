@@ -123,6 +123,19 @@ def _tuple_getter(names: tuple[str, ...]) -> Any:
     return itemgetter(*names) if names else (lambda values: ())
 
 
+def dict_assigner(names: tuple[str, ...]) -> Any:
+    """``store(values, seq)``: ``values[name] = item`` for ``names`` and the items of
+    ``seq``, generated as one tuple assignment into the dict's keys (as namedtuple
+    generates its methods): 0.3 us for the controller's 14 inputs, where
+    ``dict.update(zip(...))`` took 1.4 us."""
+    if not names:
+        return lambda values, seq: None
+    targets = ", ".join(f"values[{name!r}]" for name in names)
+    scope: dict[str, Any] = {}
+    exec(f"def store(values, seq):\n    {targets}, = seq\n", scope)  # names: our own tables
+    return scope["store"]
+
+
 class _Slots:
     """The slave's side of the slab: which variable lives in which slot.
 
@@ -152,16 +165,12 @@ class _Slots:
 
     def _make_pull(self) -> Any:
         """``pull_inputs(values)``: the inputs from the slab into ``values`` (a host may
-        have set them there). Generated as one tuple assignment into the dict's keys, as
-        namedtuple generates its methods: 0.3 us for the controller's 14 inputs, where
-        ``dict.update(zip(...))`` took 1.4 us."""
+        have set them there), one tuple assignment (:func:`dict_assigner`)."""
         if not self.in_names:
             return lambda values: None
-        targets = ", ".join(f"values[{name!r}]" for name in self.in_names)
-        source = f"def pull_inputs(values):\n    {targets}, = unpack(view)\n"
-        scope: dict[str, Any] = {"unpack": self._inputs.unpack_from, "view": self.bytes}
-        exec(source, scope)  # the names come from the FMU's own variable table
-        return scope["pull_inputs"]
+        store = dict_assigner(self.in_names)
+        unpack, view = self._inputs.unpack_from, self.bytes
+        return lambda values: store(values, unpack(view))
 
     def push_outputs(self, values: dict[str, Any]) -> None:
         """Outputs from ``values`` into the slab (where the shim answers the host)."""
