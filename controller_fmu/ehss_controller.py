@@ -57,7 +57,9 @@ class EhssController(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
-        self.store_internals = None  # values[name] = ... for the controller's internals
+        # (names, store): values[name] = ... for the controller's internals, made for the
+        # names of the controller in use (a restored FMU state may bring another one).
+        self.store_internals: tuple | None = None
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -185,7 +187,6 @@ class EhssController(EhssSlave):
             self.log_warning(f"controller: {message}")
         self.h = step_size
         self.controller = self._build(step_size)
-        self.store_internals = None  # made for this controller's internals at its first use
         return True
 
     def on_do_step(self, current_time, step_size):
@@ -259,10 +260,11 @@ class EhssController(EhssSlave):
             return False
         values["u"] = u
         values["e"] = meas[0] - jet[0]
-        store = self.store_internals
-        if store is None:  # also after restoring a state into a fresh instance
-            store = self.store_internals = dict_assigner(self.controller.INTERNALS)
-        store(values, self.controller.internal_values())
+        names = self.controller.INTERNALS
+        cached = self.store_internals
+        if cached is None or cached[0] is not names:  # a new or restored controller
+            cached = self.store_internals = (names, dict_assigner(names))
+        cached[1](values, self.controller.internal_values())
         nxt = self._reference_jet(current_time + step_size, self.h)
         values["y_d"], values["dy_d"] = nxt[0], nxt[1]
         return True

@@ -13,7 +13,7 @@ from ehss_fmu.control.gains import ALGORITHMS
 from ehss_fmu.loop import constraint_stress, simulate
 from ehss_fmu.model.params import PlantParams
 from ehss_fmu.model.plant import PlantModel
-from ehss_fmu.signals import SIGNALS
+from ehss_fmu.signals import SIGNALS, make_reference
 
 SEEDS = range(10)
 STEADY = 0.5
@@ -135,3 +135,24 @@ def test_gauss_seidel_order_runs_and_differs_from_jacobi() -> None:
     g = simulate("ndo_anc", "sine", 0.3, order="gauss_seidel")
     assert g.error is None and not np.array_equal(j.u, g.u)
     assert g.indices().mu_e < 1e-3
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+@pytest.mark.parametrize("source", ["measured", "estimated"])
+def test_internal_values_are_the_internals_in_order(algorithm: str, source: str) -> None:
+    """What the loop and the FMU record (internal_values, no dict) equals internals(), by
+    name, after every step, on both kernel paths."""
+    from ehss_fmu.control import kernel
+
+    before = kernel.enabled()
+    try:
+        for compiled in (True, False):
+            kernel.set_enabled(compiled)
+            c = make_controller(algorithm, velocity_source=source)
+            ref = make_reference("multisine")
+            for k in range(40):
+                c.step(k * 1e-3, (0.001 * k, 0.05, 1.0e5), ref(k * 1e-3))
+                d = dict(c.internals())
+                assert list(c.internal_values()) == [d[n] for n in c.INTERNALS]
+    finally:
+        kernel.set_enabled(before)

@@ -231,3 +231,16 @@ def test_a_served_get_is_answered_by_the_shim_not_by_python(
     assert p.get("y") == ([y] if fast else [123.0])
     assert p.get("y", "m")[0] == 123.0  # mixed with a parameter: forwarded to Python
     p.close()
+
+
+def test_dict_assigner_stores_by_name_and_refuses_a_wrong_count() -> None:
+    from ehss_fmu.fmi.slave import dict_assigner
+
+    store = dict_assigner(("z_1", "est.v_hat", "it's"))
+    values: dict = {"other": 7.0}
+    store(values, (1.0, 2.0, 3.0))
+    assert values == {"other": 7.0, "z_1": 1.0, "est.v_hat": 2.0, "it's": 3.0}
+    with pytest.raises(ValueError):
+        store(values, (1.0, 2.0))
+    dict_assigner(())(values, ())  # no names: nothing stored
+    assert len(values) == 4

@@ -153,6 +153,25 @@ def test_reference_block_survives_a_jittering_step_size() -> None:
     assert runs[0] == runs[1]
 
 
+def test_reference_blocks_follow_a_start_time_off_zero() -> None:
+    """With t_start = 0.25 s the blocks sit on t_start + k h: after each step the slave
+    publishes y_d, dy_d of the next sample, the reference's jet there."""
+    from controller_fmu.ehss_controller import EhssController
+    from ehss_fmu.signals import make_reference
+
+    slave = EhssController(instance_name="probe", resources=str(ROOT))
+    slave.setup_experiment(0.25, None, None)
+    slave.enter_initialization_mode()
+    slave.values["reference"] = "quasi_sine"
+    slave.exit_initialization_mode()
+    ref = make_reference("quasi_sine")
+    for k in range(700):
+        assert slave.do_step(0.25 + k * 1e-3, 1e-3)
+        jet = ref(0.25 + (k + 1) * 1e-3)
+        assert slave.values["y_d"] == pytest.approx(jet[0], rel=1e-15, abs=1e-18)
+        assert slave.values["dy_d"] == pytest.approx(jet[1], rel=1e-15, abs=1e-18)
+
+
 def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:
     exe = Path(sys.executable).with_name("fmpy")
     fmpy_cli = str(exe) if exe.exists() else shutil.which("fmpy")
@@ -329,6 +348,89 @@ def test_metadata_units_ranges_documentation(fmu_dir: Path, name: str, table) ->
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
         doc = zf.read("documentation/index.html").decode()
     assert "<table>" in doc and table()[0].name in doc
+
+
+def _controller_instance(fmu_dir: Path, name: str, callbacks) -> tuple:
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu_dir / "controller.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=extract(str(fmu_dir / "controller.fmu")),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    fmu.instantiate(callbacks=callbacks, loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    return fmu, vr
+
+
+def test_each_callbacks_get_their_own_instances_messages(fmu_dir: Path) -> None:
+    """fmpy's logger proxy sends every message of the process to the logger registered
+    last; the master's proxy (cosim.stepper.log_proxy) to the callbacks the instance was
+    made with: two runs side by side keep their logs apart."""
+    from fmpy.fmi1 import FMICallException
+
+    from ehss_fmu.cosim import stepper
+    from ehss_fmu.cosim.master import _callbacks
+
+    if stepper.log_proxy() is None:
+        pytest.skip("no C compiler: the master uses fmpy's proxy")
+    sinks: dict[str, list] = {"first": [], "second": []}
+    units = {name: _controller_instance(fmu_dir, name, _callbacks(sinks[name])) for name in sinks}
+    fmu, vr = units["first"]  # made before the second: fmpy's proxy would send to that one
+    fmu.setReal([vr["y"]], [math.nan])
+    with pytest.raises(FMICallException):
+        fmu.doStep(0.0, 1e-3)
+    assert any("input y = nan" in m for (_, s, m) in sinks["first"] if s == 3)
+    assert not any("input y = nan" in m for (_, _, m) in sinks["second"])
+    for fmu, _ in units.values():
+        fmu.terminate()
+        fmu.freeInstance()
+
+
+_FREED_LOGGER = """
+import gc, math, sys
+from pathlib import Path
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from ehss_fmu.cosim.master import run_ssp
+folder = Path(sys.argv[1])
+assert run_ssp(folder / "ehss.ssp", stop_time=0.01).error is None
+gc.collect()
+junk = [bytearray(64) for _ in range(100000)]  # reuse what the run's logger held
+md = read_model_description(str(folder / "controller.fmu"))
+vr = {v.name: v.valueReference for v in md.modelVariables}
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(folder / "controller.fmu")),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+fmu.instantiate()  # fmpy's default callbacks, behind fmpy's proxy
+fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode()
+fmu.exitInitializationMode()
+fmu.setReal([vr["y"]], [math.nan])
+try:
+    fmu.doStep(0.0, 1e-3)
+except Exception as exc:
+    print("refused:", exc)
+"""
+
+
+def test_a_finished_runs_logger_is_never_called(fmu_dir: Path) -> None:
+    """After a run_ssp, an FMU on fmpy's default callbacks logs an error: the message
+    reaches fmpy's logger. (With fmpy's proxy registered by each run, it went to the
+    finished run's freed logger: a segfault, 2026-12-18.)"""
+    done = subprocess.run(
+        [sys.executable, "-c", _FREED_LOGGER, str(fmu_dir)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "refused:" in done.stdout and "input y = nan" in done.stdout + done.stderr
 
 
 def test_bad_parameter_and_input_return_fmi2error(fmu_dir: Path) -> None:

@@ -130,6 +130,30 @@ def test_reset_returns_to_the_initial_state(pair) -> None:
     assert np.array_equal(loop(plant, ctrl, 0, 100), fresh)
 
 
+def test_restoring_a_state_of_another_algorithm_continues_it(pair) -> None:
+    """A state saved under one algorithm, restored after the instance was reset to another
+    (other internals: pid has 3, smc 4, the estimator adds 2): the restored controller
+    continues as it would have, its internals published under its own names."""
+    plant, ctrl = pair
+    for unit in (plant, ctrl):
+        unit.fmu.reset()
+    plant.init()
+    ctrl.init(reference="sine", algorithm="pid", velocity_source=ctrl.source)
+    loop(plant, ctrl, 0, 60)
+    states = plant.fmu.getFMUstate(), ctrl.fmu.getFMUstate()
+    expected = loop(plant, ctrl, 60, 120)
+    for unit in (plant, ctrl):
+        unit.fmu.reset()
+    plant.init()
+    ctrl.init(reference="sine", algorithm="smc", velocity_source=ctrl.source)
+    loop(plant, ctrl, 0, 30)
+    plant.fmu.setFMUstate(states[0])
+    ctrl.fmu.setFMUstate(states[1])
+    assert np.array_equal(loop(plant, ctrl, 60, 120), expected)
+    for unit, state in zip((plant, ctrl), states, strict=True):
+        unit.fmu.freeFMUstate(state)
+
+
 def test_two_plants_and_two_controllers_stay_independent(fmu_dir: Path) -> None:
     unz: dict = {}
     units = [

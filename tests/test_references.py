@@ -47,10 +47,10 @@ def test_unknown_reference_and_parameter_are_named() -> None:
 
 @pytest.mark.parametrize("name", list(SIGNALS))
 def test_jets_of_many_times_equal_the_jet_of_each(name: str) -> None:
-    """The one formula, evaluated with numpy on an array (what the in-process loop uses)
-    and with math per time (what the controller FMU uses): equal to the last bits (the
-    two libraries' elementary functions may differ by an ulp; on the project VM they are
-    bit-identical)."""
+    """The one formula, evaluated with numpy on an array (what the in-process loop and the
+    controller FMU's blocks use) and with math per time (a reference called alone, the
+    FMU's jet at t_0 and off the grid): equal to the last bits (the two libraries'
+    elementary functions may differ by an ulp; on the project VM they are bit-identical)."""
     ref = make_reference(name)
     times = np.arange(5001) * 1e-3 + 0.0005 * (name == "sine")
     many = ref.jets(times)

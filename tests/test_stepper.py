@@ -9,7 +9,6 @@ The FMU-level twin (the real FMUs through ``run_ssp``, bit for bit) is in test_f
 
 from __future__ import annotations
 
-import ctypes
 from ctypes import CFUNCTYPE, POINTER, c_double, c_int, c_size_t, c_uint, c_void_p
 from types import SimpleNamespace
 
@@ -21,6 +20,16 @@ from hypothesis import strategies as st
 from ehss_fmu.cosim import master, stepper
 
 pytestmark = pytest.mark.skipif(not stepper.available(), reason="no C compiler")
+
+
+@pytest.fixture(autouse=True)
+def compiled_loop_on():
+    """The compiled loop on for these tests, also under EHSS_PURE_PYTHON=1."""
+    before = stepper.enabled()
+    stepper.set_enabled(True)
+    yield
+    stepper.set_enabled(before)
+
 
 DoStep = CFUNCTYPE(c_int, c_void_p, c_double, c_double, c_int)
 GetReal = CFUNCTYPE(c_int, c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double))
@@ -55,6 +64,11 @@ class FakeFMU:
             self.sink.append((self.name, 1, f"{self.name}: warning at {self.k}"))
             self.sink.counter.value = len(self.sink)
             return 1
+        if call == "fmi2SetReal" and self.k % 7 == 4:
+            # An error logged by a call that still succeeds: it belongs to its own step,
+            # never to the message of a later failure.
+            self.sink.append((self.name, 3, f"{self.name}: stray error at {self.k}"))
+            self.sink.counter.value = len(self.sink)
         return 0
 
     def _do_step(self, handle, t, h, no_set_prior):
@@ -133,6 +147,7 @@ def test_a_failed_call_stops_both_at_the_same_point(order: str, call: str) -> No
     (k_done, error) = run(True, order, {"b": (call, 37, 3)}, 60, False)[0]
     assert k_done == (35 if call == "fmi2GetReal" else 36)
     assert "component 'b'" in error and f"b: {call} fails at 37" in error
+    assert "stray error" not in error  # logged at k = 32, in an earlier step
 
 
 @settings(max_examples=40, deadline=None)
@@ -164,6 +179,24 @@ def test_a_stale_or_foreign_library_is_not_loaded(tmp_path) -> None:
 
     other = tmp_path / "stepper.c"
     other.write_text(stepper.SOURCES[0].read_text() + "\n/* edited */\n")
-    counts = {"port_size": ctypes.sizeof(stepper.CPort), "stop_size": 40}
+    counts = stepper._counts()
     assert load_kernel(stepper.library(), (other,), "ehss_stepper", counts) is None
     assert load_kernel(stepper.library(), stepper.SOURCES, "ehss_stepper", counts) is not None
+
+
+def test_buffers_that_do_not_fit_are_refused_before_any_call() -> None:
+    """The C loop indexes its rows and feeds unchecked: Loop checks them once."""
+    sink, ports = system({})
+    outs = {p.comp.name: np.full((11, p.n_out), np.nan) for p in ports}
+    short = {p.comp.name: np.full((10, p.n_in), np.nan) for p in ports}
+    with pytest.raises(ValueError, match="shape"):
+        master._compiled_loop(ports, [1, 0], outs, short)
+    ins = {p.comp.name: np.full((11, p.n_in), np.nan) for p in ports}
+    with pytest.raises(ValueError, match="sequence"):
+        master._compiled_loop(ports, [0, 0], outs, ins)
+    loop = master._compiled_loop(ports, [1, 0], outs, ins)
+    with pytest.raises(ValueError, match="outside 11 rows"):
+        loop.run(True, 0.0, 1e-3, 0, 11, 11, sink.counter)
+    ports[1].feeds.append((5, ports[0], 0))  # b has 2 inputs
+    with pytest.raises(ValueError, match="out of range"):
+        master._compiled_loop(ports, [1, 0], outs, ins)

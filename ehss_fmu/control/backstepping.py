@@ -581,7 +581,8 @@ class Backstepping(Controller):
         z_i, beta_i, q1_i [1] and q2_i [1/s] in the map's coordinates (``ndo_anc``) or as
         the state over its bound (``bc``, ``anc``); alpha_i in the units of x_{i+1}
         (m/s, m/s2) and V; Dhat_i in those of dx_i/dt; theta_i in m2/s3, m2/s5, m2/s7.
-        The same dict, updated by every step: copy what you keep.
+        The same dict, brought up to date when this is called (after a compiled step, from
+        the kernel's state): copy what you keep.
         """
         if self._stale:
             self._last.update(zip(self.INTERNALS, self._kstate[_OUT0:], strict=True))

@@ -26,6 +26,7 @@ own log messages.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import hashlib
 import math
 import os
@@ -34,7 +35,7 @@ import tempfile
 import threading
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
-from ctypes import byref, c_double, c_long, c_uint
+from ctypes import byref, c_double, c_long, c_uint, c_void_p
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
@@ -91,12 +92,27 @@ def _callbacks(sink: list):
         if counter is not None:
             counter.value = len(sink)
 
+    global _FMPY_PROXY_TARGET
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(callbacks))  # formats the FMU's printf-style arguments
+    target_logger = fmi2CallbackLoggerTYPE(logger)
+    proxy = stepper.log_proxy()
+    if proxy is not None:  # our proxy: this run's messages to this run's logger
+        target = stepper.LogTarget(ctypes.cast(target_logger, c_void_p).value, None)
+        callbacks.logger = fmi2CallbackLoggerTYPE(proxy)
+        callbacks.componentEnvironment = ctypes.addressof(target)
+        callbacks.keep_alive = (target_logger, target)  # as long as the callbacks live
+    else:  # fmpy's proxy sends every message to the logger registered last: keep it
+        callbacks.logger = target_logger
+        addLoggerProxy(byref(callbacks))  # formats the FMU's printf-style arguments
+        _FMPY_PROXY_TARGET = callbacks
     return callbacks
+
+
+#: The callbacks last registered with fmpy's logger proxy (its one process-wide target
+#: must never be freed: a message would then call freed memory).
+_FMPY_PROXY_TARGET: Any = None
 
 
 def read_default_experiment(ssp: Path) -> dict[str, float]:

@@ -1,4 +1,6 @@
-"""The master's stepping loop compiled: ``csrc/stepper.c`` loaded with ctypes, if built.
+"""The master's native parts: ``csrc/stepper.c`` loaded with ctypes, if built.
+
+Its stepping loop, and a logger proxy (:func:`log_proxy`, below the loop).
 
 The loop of :func:`ehss_fmu.cosim.master._run` (set the inputs from the connected outputs,
 ``fmi2DoStep`` every component, read the outputs, copy every buffer into its row) costs
@@ -18,6 +20,7 @@ import ctypes
 import os
 import subprocess
 import tempfile
+import warnings
 from collections.abc import Sequence
 from ctypes import POINTER, c_double, c_int, c_long, c_size_t, c_uint, c_void_p
 from pathlib import Path
@@ -68,6 +71,12 @@ class Stop(ctypes.Structure):
     ]
 
 
+class LogTarget(ctypes.Structure):
+    """Where :func:`log_proxy` sends a message, as ``ehss_log_target`` in ``stepper.c``."""
+
+    _fields_ = [("logger", c_void_p), ("env", c_void_p)]
+
+
 _lib: ctypes.CDLL | None = None
 _tried = False
 _switch = not PURE_PYTHON
@@ -95,8 +104,9 @@ def build() -> Path | None:
     os.close(fd)
     try:
         subprocess.run(
-            [cc, "-shared", "-fPIC", "-O2", f'-DEHSS_KERNEL_HASH="{source_hash()}"',
-             "-o", tmp, str(SOURCES[0])],
+            # No contraction: t0 + k h must round as Python's does (no fused multiply-add).
+            [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off",
+             f'-DEHSS_KERNEL_HASH="{source_hash()}"', "-o", tmp, str(SOURCES[0])],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
         os.replace(tmp, target)
@@ -110,7 +120,11 @@ def build() -> Path | None:
 
 
 def _counts() -> dict[str, int]:
-    return {"port_size": ctypes.sizeof(CPort), "stop_size": ctypes.sizeof(Stop)}
+    return {
+        "port_size": ctypes.sizeof(CPort),
+        "stop_size": ctypes.sizeof(Stop),
+        "log_target_size": ctypes.sizeof(LogTarget),
+    }
 
 
 def _load() -> ctypes.CDLL | None:
@@ -125,8 +139,15 @@ def _load() -> ctypes.CDLL | None:
             try:
                 if build() is not None:
                     lib = load_kernel(library(), SOURCES, "ehss_stepper", _counts())
-            except (OSError, subprocess.CalledProcessError):
+            except OSError:
                 lib = None  # a read-only installation: the Python loop runs
+            except subprocess.CalledProcessError as exc:  # a compiler that fails: say so
+                warnings.warn(
+                    f"the master's compiled loop did not build ({exc.stderr.strip()[:500]}); "
+                    "it steps in Python",
+                    stacklevel=2,
+                )
+                lib = None
         if lib is not None:
             lib.ehss_stepper_run.argtypes = [
                 POINTER(CPort), c_long, POINTER(c_long), c_int, c_double, c_double,
@@ -151,6 +172,15 @@ def set_enabled(on: bool) -> None:
     """Switch the compiled loop on (where available) or off."""
     global _switch
     _switch = bool(on)
+
+
+def log_proxy() -> int | None:
+    """The address of ``ehss_log_proxy``, an FMI logger that formats the FMU's printf
+    arguments and calls the :class:`LogTarget` its ``componentEnvironment`` points to
+    (per callbacks, unlike fmpy's one process-wide target); None where the library is
+    not built (the master then uses fmpy's proxy)."""
+    lib = _load()
+    return None if lib is None else ctypes.cast(lib.ehss_log_proxy, c_void_p).value
 
 
 def function_address(fmu: Any, name: str) -> int | None:
@@ -191,10 +221,20 @@ class Loop:
             addresses.append(function_address(fmu, "fmi2SetReal"))
             if None in addresses:
                 raise RuntimeError("an FMU's FMI functions are not reachable as pointers")
-            flat = (c_long * max(1, 3 * len(feeds)))(*[v for f in feeds for v in f])
-            for rows in (out_rows, in_rows):
+            n_out, n_in = len(out), len(inp)
+            if len(out_vrs) != n_out or len(in_vrs) != n_in:
+                raise ValueError("value references and buffers differ in length")
+            for rows, n in ((out_rows, n_out), (in_rows, n_in)):
                 if not (rows.dtype == np.float64 and rows.flags.c_contiguous):
                     raise ValueError("row arrays must be C-contiguous float64")
+                if rows.ndim != 2 or rows.shape != (len(ports[0][7]), n):
+                    raise ValueError(f"row arrays of shape {rows.shape}: (n_steps + 1, {n})")
+            for slot, src, j in feeds:  # the C loop indexes with these unchecked
+                if not (0 <= slot < n_in and 0 <= src < len(ports)):
+                    raise ValueError(f"feed ({slot}, {src}, {j}) is out of range")
+                if not 0 <= j < len(ports[src][3]):
+                    raise ValueError(f"feed ({slot}, {src}, {j}): no output slot {j}")
+            flat = (c_long * max(1, 3 * len(feeds)))(*[v for f in feeds for v in f])
             self._keep += [flat, out_rows, in_rows]
             cport.handle = handle
             cport.do_step, cport.get_real, cport.set_real = addresses
@@ -204,6 +244,9 @@ class Loop:
             cport.out_rows = out_rows.ctypes.data_as(POINTER(c_double))
             cport.in_rows = in_rows.ctypes.data_as(POINTER(c_double))
         self._n = len(ports)
+        self._rows = len(ports[0][7]) if ports else 0
+        if sorted(sequence) != list(range(len(ports))):
+            raise ValueError(f"sequence {list(sequence)} must name each port once")
         self._seq = (c_long * max(1, len(sequence)))(*sequence)
         self.stop = Stop()
 
@@ -213,6 +256,8 @@ class Loop:
     ) -> bool:  # fmt: skip
         """Step the communication points ``k_from`` .. ``k_to``; False if a call failed
         (then :attr:`stop` says where, which call, its status and ``logged`` then)."""
+        if not 0 <= k_from <= k_to <= n_steps < self._rows:
+            raise ValueError(f"steps {k_from}..{k_to} of {n_steps} outside {self._rows} rows")
         failed = self._run(
             self._ports, self._n, self._seq, int(jacobi), t0, h, k_from, k_to, n_steps,
             ctypes.byref(logged), ctypes.byref(self.stop),

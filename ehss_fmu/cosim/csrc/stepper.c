@@ -1,5 +1,5 @@
-/* The master's stepping loop in C (ehss_fmu/cosim/stepper.py; the Python loop in
- * master.py's _run is its twin and the fallback).
+/* The master's native parts (ehss_fmu/cosim/stepper.py): its stepping loop (the Python
+ * loop in master.py is its twin and the fallback) and its logger proxy (at the end).
  *
  * At each communication point t_k = t0 + k h, k = k_from .. k_to:
  *   every port's output buffer is copied into its row k;
@@ -15,7 +15,9 @@
  * The calls go through the FMUs' own function pointers, the same calls with the same
  * buffers as the Python loop, so the two produce the same results bit for bit.
  */
+#include <stdarg.h>
 #include <stddef.h>
+#include <stdio.h>
 #include <string.h>
 
 #ifndef EHSS_KERNEL_HASH
@@ -133,4 +135,35 @@ int ehss_stepper_run(ehss_port *ports, long n_ports, const long *seq, int jacobi
         }
     }
     return 0;
+}
+
+/* The logger proxy. An FMU's logger takes a printf format and its arguments, which a
+ * ctypes callback cannot receive. fmpy's proxy (fmpy.logging.addLoggerProxy) formats
+ * them but sends every message of the process to one global target, the logger most
+ * recently registered with it: a later registration steals the messages of runs in
+ * progress, and once that logger is freed the next message calls freed memory (a
+ * segfault, found 2026-12-18: an FMU on fmpy's default callbacks logging after a
+ * run_ssp). This one sends each message to the target in the callbacks'
+ * componentEnvironment, which the FMU hands back with every message. */
+typedef void (*target_logger_fn)(void *, const char *, int, const char *, const char *);
+
+typedef struct {
+    void *logger; /* target_logger_fn: the run's Python logger (a ctypes callback) */
+    void *env;    /* passed to it as its first argument */
+} ehss_log_target;
+
+long ehss_stepper_log_target_size(void) { return (long)sizeof(ehss_log_target); }
+
+void ehss_log_proxy(void *componentEnvironment, const char *instance, int status,
+                    const char *category, const char *message, ...)
+{
+    ehss_log_target *target = (ehss_log_target *)componentEnvironment;
+    char text[16384];
+    va_list args;
+    if (!target || !target->logger)
+        return;
+    va_start(args, message);
+    vsnprintf(text, sizeof text, message ? message : "", args);
+    va_end(args);
+    ((target_logger_fn)target->logger)(target->env, instance, status, category, text);
 }
