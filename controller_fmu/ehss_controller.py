@@ -169,8 +169,8 @@ class EhssController(EhssSlave):
             and block[1] == h
             and block[2] <= k < block[2] + JET_BLOCK
         ):
-            jets = self.reference.jets(t_start + (k + np.arange(JET_BLOCK)) * h)
-            block = (self.reference, h, k, list(zip(*(c.tolist() for c in jets), strict=True)))
+            rows = self.reference.jet_rows(t_start + (k + np.arange(JET_BLOCK)) * h)
+            block = (self.reference, h, k, rows)
             self.jet_block = block
         return block[3][k - block[2]]
 

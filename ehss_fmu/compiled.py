@@ -12,8 +12,9 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 #: ``EHSS_PURE_PYTHON=1`` (or true/yes): no compiled kernel is used.
 PURE_PYTHON = os.environ.get("EHSS_PURE_PYTHON", "") in ("1", "true", "yes")
@@ -60,3 +61,25 @@ def load_kernel(
     ):
         return None  # built from other sources: stale, never trusted
     return lib
+
+
+class Switch:
+    """A compiled part's on/off switch: on unless ``EHSS_PURE_PYTHON``, and in effect only
+    where ``load()`` finds the library. A module publishes its three methods as
+    ``available``, ``enabled`` and ``set_enabled``."""
+
+    def __init__(self, load: Callable[[], Any]):
+        self._load = load
+        self._on = not PURE_PYTHON
+
+    def available(self) -> bool:
+        """True if the library is built and loads."""
+        return self._load() is not None
+
+    def enabled(self) -> bool:
+        """True if the compiled part is switched on and available."""
+        return self._on and self.available()
+
+    def set_enabled(self, on: bool) -> None:
+        """Switch the compiled part on (where available) or off."""
+        self._on = bool(on)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -117,13 +118,10 @@ def simulate(
     controller.reset()
     n = round(t_end / h)
     names = controller.INTERNALS
-
-    def through_dict() -> list[float]:
-        d = controller.internals()
-        return [d[name] for name in names]
-
     # An object with only the interface's internals() is recorded through its dict.
-    internal_values = getattr(controller, "internal_values", None) or through_dict
+    internal_values = getattr(controller, "internal_values", None) or partial(
+        Controller.internal_values, controller
+    )
     t_arr = np.arange(n + 1) * h
     # Rows as Python tuples/lists, one array at the end: numpy scalars on the hot path
     # (a numpy time, row assignments) cost more than the arithmetic they carry.
@@ -135,8 +133,8 @@ def simulate(
     jacobi = order == "jacobi"
     # A built-in signal evaluates its jets for the whole run at once (the same values:
     # signals.py); any other callable is called at each sample.
-    jets = getattr(ref, "jets", None)
-    table = list(zip(*(c.tolist() for c in jets(t_arr)), strict=True)) if jets else None
+    jet_rows = getattr(ref, "jet_rows", None)
+    table = jet_rows(t_arr) if jet_rows is not None else None
     for k in range(n + 1):
         t = k * h  # the same double as t_arr[k], as a float
         x = plant_block.state

@@ -57,6 +57,11 @@ class Signal(ParamSet):
         t = np.asarray(times, dtype=float)
         return tuple(np.broadcast_to(np.asarray(c, dtype=float), t.shape) for c in self(t, ARRAY))
 
+    def jet_rows(self, times: Any) -> list[Jet]:
+        """The jets at ``times`` [s] as one tuple of floats per time (what a loop steps
+        through: no numpy scalars on its hot path)."""
+        return list(zip(*(c.tolist() for c in self.jets(times)), strict=True))
+
 
 def _product(a: Jet, b: Jet) -> Jet:
     """Derivatives up to order 3 of a product (Leibniz)."""

@@ -350,25 +350,6 @@ def test_metadata_units_ranges_documentation(fmu_dir: Path, name: str, table) ->
     assert "<table>" in doc and table()[0].name in doc
 
 
-def _controller_instance(fmu_dir: Path, name: str, callbacks) -> tuple:
-    from fmpy import extract
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu_dir / "controller.fmu"))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(
-        guid=md.guid,
-        unzipDirectory=extract(str(fmu_dir / "controller.fmu")),
-        modelIdentifier=md.coSimulation.modelIdentifier,
-        instanceName=name,
-    )
-    fmu.instantiate(callbacks=callbacks, loggingOn=True)
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    return fmu, vr
-
-
 def test_each_callbacks_get_their_own_instances_messages(fmu_dir: Path) -> None:
     """fmpy's logger proxy sends every message of the process to the logger registered
     last; the master's proxy (cosim.stepper.log_proxy) to the callbacks the instance was
@@ -380,17 +361,21 @@ def test_each_callbacks_get_their_own_instances_messages(fmu_dir: Path) -> None:
 
     if stepper.log_proxy() is None:
         pytest.skip("no C compiler: the master uses fmpy's proxy")
+    from test_fmu_state import Unit
+
     sinks: dict[str, list] = {"first": [], "second": []}
-    units = {name: _controller_instance(fmu_dir, name, _callbacks(sinks[name])) for name in sinks}
-    fmu, vr = units["first"]  # made before the second: fmpy's proxy would send to that one
-    fmu.setReal([vr["y"]], [math.nan])
+    units = {n: Unit(fmu_dir / "controller.fmu", n, {}, _callbacks(sinks[n])) for n in sinks}
+    for unit in units.values():
+        unit.init()
+    first = units["first"]  # made before the second: fmpy's proxy would send to that one
+    first.set(y=math.nan)
     with pytest.raises(FMICallException):
-        fmu.doStep(0.0, 1e-3)
+        first.fmu.doStep(0.0, 1e-3)
     assert any("input y = nan" in m for (_, s, m) in sinks["first"] if s == 3)
     assert not any("input y = nan" in m for (_, _, m) in sinks["second"])
-    for fmu, _ in units.values():
-        fmu.terminate()
-        fmu.freeInstance()
+    for unit in units.values():
+        unit.fmu.terminate()
+        unit.fmu.freeInstance()
 
 
 _FREED_LOGGER = """

@@ -104,7 +104,7 @@ def test_controller_fmu_ignores_v_when_estimated(fmu_dir: Path) -> None:
     # libm's in the last bit on some machines).
     ref = make_reference("multisine")
     law = make_controller("ndo_anc", velocity_source="estimated")
-    jets = list(zip(*(c.tolist() for c in ref.jets(np.arange(len(true)) * H)), strict=True))
+    jets = ref.jet_rows(np.arange(len(true)) * H)
     assert u_true == [law.step(k * H, m, jets[k]) for k, m in enumerate(true)]
     # With the measured velocity, garbage changes u and NaN is refused with its name.
     assert _commands(fmu_dir, "measured", true, log) != u_true

@@ -21,7 +21,9 @@ H = 1e-3
 class Unit:
     """One FMU instance driven by hand through fmpy's FMU2Slave."""
 
-    def __init__(self, fmu: Path, name: str, unzipped: dict):
+    def __init__(self, fmu: Path, name: str, unzipped: dict, callbacks=None):
+        """``callbacks``: fmi2CallbackFunctions for the instance (default: fmpy's, no
+        logging); given, the FMU logs through them."""
         md = read_model_description(str(fmu))
         if fmu not in unzipped:
             unzipped[fmu] = extract(str(fmu))
@@ -33,7 +35,7 @@ class Unit:
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=name,
         )
-        self.fmu.instantiate()
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=callbacks is not None)
 
     def init(self, **params) -> None:
         self.fmu.setupExperiment(startTime=0.0)

@@ -268,7 +268,6 @@ class Backstepping(Controller):
         self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
-        self._stale = False  # the compiled step's internals not yet copied into _last
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
         self._compiled = kernel_enabled()
@@ -441,7 +440,6 @@ class Backstepping(Controller):
             st[_IN_Y], st[_IN_V], st[_IN_P] = measurements
             st[_IN_R0], st[_IN_R1], st[_IN_R2], st[_IN_R3] = reference
             u = fn(const, view)
-            self._stale = True  # internals() reads them from the kernel's state on demand
             if self.valve is not None:
                 u = self.valve.command(u, *self._valve_range)
                 if self.valve_input:
@@ -584,15 +582,14 @@ class Backstepping(Controller):
         The same dict, brought up to date when this is called (after a compiled step, from
         the kernel's state): copy what you keep.
         """
-        if self._stale:
+        if self._compiled:  # the kernel's state holds them: copied only when asked
             self._last.update(zip(self.INTERNALS, self._kstate[_OUT0:], strict=True))
-            self._stale = False
         return self._last
 
     def internal_values(self) -> Sequence[float]:
         """The internals in the order of :attr:`INTERNALS`, a copy (the compiled step's
         straight from its state: no dict per step)."""
-        if self._stale:
+        if self._compiled:
             return self._kstate[_OUT0:]
         last = self._last
         return [last[name] for name in self.INTERNALS]

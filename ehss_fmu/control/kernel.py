@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import compiled
-from ..compiled import PURE_PYTHON, load_kernel
+from ..compiled import load_kernel
 
 HERE = Path(__file__).resolve().parent
 LIBRARY = HERE / "_backstepping_kernel.so"
@@ -65,7 +65,6 @@ IN_Y = KERNEL_STATE.index("in_y")
 OUT_U = KERNEL_STATE.index("out_u")
 
 _lib: ctypes.CDLL | None = None
-_switch = not PURE_PYTHON
 
 
 def source_hash() -> str | None:
@@ -85,20 +84,10 @@ def _load() -> ctypes.CDLL | None:
     return _lib
 
 
-def available() -> bool:
-    """True if the compiled kernel is built and loads."""
-    return _load() is not None
-
-
-def enabled() -> bool:
-    """True if controllers reset from now on use the compiled kernel."""
-    return _switch and available()
-
-
-def set_enabled(on: bool) -> None:
-    """Switch the kernel on (where available) or off for controllers reset from now on."""
-    global _switch
-    _switch = bool(on)
+#: ``available()``, ``enabled()``, ``set_enabled(on)`` (:class:`compiled.Switch`); the
+#: switch applies to controllers reset from then on.
+_SWITCH = compiled.Switch(_load)
+available, enabled, set_enabled = _SWITCH.available, _SWITCH.enabled, _SWITCH.set_enabled
 
 
 def step_function() -> Callable[..., float]:

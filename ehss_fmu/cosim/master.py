@@ -564,9 +564,8 @@ def _raw(fmu: FMU2Slave, name: str) -> Callable[..., Any]:
     fmpy's own wrapper (logging hooks, a dict lookup per call) is used where its table
     of loaded functions (``_functions``, fmpy 0.3) is not there.
     """
-    functions = getattr(fmu, "_functions", None)
-    f = functions.get(name) if isinstance(functions, dict) else None
-    if f is None or getattr(fmu, "fmiCallLogger", None) is not None:
+    f = stepper.bare_function(fmu, name)
+    if f is None:
         return getattr(fmu, name)
 
     def call(*args: Any) -> int:
@@ -589,10 +588,7 @@ class _Port:
         self.set_real = _raw(fmu, "fmi2SetReal")
         self.do_step = _raw(fmu, "fmi2DoStep")
         #: All three are bare ctypes calls (the compiled loop can call them directly).
-        self.raw = all(
-            stepper.function_address(fmu, n) is not None
-            for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")
-        )
+        self.raw = all(stepper.bare_function(fmu, n) is not None for n in stepper.CALLS)
         self.n_out, self.n_in = len(out_vrs), len(in_vrs)
         self.out_vrs = (c_uint * self.n_out)(*out_vrs)
         self.out = (c_double * self.n_out)()

@@ -17,9 +17,7 @@ with ``EHSS_PURE_PYTHON=1`` (or :func:`set_enabled`), the master runs its Python
 from __future__ import annotations
 
 import ctypes
-import os
 import subprocess
-import tempfile
 import warnings
 from collections.abc import Sequence
 from ctypes import POINTER, c_double, c_int, c_long, c_size_t, c_uint, c_void_p
@@ -29,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from .. import compiled
-from ..compiled import PURE_PYTHON, load_kernel
-from ..fmi.native import compiler
+from ..compiled import load_kernel
+from ..fmi.native import compile_library
 
 HERE = Path(__file__).resolve().parent
 SOURCES = (HERE / "csrc" / "stepper.c",)
@@ -79,7 +77,6 @@ class LogTarget(ctypes.Structure):
 
 _lib: ctypes.CDLL | None = None
 _tried = False
-_switch = not PURE_PYTHON
 
 
 def source_hash() -> str | None:
@@ -94,27 +91,13 @@ def library() -> Path:
 
 
 def build() -> Path | None:
-    """Compile the loop beside this module, atomically (a concurrent run never loads half
-    a file), and remove the builds of other sources; None without a C compiler."""
-    cc = compiler()
-    if cc is None or source_hash() is None:
+    """Compile the loop beside this module and remove the builds of other sources; None
+    without a C compiler or the source."""
+    if source_hash() is None:
         return None
-    target = library()
-    fd, tmp = tempfile.mkstemp(prefix=".stepper_", suffix=".so", dir=HERE)
-    os.close(fd)
-    try:
-        subprocess.run(
-            # No contraction: t0 + k h must round as Python's does (no fused multiply-add).
-            [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off",
-             f'-DEHSS_KERNEL_HASH="{source_hash()}"', "-o", tmp, str(SOURCES[0])],
-            check=True, capture_output=True, text=True,
-        )  # fmt: skip
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    target = compile_library(SOURCES[0], library(), source_hash())
     for old in HERE.glob("_stepper-*.so"):
-        if old != target:
+        if target is not None and old != target:
             old.unlink(missing_ok=True)
     return target
 
@@ -158,20 +141,10 @@ def _load() -> ctypes.CDLL | None:
     return _lib
 
 
-def available() -> bool:
-    """True if the compiled loop is built (or can be) and loads."""
-    return _load() is not None
-
-
-def enabled() -> bool:
-    """True if the master steps with the compiled loop."""
-    return _switch and available()
-
-
-def set_enabled(on: bool) -> None:
-    """Switch the compiled loop on (where available) or off."""
-    global _switch
-    _switch = bool(on)
+#: ``available()``, ``enabled()``, ``set_enabled(on)`` (:class:`compiled.Switch`); the
+#: switch applies to the master's runs from then on.
+_SWITCH = compiled.Switch(_load)
+available, enabled, set_enabled = _SWITCH.available, _SWITCH.enabled, _SWITCH.set_enabled
 
 
 def log_proxy() -> int | None:
@@ -183,14 +156,19 @@ def log_proxy() -> int | None:
     return None if lib is None else ctypes.cast(lib.ehss_log_proxy, c_void_p).value
 
 
-def function_address(fmu: Any, name: str) -> int | None:
-    """The address of the FMI function ``name`` fmpy loaded for ``fmu`` (fmpy 0.3's
-    ``_functions`` table), or None where it is not there or fmpy logs the calls."""
+def bare_function(fmu: Any, name: str) -> Any:
+    """The ctypes function of the FMI function ``name`` fmpy loaded for ``fmu`` (fmpy 0.3's
+    ``_functions`` table), or None where it is not there or fmpy logs the calls (then only
+    fmpy's own wrapper does what the host asked for)."""
     functions = getattr(fmu, "_functions", None)
     f = functions.get(name) if isinstance(functions, dict) else None
-    if f is None or getattr(fmu, "fmiCallLogger", None) is not None:
-        return None
-    return ctypes.cast(f, c_void_p).value
+    return None if f is None or getattr(fmu, "fmiCallLogger", None) is not None else f
+
+
+def function_address(fmu: Any, name: str) -> int | None:
+    """The address of :func:`bare_function` (None where there is none)."""
+    f = bare_function(fmu, name)
+    return None if f is None else ctypes.cast(f, c_void_p).value
 
 
 class Loop:
@@ -217,8 +195,8 @@ class Loop:
         for cport, (fmu, handle, out_vrs, out, in_vrs, inp, feeds, out_rows, in_rows) in zip(
             self._ports, ports, strict=True
         ):
-            addresses = [function_address(fmu, n) for n in ("fmi2DoStep", "fmi2GetReal")]
-            addresses.append(function_address(fmu, "fmi2SetReal"))
+            # In the struct's order: do_step, get_real, set_real.
+            addresses = [function_address(fmu, n) for n in (CALLS[2], CALLS[0], CALLS[1])]
             if None in addresses:
                 raise RuntimeError("an FMU's FMI functions are not reachable as pointers")
             n_out, n_in = len(out), len(inp)

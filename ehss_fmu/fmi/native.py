@@ -82,23 +82,35 @@ def build_libpython() -> str:
 def compile_kernel(dest: Path, module: ModuleType = kernel) -> Path | None:
     """Compile a compiled step into ``dest``: the plant's (:mod:`ehss_fmu.model.kernel`,
     the default) or the controller's (``module`` = :mod:`ehss_fmu.control.kernel`); None
-    without a C compiler.
-
-    The kernel must round like the Python path: no floating-point contraction, and no
-    builtin pow (gcc turns ``pow(x, 2.0)`` into ``x * x``; Python's ``x ** 2`` calls
-    libm's pow, which can differ from it in the last bit).
+    without a C compiler (:func:`compile_library`).
     """
+    dest.mkdir(parents=True, exist_ok=True)
+    return compile_library(module.SOURCES[0], dest / module.LIBRARY.name, module.source_hash())
+
+
+def compile_library(source: Path, target: Path, source_hash: str | None) -> Path | None:
+    """Compile ``source`` into the shared library ``target`` with ``EHSS_KERNEL_HASH`` set
+    (None without a C compiler). Written to a temporary file and renamed, so that a
+    process loading ``target`` meanwhile never sees half a file.
+
+    The code must round like the Python it mirrors: no floating-point contraction (no
+    fused multiply-add), and no builtin pow (gcc turns ``pow(x, 2.0)`` into ``x * x``;
+    Python's ``x ** 2`` calls libm's pow, which can differ from it in the last bit)."""
     cc = compiler()
     if cc is None:
         return None
-    dest.mkdir(parents=True, exist_ok=True)
-    target = dest / module.LIBRARY.name
-    subprocess.run(
-        [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fno-builtin-pow",
-         f'-DEHSS_KERNEL_HASH="{module.source_hash()}"',
-         "-o", str(target), str(module.SOURCES[0]), "-lm"],
-        check=True, capture_output=True, text=True,
-    )  # fmt: skip
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}_", suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        subprocess.run(
+            [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fno-builtin-pow",
+             f'-DEHSS_KERNEL_HASH="{source_hash}"', "-o", tmp, str(source), "-lm"],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     return target
 
 

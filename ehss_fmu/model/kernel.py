@@ -14,7 +14,7 @@ import ctypes
 from pathlib import Path
 
 from .. import compiled
-from ..compiled import PURE_PYTHON, load_kernel
+from ..compiled import load_kernel
 
 HERE = Path(__file__).resolve().parent
 LIBRARY = HERE / "_plant_kernel.so"
@@ -30,7 +30,6 @@ KERNEL_CONSTANTS = (
 )  # fmt: skip
 
 _lib: ctypes.CDLL | None = None
-_switch = not PURE_PYTHON
 
 
 def source_hash() -> str | None:
@@ -52,20 +51,10 @@ def _load() -> ctypes.CDLL | None:
     return _lib
 
 
-def available() -> bool:
-    """True if the compiled kernel is built and loads."""
-    return _load() is not None
-
-
-def enabled() -> bool:
-    """True if plants built from now on use the compiled kernel."""
-    return _switch and available()
-
-
-def set_enabled(on: bool) -> None:
-    """Switch the kernel on (where available) or off for plants built from now on."""
-    global _switch
-    _switch = bool(on)
+#: ``available()``, ``enabled()``, ``set_enabled(on)`` (:class:`compiled.Switch`); the
+#: switch applies to plants built from then on.
+_SWITCH = compiled.Switch(_load)
+available, enabled, set_enabled = _SWITCH.available, _SWITCH.enabled, _SWITCH.set_enabled
 
 
 def make_advance(constants: dict[str, float], valve: bool = False):
