@@ -28,17 +28,16 @@ import zipfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/cosim.py
-sys.path.insert(1, str(Path(__file__).resolve().parent.parent))  # the slave modules
 import cosim
 
-from controller_fmu.ehss_controller import EhssController
 from ehss_fmu.control import make_controller
 from ehss_fmu.fmi.build import ensure_built
+from ehss_fmu.fmi.controller_slave import ControllerSlave
+from ehss_fmu.fmi.plant_slave import PlantSlave
 from ehss_fmu.model.params import SensorParams
 from ehss_fmu.model.plant import Plant, PlantModel
 from ehss_fmu.model.sensors import Sensors
 from ehss_fmu.signals import SIGNALS
-from plant_fmu.ehss_plant import EhssPlant
 
 STEP = 1e-3
 
@@ -109,8 +108,8 @@ def slave_bookkeeping(steps: int, repeat: int) -> dict[str, list[float]]:
     (no FMI: the slave classes built directly), in a closed loop of the two on
     ``arctan_sine``: the difference is the slave's own Python around its core."""
     root = Path(__file__).resolve().parent.parent
-    ctrl = EhssController(instance_name="c", resources=str(root))
-    plant = EhssPlant(instance_name="p", resources=str(root))
+    ctrl = ControllerSlave(instance_name="c", resources=str(root))
+    plant = PlantSlave(instance_name="p", resources=str(root))
     for slave in (ctrl, plant):
         slave.enter_initialization_mode()
         slave.exit_initialization_mode()

@@ -17,7 +17,9 @@ from fmpy.validation import validate_fmu
 from ehss_fmu.control.gains import ALGORITHMS
 from ehss_fmu.cosim.master import MasterError, run_ssp
 from ehss_fmu.fmi import ssp
+from ehss_fmu.fmi.controller_slave import GRID_TOLERANCE, JET_BLOCK, ControllerSlave
 from ehss_fmu.fmi.controller_variables import controller_table
+from ehss_fmu.fmi.plant_slave import PlantSlave
 from ehss_fmu.fmi.plant_variables import plant_table
 from ehss_fmu.loop import simulate
 from ehss_fmu.signals import make_reference
@@ -108,10 +110,7 @@ def test_slave_get_set_real_equal_pythonfmu_s() -> None:
     """The slaves' direct get_real/set_real equal pythonfmu's getter/setter loop."""
     from pythonfmu import Fmi2Slave, Real
 
-    from controller_fmu.ehss_controller import EhssController
-    from plant_fmu.ehss_plant import EhssPlant
-
-    for cls in (EhssPlant, EhssController):
+    for cls in (PlantSlave, ControllerSlave):
         slave = cls(instance_name="probe", resources=str(ROOT))
         reals = [vr for vr, var in slave.vars.items() if isinstance(var, Real)]
         others = [vr for vr in slave.vars if vr not in reals]
@@ -131,11 +130,11 @@ def test_reference_block_survives_a_jittering_step_size() -> None:
     (``JET_BLOCK``). libcosim passes step sizes that differ from 1 ms in the last bit from
     step to step; keyed on that, the block was refilled at every step (libcosim at 3.5x
     instead of 8-9x real time, 2026-12-18). Its jets, the ones of a steady step size."""
-    from controller_fmu.ehss_controller import JET_BLOCK, EhssController
+    from ehss_fmu.fmi.controller_slave import JET_BLOCK
 
     runs = []
     for jitter in (False, True):
-        slave = EhssController(instance_name="probe", resources=str(ROOT))
+        slave = ControllerSlave(instance_name="probe", resources=str(ROOT))
         slave.enter_initialization_mode()
         slave.values["reference"] = "arctan_sine"
         slave.exit_initialization_mode()
@@ -156,10 +155,9 @@ def test_reference_block_survives_a_jittering_step_size() -> None:
 def test_reference_blocks_follow_a_start_time_off_zero() -> None:
     """With t_start = 0.25 s the blocks sit on t_start + k h: after each step the slave
     publishes y_d, dy_d of the next sample, the reference's jet there."""
-    from controller_fmu.ehss_controller import EhssController
     from ehss_fmu.signals import make_reference
 
-    slave = EhssController(instance_name="probe", resources=str(ROOT))
+    slave = ControllerSlave(instance_name="probe", resources=str(ROOT))
     slave.setup_experiment(0.25, None, None)
     slave.enter_initialization_mode()
     slave.values["reference"] = "quasi_sine"
@@ -170,6 +168,69 @@ def test_reference_blocks_follow_a_start_time_off_zero() -> None:
         jet = ref(0.25 + (k + 1) * 1e-3)
         assert slave.values["y_d"] == pytest.approx(jet[0], rel=1e-15, abs=1e-18)
         assert slave.values["dy_d"] == pytest.approx(jet[1], rel=1e-15, abs=1e-18)
+
+
+def test_a_hosts_rounded_times_are_the_grids_samples() -> None:
+    """A host that adds h at every step passes times off t_start + k h by its rounding
+    (1.1e-7 h after 1e5 steps). Within GRID_TOLERANCE h such a time is sample k: the same
+    commands and published jets as on the exact grid, from the same few blocks (off by
+    more than 1e-9 h, each step evaluated the reference twice alone, 4.5 us each)."""
+    runs = []
+    for offset in (0.0, 0.2 * GRID_TOLERANCE):
+        slave = ControllerSlave(instance_name="probe", resources=str(ROOT))
+        slave.enter_initialization_mode()
+        slave.values["reference"] = "arctan_sine"
+        slave.exit_initialization_mode()
+        blocks, out = set(), []
+        for k in range(600):
+            t = k * 1e-3 * (1.0 + (offset if k % 3 else -offset) / max(k, 1))
+            assert slave.do_step(t if k else 0.0, 1e-3)
+            blocks.add(id(slave.jet_block))
+            out.append((slave.values["u"], slave.values["y_d"], slave.values["dy_d"]))
+        assert len(blocks) <= 600 // JET_BLOCK + 2, offset
+        runs.append(out)
+    assert runs[0] == runs[1]
+    # Farther off than the tolerance a time is no sample: the jet at that time.
+    t_off = 0.6003
+    assert slave.do_step(t_off, 1e-3)
+    jet = make_reference("arctan_sine")(t_off + 1e-3)
+    assert slave.values["y_d"] == jet[0] and slave.values["dy_d"] == jet[1]
+
+
+_INSTANCES = """
+import gc, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu_file = sys.argv[1]
+md = read_model_description(fmu_file)
+folder = extract(fmu_file)
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder,
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="probe")
+module = open(f"{folder}/resources/slavemodule.txt").read().strip()
+counts = []
+for _ in range(40):
+    fmu.instantiate()
+    fmu.fmi2FreeInstance(fmu.component)
+    gc.collect()
+    counts.append(sys.getrefcount(sys.modules[module].__dict__))
+print("counts", min(counts), max(counts), counts[0], counts[-1])
+"""
+
+
+@pytest.mark.parametrize("name", ["plant", "controller"])
+def test_many_instances_keep_the_slave_scripts_namespace(fmu_dir: Path, name: str) -> None:
+    """pythonfmu runs the slave script at every fmi2Instantiate and then releases one
+    reference to its module's namespace it never took; the script gives one back
+    (``keep_namespace``). Forty instances in one process: no crash, the count steady."""
+    done = subprocess.run(
+        [sys.executable, "-c", _INSTANCES, str(fmu_dir / f"{name}.fmu")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    low, high, first, last = map(int, done.stdout.split("counts")[1].split())
+    assert low == high == first == last >= 2, done.stdout
 
 
 def test_fmpy_command_line_simulates_the_plant(fmu_dir: Path) -> None:

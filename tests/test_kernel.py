@@ -18,7 +18,7 @@ from ehss_fmu.fmi.native import compile_kernel
 from ehss_fmu.loop import simulate
 from ehss_fmu.model import kernel
 from ehss_fmu.model.params import PAPER_DISTURBANCE
-from ehss_fmu.model.plant import PlantModel, make_advance, paper_plant
+from ehss_fmu.model.plant import Plant, PlantModel, make_advance, paper_plant, rig_plant
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +42,24 @@ def test_kernel_agrees_with_python_on_random_states(built) -> None:
             n = rng.choice([None, 1, 3])
             a, b = fast(*args, u, F_ext, n), slow(*args, u, F_ext, n)
             assert np.allclose(a, b, rtol=1e-12, atol=0.0), (args, u, F_ext, n)
+
+
+def test_kernel_flow_equals_the_python_flow(built) -> None:
+    """After a compiled step, Plant.flow(u) returns the kernel's (x_v, Q_L) at the state
+    it reached: equal to the pure-Python orifice law there (ideal valve and spool)."""
+    rng = random.Random(11)
+    for model in (PlantModel(), paper_plant(3), rig_plant(2)):
+        plant = Plant(model)
+        assert getattr(model.advance, "flow", None) is not None  # the compiled step
+        t = 0.0
+        for _ in range(400):
+            u, F_ext = rng.uniform(-12, 12), rng.uniform(-500, 500)
+            plant.step(t, 1e-3, u, F_ext)
+            t += 1e-3
+            fast = plant.flow(u)
+            plant._flow = None  # the Python law at the same state
+            slow = plant.flow(u)
+            assert fast == pytest.approx(slow, rel=1e-12, abs=0.0), (model.has_valve, u)
 
 
 @pytest.mark.parametrize("reference", ["arctan_sine", "quasi_sine"])

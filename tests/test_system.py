@@ -143,6 +143,32 @@ def test_master_reuses_its_unpacked_copy_only_for_the_same_content(
         np.testing.assert_array_equal(again[name], ideal[name], err_msg=name)
 
 
+def test_later_runs_take_the_loaded_fmus_and_agree(fmu_dir: Path) -> None:
+    """A package's later runs in a process take the FMUs an earlier run loaded (fmpy's
+    FMU2Slave, 2.5 ms each to make) and give them back: the same objects, the same
+    results, also after a run whose FMU refused its parameters, and with two runs at
+    once on two threads (each takes its own)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ehss_fmu.cosim import master
+    from ehss_fmu.cosim.master import MasterError
+
+    package = fmu_dir / "ehss.ssp"
+    first = run_ssp(package, stop_time=0.1)
+    loaded = {key: {id(f) for f in fmus} for key, fmus in master._LOADED.items()}
+    again = run_ssp(package, stop_time=0.1)
+    assert {key: {id(f) for f in fmus} for key, fmus in master._LOADED.items()} == loaded
+    with pytest.raises(MasterError, match="outside the allowed range"):
+        run_ssp(package, overrides={"plant.m": -1.0}, stop_time=0.1)
+    after = run_ssp(package, stop_time=0.1)
+    with ThreadPoolExecutor(2) as pool:
+        pair = list(pool.map(lambda _: run_ssp(package, stop_time=0.1), range(2)))
+    for run in (again, after, *pair):
+        assert run.error is None
+        for name in first.data.dtype.names:
+            np.testing.assert_array_equal(run[name], first[name], err_msg=name)
+
+
 @pytest.mark.parametrize("what", ["missing", "folder"])
 def test_master_names_an_ssp_path_that_is_not_a_file(tmp_path: Path, what: str) -> None:
     from ehss_fmu.cosim.master import MasterError

@@ -163,6 +163,12 @@ _MODEL_DESCRIPTIONS: dict[str, Any] = {}
 _PROCESS_FOLDER: dict[int, Path] = {}
 #: Unpacking a folder is done by one thread at a time (threads may share a package).
 _UNPACK_LOCK = threading.Lock()
+#: Per process: loaded FMUs (fmpy's ``FMU2Slave``, library open, no instance) by
+#: (FMU file, instance name), taken by a run and given back when it freed its instance.
+#: ``FMU2Slave()`` wraps each FMI function with ``inspect.signature``: 2.5 ms per FMU
+#: and run, measured (docs/speed.md). A run on a fresh unpacking never takes one.
+_LOADED: dict[tuple[str, str], list[FMU2Slave]] = {}
+_LOADED_LOCK = threading.Lock()
 
 
 def _process_copy(ssp: Path) -> Path:
@@ -202,16 +208,45 @@ class _Component:
         _MODEL_DESCRIPTIONS[key] = self.md
         self.vars = {v.name: v for v in self.md.modelVariables}
         folder = str(workdir / name)
+        self.pool_key = (key, name)
         if unzip:
             extract(key, unzipdir=folder)
+            with _LOADED_LOCK:
+                _LOADED.pop(self.pool_key, None)  # new files: never reuse the old library
         self.sink = sink
-        self.fmu = FMU2Slave(
+        with _LOADED_LOCK:
+            idle = _LOADED.get(self.pool_key)
+            fmu = idle.pop() if idle else None
+        self.fmu = fmu or FMU2Slave(
             guid=self.md.guid,
             unzipDirectory=folder,
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
         self.alive = False
+
+    def close(self) -> None:
+        """Terminate and free the instance (if it lives) and give the loaded FMU back for
+        the next run. After fmi2Fatal the instance is left alone and the FMU not reused."""
+        if not self.alive:
+            return
+        fmu = self.fmu
+        try:
+            fmu.terminate()
+        except Exception:
+            pass
+        try:
+            # fmi2FreeInstance without fmpy's freeInstance, which also closes the library.
+            fmu.fmi2FreeInstance(fmu.component)
+        except Exception:
+            fmu.freeLibrary()
+            return
+        finally:
+            self.alive = False
+        fmu.component = None
+        fmu.callbacks = None
+        with _LOADED_LOCK:
+            _LOADED.setdefault(self.pool_key, []).append(fmu)
 
     def variable(self, name: str, what: str) -> Any:
         if name not in self.vars:
@@ -354,15 +389,7 @@ def run_ssp(
         return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
     finally:
         for comp in components.values():
-            if comp.alive:
-                try:
-                    comp.fmu.terminate()
-                except Exception:
-                    pass
-                try:
-                    comp.fmu.freeInstance()
-                except Exception:
-                    pass
+            comp.close()
 
 
 def _read_package(ssp: Path) -> Any:

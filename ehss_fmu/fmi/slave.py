@@ -182,6 +182,24 @@ class _Slots:
         self.push_outputs(values)
 
 
+#: The slave scripts' module namespaces, one reference per execution (:func:`keep_namespace`).
+_SCRIPT_NAMESPACES: list[dict[str, Any]] = []
+
+
+def keep_namespace(namespace: dict[str, Any]) -> None:
+    """Hold one more reference to a slave script's module namespace (its ``globals()``).
+
+    pythonfmu 0.7.0 finds the slave class by compiling the script and running it again at
+    every fmi2Instantiate, in the namespace of the script's module, and then releases one
+    reference to that namespace it never took (``Py_DECREF`` of ``PyModule_GetDict``'s
+    borrowed result). A script whose functions keep the namespace referenced hides this
+    for a while; a script of a few lines has its module's namespace freed at the second
+    instance (a segfault, measured). The scripts call this once per execution, which
+    gives back what pythonfmu takes: 8 bytes per instance, kept for the process.
+    """
+    _SCRIPT_NAMESPACES.append(namespace)
+
+
 def first_non_finite(values: dict[str, Any], names: tuple[str, ...], t: float) -> str | None:
     """Message naming the first non-finite value among ``names``, else None."""
     for name in names:

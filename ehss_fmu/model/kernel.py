@@ -42,10 +42,8 @@ def _load() -> ctypes.CDLL | None:
     if _lib is None:
         lib = load_kernel(LIBRARY, SOURCES, "ehss_plant", {"constant_count": len(KERNEL_CONSTANTS)})
         if lib is not None:
-            for fn in (lib.ehss_plant_advance, lib.ehss_plant_advance_valve):
-                fn.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.c_double,
-                               ctypes.c_double, ctypes.c_double, ctypes.c_double,
-                               ctypes.c_int, ctypes.POINTER(ctypes.c_double)]  # fmt: skip
+            # No argtypes: two ctypes arrays pass as pointers (make_advance).
+            for fn in (lib.ehss_plant_step, lib.ehss_plant_step_valve):
                 fn.restype = ctypes.c_int
         _lib = lib
     return _lib
@@ -60,15 +58,18 @@ available, enabled, set_enabled = _SWITCH.available, _SWITCH.enabled, _SWITCH.se
 def make_advance(constants: dict[str, float], valve: bool = False):
     """``advance(t, state, h, u, F_ext, n=None)`` on the kernel, for these constants.
 
-    ``valve``: the step with the spool's dynamics, state (y, v, p_L, x_v, w_v).
+    ``valve``: the step with the spool's dynamics, state (y, v, p_L, x_v, w_v). The call
+    goes through ``ehss_plant_step``: the arguments in one array, no ctypes argtypes.
+    ``advance.flow()`` returns the last step's (x_v [m], Q_L [m3/s]) at its new state,
+    what :meth:`ehss_fmu.model.plant.Plant.flow` computes there.
     """
     lib = _load()
     if lib is None:
         raise RuntimeError(f"the plant kernel {LIBRARY} is not built")
     c = (ctypes.c_double * len(KERNEL_CONSTANTS))(*[constants[k] for k in KERNEL_CONSTANTS])
     if valve:
-        fn5 = lib.ehss_plant_advance_valve
-        buf5 = (ctypes.c_double * 5)()
+        fn5 = lib.ehss_plant_step_valve
+        io5 = (ctypes.c_double * 12)()
 
         def advance_valve(
             t: float,
@@ -78,19 +79,23 @@ def make_advance(constants: dict[str, float], valve: bool = False):
             F_ext: float,
             n=None,
         ) -> tuple[float, float, float, float, float]:
-            buf5[0], buf5[1], buf5[2], buf5[3], buf5[4] = state
-            fn5(c, t, h, u, F_ext, 0 if n is None else n, buf5)
-            return buf5[0], buf5[1], buf5[2], buf5[3], buf5[4]
+            io5[0], io5[1], io5[2], io5[3], io5[4] = t, h, u, F_ext, 0 if n is None else n
+            io5[5], io5[6], io5[7], io5[8], io5[9] = state
+            fn5(c, io5)
+            return io5[5], io5[6], io5[7], io5[8], io5[9]
 
+        advance_valve.flow = lambda: (io5[10], io5[11])  # type: ignore[attr-defined]
         return advance_valve
-    fn = lib.ehss_plant_advance
-    buf = (ctypes.c_double * 3)()
+    fn = lib.ehss_plant_step
+    io = (ctypes.c_double * 10)()
 
     def advance(
         t: float, state: tuple[float, float, float], h: float, u: float, F_ext: float, n=None
     ) -> tuple[float, float, float]:
-        buf[0], buf[1], buf[2] = state
-        fn(c, t, h, u, F_ext, 0 if n is None else n, buf)
-        return buf[0], buf[1], buf[2]
+        io[0], io[1], io[2], io[3], io[4] = t, h, u, F_ext, 0 if n is None else n
+        io[5], io[6], io[7] = state
+        fn(c, io)
+        return io[5], io[6], io[7]
 
+    advance.flow = lambda: (io[8], io[9])  # type: ignore[attr-defined]
     return advance

@@ -599,6 +599,8 @@ class Plant:
         self.state = (self.initial.y_0, self.initial.v_0, self.initial.p_L0)
         #: The spool's (x_v [m], w_v [m/s]); stays (0, 0) for the ideal valve.
         self.spool = (0.0, 0.0)
+        #: (u, state, (x_v, Q_L)): the compiled step's flow at the state it reached.
+        self._flow: tuple | None = None
 
     def step(self, t: float, h: float, u: float, F_ext: float = 0.0) -> tuple[float, float, float]:
         """Advance from ``t`` to ``t + h`` [s] with the valve command ``u`` [V] held.
@@ -611,8 +613,10 @@ class Plant:
             raise ValueError(f"plant input u = {u!r} V at t = {t:g} s is not finite")
         if not isfinite(F_ext):
             raise ValueError(f"plant input F_ext = {F_ext!r} N at t = {t:g} s is not finite")
+        self._flow = None
+        advance = self.model.advance
         if self.model.has_valve:
-            full = self.model.advance(t, self.state + self.spool, h, u, F_ext)
+            full = advance(t, self.state + self.spool, h, u, F_ext)
             new = full[:3]
             if not all(isfinite(x) for x in full):
                 raise FloatingPointError(
@@ -621,12 +625,15 @@ class Plant:
                 )
             self.spool = full[3:]
         else:
-            new = self.model.advance(t, self.state, h, u, F_ext)
+            new = advance(t, self.state, h, u, F_ext)
         if not (isfinite(new[0]) and isfinite(new[1]) and isfinite(new[2])):
             raise FloatingPointError(
                 f"plant state became non-finite at t = {t + h:g} s (from {self.state})"
             )
         self.state = new
+        flow = getattr(advance, "flow", None)  # the compiled step's
+        if flow is not None:
+            self._flow = (u, new, flow())
         return new
 
     def flow(self, u: float) -> tuple[float, float]:
@@ -634,8 +641,12 @@ class Plant:
 
         The ideal valve's x_v = k_v sat(u); with the spool dynamics the spool's state
         (``u`` acts only through the next steps) and Q_L through its opening
-        sat(x_v, k_v u_max).
+        sat(x_v, k_v u_max). Right after a compiled step with this ``u`` (the same object)
+        the kernel's values at the state it reached, the same arithmetic.
         """
+        cached = self._flow
+        if cached is not None and cached[0] is u and cached[1] is self.state:
+            return cached[2]
         p = self.model.params
         if self.model.has_valve:
             x_v = self.spool[0]

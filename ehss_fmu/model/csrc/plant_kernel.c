@@ -7,6 +7,12 @@
    ehss_plant_advance_valve does the same with the servo valve's spool dynamics,
    state = {y, v, p_L, x_v, w_v} (make_rhs_valve, make_substeps_valve).
 
+   ehss_plant_step(c, io) and ehss_plant_step_valve(c, io) are the same two steps with
+   every argument in one array, io = {t, h, u, F_ext, n, state..., x_v, Q_L}: the state
+   advanced in place, then the valve opening and the load flow at the new state (what
+   Plant.flow returns there). ctypes passes two arrays for a fifth of what it takes to
+   convert seven checked arguments (0.5 against 3.3 us per call, measured).
+
    Every expression keeps the Python code's operand order and the tableau sums run over
    the same nonzero entries in the same order, so the results agree with the pure-Python
    path to rounding (bit for bit where libm's sin/tanh/pow agree; build without
@@ -34,6 +40,15 @@ int ehss_plant_constant_count(void) { return C_COUNT; }
 /* The SHA-256 of the kernel's sources it was built from (the loader checks it). */
 const char *ehss_plant_kernel_hash(void) { return EHSS_KERNEL_HASH; }
 
+/* Q_L = k_q x_v sroot(dp_supply - sign(x_v) p_L) (hydraulics.load_flow). */
+static double load_flow(const double *c, double x_v, double p_L)
+{
+    double direction = x_v >= 0.0 ? 1.0 : -1.0;
+    double dp = c[C_DP_SUPPLY] - direction * p_L;
+    double root = dp / pow(dp * dp + c[C_DP_REG] * c[C_DP_REG], 0.25);
+    return c[C_KQ] * x_v * root;
+}
+
 static void rhs(const double *c, double t, double y, double v, double p_L, double x_v,
                 double F, double *out)
 {
@@ -45,10 +60,7 @@ static void rhs(const double *c, double t, double y, double v, double p_L, doubl
     } else if (c[C_FC_M] != 0.0) {
         acc -= c[C_FC_M] * tanh(v * c[C_INV_VS]);
     }
-    double direction = x_v >= 0.0 ? 1.0 : -1.0;
-    double dp = c[C_DP_SUPPLY] - direction * p_L;
-    double root = dp / pow(dp * dp + c[C_DP_REG] * c[C_DP_REG], 0.25);
-    double flow = c[C_KQ] * x_v * root - c[C_A] * v - c[C_CT] * p_L + c[C_QD0];
+    double flow = load_flow(c, x_v, p_L) - c[C_A] * v - c[C_CT] * p_L + c[C_QD0];
     if (c[C_QDA] != 0.0) flow += c[C_QDA] * sin(c[C_WQ] * t);
     out[0] = v;
     out[1] = acc;
@@ -175,6 +187,16 @@ int ehss_plant_advance(const double *c, double t, double h, double u, double F_e
     return n;
 }
 
+int ehss_plant_step(const double *c, double *io)
+{
+    int n = ehss_plant_advance(c, io[0], io[1], io[2], io[3], (int)io[4], io + 5);
+    double u = io[2], u_max = c[C_U_MAX];
+    double x_v = c[C_KV] * (u > u_max ? u_max : (u < -u_max ? -u_max : u));
+    io[8] = x_v; /* Plant.flow at the new state */
+    io[9] = load_flow(c, x_v, io[7]);
+    return n;
+}
+
 /* The spool's free response e = x_v - x_cmd at tau (make_spool_events). */
 static double spool_free(const double *c, double e0, double c1, double c2, double tau)
 {
@@ -284,5 +306,14 @@ int ehss_plant_advance_valve(const double *c, double t, double h, double u, doub
             substep_n(c, ti, state, dt, x_cmd, F, k1, 5);
         }
     }
+    return n;
+}
+
+int ehss_plant_step_valve(const double *c, double *io)
+{
+    int n = ehss_plant_advance_valve(c, io[0], io[1], io[2], io[3], (int)io[4], io + 5);
+    double x_v = io[8], x_max = c[C_X_MAX];
+    io[10] = x_v; /* Plant.flow at the new state: the spool's opening, clipped */
+    io[11] = load_flow(c, x_v > x_max ? x_max : (x_v < -x_max ? -x_max : x_v), io[7]);
     return n;
 }
