@@ -7,7 +7,9 @@ Scenario: NDO-ANC on ``arctan_sine``, nominal plant, 1 ms steps, ``--stop`` seco
     same as the first run of a package in a process (unpacked into a fresh folder), (a2)
     the same as (a) with the FMI shim's fast values off (every get/set through Python),
     (a3) the same as (a) with the master's Python stepping loop instead of its compiled one
-    (:mod:`ehss_fmu.cosim.stepper`),
+    (:mod:`ehss_fmu.cosim.stepper`), (a4) the same as (a) with the FMI shim's compiled
+    steps off (``EHSS_NO_COMPILED_STEP=1``: every step through the slaves' Python,
+    :mod:`ehss_fmu.fmi.fast_step`; likewise (b2) for (b) and (d2) for (d)),
     (b) the FMU pair in a plain fmpy loop (Jacobi, reading the 4 connected outputs and
     y_d: 5 values per step; it unpacks the FMUs in every run), (c) the in-process
     core loop, (d) libcosim on the same ``.ssp``, (e) ``fmpy.ssp.simulate_ssp`` on it
@@ -546,16 +548,34 @@ def _wanted(rows: set[str] | None, key: str) -> bool:
 
 
 #: What ``--rows`` can name: the cases' keys without brackets, and the other sections.
-ROW_KEYS = ("a", "a1", "a2", "a3", "a-floor C", "a-floor pythonfmu")
-ROW_KEYS += ("b", "b-floor C", "b-floor pythonfmu", "c", "d", "d-floor C")
+ROW_KEYS = ("a", "a1", "a2", "a3", "a4", "a-floor C", "a-floor pythonfmu")
+ROW_KEYS += ("b", "b2", "b-floor C", "b-floor pythonfmu", "c", "d", "d2", "d-floor C")
 ROW_KEYS += ("d-floor pythonfmu", "e", "steps", "py", "accuracy")
 #: The rows whose set-up is large: their stepping-only rate is printed.
-STEADY = ("(a)", "(a3)", "(a-floor C)", "(a-floor pythonfmu)")
-STEADY += ("(b)", "(d)", "(b-floor C)", "(b-floor pythonfmu)")
+STEADY = ("(a)", "(a3)", "(a4)", "(a-floor C)", "(a-floor pythonfmu)")
+STEADY += ("(b)", "(b2)", "(d)", "(d2)", "(b-floor C)", "(b-floor pythonfmu)")
 STEADY += ("(d-floor C)", "(d-floor pythonfmu)")
 #: The rows that run on the calling thread only (libcosim steps on worker threads).
-ON_THREAD = ("(a)", "(a1)", "(a2)", "(a3)", "(a-floor C)", "(a-floor pythonfmu)")
-ON_THREAD += ("(b)", "(c)", "(b-floor C)", "(b-floor pythonfmu)")
+ON_THREAD = ("(a)", "(a1)", "(a2)", "(a3)", "(a4)", "(a-floor C)", "(a-floor pythonfmu)")
+ON_THREAD += ("(b)", "(b2)", "(c)", "(b-floor C)", "(b-floor pythonfmu)")
+
+
+def python_steps(run):
+    """``run`` with the FMI shim's compiled steps off (every step in the slaves' Python)."""
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    def case(t: float) -> None:
+        before = os.environ.get(NO_COMPILED_STEP)
+        os.environ[NO_COMPILED_STEP] = "1"
+        try:
+            run(t)
+        finally:
+            if before is None:
+                os.environ.pop(NO_COMPILED_STEP, None)
+            else:
+                os.environ[NO_COMPILED_STEP] = before
+
+    return case
 
 
 def _floor_summary(stop: float, runs: dict[str, tuple[float, float]], tag: str) -> None:
@@ -623,13 +643,16 @@ def measure(ssp: Path, stop: float, repeat: int, tag: str, rows: set[str] | None
         "(a1) our master, first run of package": lambda t: run_master(ssp, t, fresh=True),
         "(a2) our master, no fast values": lambda t: run_master(ssp, t, fast_values=False),
         "(a3) our master, Python stepping loop": lambda t: run_master(ssp, t, compiled_loop=False),
+        "(a4) our master, no compiled steps": python_steps(lambda t: run_master(ssp, t)),
         "(a-floor C) our master, null C": on_null(run_master, "C"),
         "(a-floor pythonfmu) our master, null": on_null(run_master, "pythonfmu"),
         "(b) FMU pair, plain fmpy loop": lambda t: plain_fmpy_loop(ssp, t),
+        "(b2) plain fmpy loop, no compiled steps": python_steps(lambda t: plain_fmpy_loop(ssp, t)),
         "(b-floor C) plain fmpy loop, null C": on_null(plain_fmpy_loop, "C", False),
         "(b-floor pythonfmu) plain fmpy loop, null": on_null(plain_fmpy_loop, "pythonfmu", False),
         "(c) in-process core loop": run_core,
         "(d) libcosim": lambda t: run_libcosim(ssp, t),
+        "(d2) libcosim, no compiled steps": python_steps(lambda t: run_libcosim(ssp, t)),
         "(d-floor C) libcosim, null C": on_null(run_libcosim, "C"),
         "(d-floor pythonfmu) libcosim, null": on_null(run_libcosim, "pythonfmu"),
         "(e) fmpy.ssp.simulate_ssp": lambda t: run_fmpy_ssp(fmpy_ssp, t),
@@ -687,9 +710,10 @@ def main() -> None:
     parser.add_argument(
         "--rows",
         default="all",
-        help="comma-separated rows to run, keys without brackets (a,a1,a2,b,b-floor C,"
-        "b-floor pythonfmu,c,d,d-floor C,d-floor pythonfmu,e), and 'steps' (step "
-        "costs), 'py' (the pure-Python child), 'accuracy'; default all",
+        help="comma-separated rows to run, keys without brackets ("
+        + ",".join(k for k in ROW_KEYS if k not in ("steps", "py", "accuracy"))
+        + "), and 'steps' (step costs), 'py' (the pure-Python child), 'accuracy'; "
+        "default all",
     )
     parser.add_argument("--only-python", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2LastSuccessfulTime,
+)
 
 from ehss_fmu.cosim.master import run_ssp
 from ehss_fmu.fmi.native import compiler
@@ -218,7 +223,12 @@ def test_a_served_get_is_answered_by_the_shim_not_by_python(
 ) -> None:
     """Change the slave's Python value of an output behind the host's back: a served
     fmi2GetReal still answers the slab's value (Python is not asked); with the fast values
-    off, and for a call that also names a parameter, Python answers."""
+    off, and for a call that also names a parameter, Python answers. (With the shim's
+    compiled steps on, the slave would first take its values from the slab, which the
+    compiled step wrote: they are off here, so that the poke shows who answers.)"""
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    monkeypatch.setenv(NO_COMPILED_STEP, "1")
     if not fast:
         monkeypatch.setenv(NO_FAST_VALUES, "1")
     fmu, folder = unpacked["plant"]
@@ -244,3 +254,50 @@ def test_dict_assigner_stores_by_name_and_refuses_a_wrong_count() -> None:
         store(values, (1.0, 2.0))
     dict_assigner(())(values, ())  # no names: nothing stored
     assert len(values) == 4
+
+
+def _probe_plant(unpacked, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[dict, list]:
+    """40 steps, reads, a saved state, 20 steps, the state restored, the 20 steps again."""
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    monkeypatch.setenv(NO_COMPILED_STEP, "" if compiled else "1")
+    fmu, folder = unpacked["plant"]
+    p = Instance(fmu, folder, name="probe")
+    p.fmu.enterInitializationMode()
+    p.set(u=2.5)
+    p.fmu.exitInitializationMode()
+    for k in range(40):
+        p.fmu.doStep(k * H, H)
+    out = {"at 40": p.get("y", "v", "p_L"), "mixed": p.get("y", "m", "Q_L")}
+    out["time"] = p.fmu.getRealStatus(fmi2LastSuccessfulTime)
+    state = p.fmu.getFMUstate()
+    for k in range(40, 60):
+        p.fmu.doStep(k * H, H)
+    out["on"] = p.get("y", "v", "p_L", "x_v", "Q_L")
+    p.fmu.setFMUstate(state)
+    out["restored"] = p.get("y", "v", "p_L")
+    for k in range(40, 60):
+        p.fmu.doStep(k * H, H)
+    out["replayed"] = p.get("y", "v", "p_L", "x_v", "Q_L")
+    p.fmu.freeFMUstate(state)
+    p.fmu.terminate()
+    said = [m for m in p.messages if m.startswith("compiled steps: ")]
+    p.close()
+    return out, said
+
+
+def test_a_plant_stepped_compiled_answers_as_stepped_in_python(
+    unpacked, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """After compiled steps (the shim's, fast_step.py) what Python answers is what the
+    steps made: a get forwarded to Python, fmi2LastSuccessfulTime, a saved FMU state
+    restored and stepped on; fmi2Terminate reports the count. The same calls with the
+    compiled steps off give the same values, bit for bit."""
+    fast, said = _probe_plant(unpacked, True, monkeypatch)
+    slow, said_slow = _probe_plant(unpacked, False, monkeypatch)
+    assert fast == slow
+    assert fast["time"] == 40 * H
+    assert fast["mixed"][0] == fast["at 40"][0] and fast["restored"] == fast["at 40"]
+    assert fast["replayed"] == fast["on"]
+    assert len(said) == 1 and said[0].startswith("compiled steps: 80 steps")
+    assert said_slow == []

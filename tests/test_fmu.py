@@ -353,6 +353,94 @@ def test_compiled_stepping_loop_equals_the_python_loop(
     assert (fast.error is None) == ("controller.y_ref" not in overrides)
 
 
+UNCERTAIN = [("plant", ROOT / "ssp" / "plant_uncertain.ssv")]
+#: Runs of the FMU pair with the shim's compiled steps and without: (package, parameter
+#: files, overrides, run_ssp keywords, the components that take compiled steps).
+COMPILED_CASES = {
+    "ndo_anc": ("ehss.ssp", [], {}, {}, {"plant", "controller"}),
+    "anc": ("ehss.ssp", [], {"controller.algorithm": "anc"}, {}, {"plant", "controller"}),
+    "bc, multisine": (
+        "ehss.ssp",
+        UNCERTAIN,
+        {"controller.algorithm": "bc", "controller.reference": "multisine"},
+        {},
+        {"plant", "controller"},
+    ),
+    "smc": ("ehss.ssp", [], {"controller.algorithm": "smc"}, {}, {"plant"}),
+    "pid": ("ehss.ssp", [], {"controller.algorithm": "pid"}, {}, {"plant"}),
+    "infeasible c_y (warned)": (
+        "ehss.ssp",
+        UNCERTAIN,
+        {"controller.reference": "sine", "controller.c_y": 0.85 * 0.06},
+        {},
+        {"plant", "controller"},
+    ),
+    "bound inputs": (
+        "ehss.ssp",
+        UNCERTAIN,
+        {"controller.reference": "sine", "controller.c_y_t": 0.05, "controller.c_y_lo_t": 0.04},
+        {},
+        {"plant", "controller"},
+    ),
+    "estimated v": (
+        "ehss.ssp",
+        [],
+        {"controller.velocity_source": "estimated"},
+        {},
+        {"plant"},
+    ),
+    "gauss-seidel, tight c_v": (
+        "ehss.ssp",
+        UNCERTAIN,
+        {
+            "controller.reference": "sine",
+            "controller.c_v": 1.05 * 0.06 * 2.0 * np.pi,
+            "controller.sample_delay": 0,
+        },
+        {"order": "gauss_seidel", "sequence": ["controller", "plant"]},
+        {"plant", "controller"},
+    ),
+    "start at 0.25 s": ("ehss.ssp", [], {}, {"start_time": 0.25}, {"plant", "controller"}),
+    # Noisy sensors in the plant; the controller estimates v and models the valve.
+    "rig": ("ehss_rig.ssp", [], {}, {}, set()),
+}
+
+
+def compiled_steps(result) -> dict[str, int]:
+    """Per component, the compiled steps its fmi2Terminate message reports."""
+    counts = {}
+    for name, _, message in result.log:
+        if message.startswith("compiled steps: "):
+            counts[name] = int(message.split()[2])
+    return counts
+
+
+@pytest.mark.parametrize("case", list(COMPILED_CASES))
+def test_compiled_steps_equal_the_python_steps(fmu_dir: Path, case: str, monkeypatch) -> None:
+    """The FMI shim's compiled steps (ehss_fmu/fmi/fast_step.py) and the slaves' Python
+    steps give the same run, bit for bit, in every column: where they apply (the shim
+    took nearly every step), where they give way to Python (the first step, block edges,
+    a bound's first warning, bound inputs, start times off zero) and where they do not
+    apply (noise, a valve model, an observer, the Python-only laws)."""
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    package, files, overrides, options, compiled = COMPILED_CASES[case]
+    stop = options.get("start_time", 0.0) + 0.6
+    runs = {}
+    for off in ("", "1"):
+        monkeypatch.setenv(NO_COMPILED_STEP, off)
+        runs[off] = run_ssp(fmu_dir / package, files, overrides, stop_time=stop, **options)
+        assert runs[off].error is None, runs[off].error
+    fast, slow = runs[""], runs["1"]
+    for name in slow.data.dtype.names:
+        np.testing.assert_array_equal(fast[name], slow[name], err_msg=name)
+    assert [m for m in fast.log if "compiled" not in m[2]] == slow.log
+    counts = compiled_steps(fast)
+    assert set(counts) == compiled, counts
+    assert all(n >= 590 for n in counts.values()), counts  # of 600 steps
+    assert compiled_steps(slow) == {}
+
+
 def test_committed_generated_files_are_current() -> None:
     """ssp/ and the README's variable tables equal what the core generates."""
     from ehss_fmu.fmi.generate import generated_files

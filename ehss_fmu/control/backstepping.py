@@ -61,6 +61,7 @@ import itertools
 import math
 from array import array
 from collections.abc import Sequence
+from typing import Any
 
 from ..model.params import PlantParams
 from ..scalar import clip
@@ -341,6 +342,16 @@ class Backstepping(Controller):
             (ctypes.c_double * n_s).from_buffer(self._kstate),
         )
         return self._kview
+
+    def kernel_parts(self) -> tuple[Any, Any, Any] | None:
+        """(law, constants, state): the compiled ``ehss_ctrl_step`` and the ctypes arrays it
+        steps on (inputs at ``kernel.IN_Y``, the jet after them, ``out_u`` and the
+        internals at ``kernel.OUT_U``), where :meth:`step` is exactly that call (compiled,
+        no valve model); else None. For a host that runs the same step itself (the FMI
+        shim's compiled step, ehss_fmu/fmi/fast_step.py)."""
+        if not self._compiled or self.valve is not None:
+            return None
+        return self._kview or self._kernel_view()
 
     def __getstate__(self) -> dict:
         """Picklable and deep-copyable: the ctypes views are rebuilt on the next step."""

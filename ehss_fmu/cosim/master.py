@@ -386,10 +386,13 @@ def run_ssp(
         links = _check(ssd, components, values)
         columns = _columns(ssd, components) if record is None else _named(components, record)
         _initialise(components, values, callbacks, t0, t0 + n_steps * h, sink)
-        return _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
+        result = _run(components, links, columns, t0, h, n_steps, order, sequence, sink, progress)
     finally:
+        logged = len(sink)
         for comp in components.values():
             comp.close()
+    result.log.extend(sink[logged:])  # what the FMUs said at fmi2Terminate
+    return result
 
 
 def _read_package(ssp: Path) -> Any:

@@ -9,15 +9,19 @@ body lived there.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from operator import itemgetter
 
 import numpy as np
 
+from ..control import kernel as control_kernel
 from ..control import make_controller
+from ..control.backstepping import Backstepping
 from ..control.gains import GAINS
 from ..control.step_range import check_step
 from ..signals import make_reference
+from . import fast_step
 from .controller_variables import BOUND_INPUTS, controller_groups, controller_table
 from .slave import EhssSlave, dict_assigner, first_non_finite
 from .variables import build_group
@@ -181,7 +185,8 @@ class ControllerSlave(EhssSlave):
             and block[2] <= k < block[2] + JET_BLOCK
         ):
             rows = self.reference.jet_rows(t_start + (k + np.arange(JET_BLOCK + 1)) * h)
-            block = (self.reference, h, k, rows)
+            # The same floats as one array too: the compiled step's (fast_step.py).
+            block = (self.reference, h, k, rows, np.array(rows, dtype=float))
             self.jet_block = block
         i = k - block[2]
         rows = block[3]
@@ -291,6 +296,56 @@ class ControllerSlave(EhssSlave):
                     f"bound {name} allows ({_describe(self.bounds, name)}); "
                     f"{self.controller.name} tracks the feasible part (docs/constraints.md)"
                 )
+
+    # --------------------------------------------- compiled steps (fast_step.py)
+    def compiled_step(self):
+        """The shim's controller step: a compiled backstepping law without the valve model
+        on a built-in reference, from the second step on, inside the current block."""
+        c, slots, block = self.controller, self._slots, self.jet_block
+        if not (self.ready and isinstance(c, Backstepping) and self.reference is not None):
+            return None
+        if slots is None or block is None or block[0] is not self.reference or block[1] != self.h:
+            return None
+        if self.bound_inputs is None:  # no step taken yet
+            return None
+        parts = c.kernel_parts()
+        if parts is None:
+            return None
+        law, constants, state = parts
+        slot = slots.slot_by_name
+        names = ("y", "v", "p_L", "u", "e", "y_d", "dy_d", *BOUND_INPUTS, *c.INTERNALS)
+        if any(name not in slot for name in names) or len(BOUND_INPUTS) > 16:
+            return None
+        layout = control_kernel.KERNEL_STATE
+        ctx = fast_step.ControllerContext()
+        saved = (ctypes.c_double * len(state))()
+        ctx.law, ctx.c = fast_step.address(law), fast_step.address(constants)
+        ctx.s = fast_step.address(state)
+        ctx.saved, ctx.n_state = fast_step.address(saved), len(state)
+        ctx.in_y, ctx.in_r0 = layout.index("in_y"), layout.index("in_r0")
+        ctx.out0 = control_kernel.OUT_U + 1
+        ctx.flags = layout.index("act1") if c.constrained else -1
+        ctx.needs_u = layout.index("needs_u")
+        ctx.warned = sum(1 << i for i, n in enumerate(fast_step.BOUND_NAMES) if n in self.warned)
+        ctx.uses_v = int(self.uses_v)
+        rows = block[4]
+        ctx.rows, ctx.block_k, ctx.block_n = rows.ctypes.data, block[2], JET_BLOCK
+        ctx.h, ctx.t_start, ctx.tolerance = self.h, self.start_time, GRID_TOLERANCE
+        ctx.slot_y, ctx.slot_v, ctx.slot_p = slot["y"], slot["v"], slot["p_L"]
+        ctx.slot_u, ctx.slot_e, ctx.slot_yd, ctx.slot_dyd = (
+            slot["u"],
+            slot["e"],
+            slot["y_d"],
+            slot["dy_d"],
+        )
+        key = self.bound_inputs if len(BOUND_INPUTS) > 1 else (self.bound_inputs,)
+        ctx.n_bounds = len(BOUND_INPUTS)
+        for i, (name, value) in enumerate(zip(BOUND_INPUTS, key, strict=True)):
+            ctx.slot_bound[i], ctx.bound_key[i] = slot[name], value
+        ctx.n_internals = len(c.INTERNALS)
+        for i, name in enumerate(c.INTERNALS):
+            ctx.slot_internal[i] = slot[name]
+        return "ehss_fast_controller_step", ctx, (c, law, constants, state, saved, rows)
 
 
 def _describe(bounds, name: str) -> str:

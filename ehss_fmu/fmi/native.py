@@ -160,7 +160,7 @@ def compile_shim(out: Path, libpython_path: str | None = None) -> Path:
     subprocess.run(
         [cc, "-shared", "-fPIC", "-O2", "-Wall",
          f'-DEHSS_PY_VERSION="{python_version()}"', f'-DEHSS_LIBPYTHON_BUILD="{lib}"',
-         f"-I{fmi_headers()}", "-o", str(shim), str(SHIM_SOURCE), "-ldl", "-lpthread"],
+         f"-I{fmi_headers()}", "-o", str(shim), str(SHIM_SOURCE), "-ldl", "-lpthread", "-lm"],
         check=True, capture_output=True, text=True,
     )  # fmt: skip
     return shim

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from ..model.plant import Plant, PlantModel
 from ..model.sensors import Sensors
+from . import fast_step
 from .plant_variables import PLANT_GROUPS, plant_table
 from .slave import EhssSlave
 from .variables import build_group
@@ -63,3 +64,41 @@ class PlantSlave(EhssSlave):
             self.log_error(f"plant: {exc}")
             return False
         return True
+
+    # --------------------------------------------- compiled steps (fast_step.py)
+    def compiled_step(self):
+        """The shim's plant step: the compiled kernel's, without sensor noise."""
+        plant, sensors, slots = self.plant, self.sensors, self._slots
+        if plant is None or sensors is None or sensors.noisy or slots is None:
+            return None
+        raw = getattr(plant.model.advance, "raw", None)  # the compiled kernel's, if in use
+        if raw is None:
+            return None
+        function, constants = raw
+        ctx = fast_step.PlantContext()
+        ctx.advance = fast_step.address(function)
+        ctx.c = fast_step.address(constants)
+        slot = slots.slot_by_name
+        for field in ("u", "F_ext", "y", "v", "p_L", "x_v", "Q_L", "y_m", "p_L_m"):
+            if field not in slot:
+                return None
+        ctx.slot_u, ctx.slot_F = slot["u"], slot["F_ext"]
+        ctx.slot_y, ctx.slot_v, ctx.slot_p = slot["y"], slot["v"], slot["p_L"]
+        ctx.slot_xv, ctx.slot_Q = slot["x_v"], slot["Q_L"]
+        ctx.slot_ym, ctx.slot_pm = slot["y_m"], slot["p_L_m"]
+        ctx.res_y = sensors.params.resolution_y
+        ctx.res_p = sensors.params.resolution_p
+        state = plant.state + plant.spool if plant.model.has_valve else plant.state
+        ctx.n = len(state)
+        for i, x in enumerate(state):
+            ctx.state[i] = x
+        return "ehss_fast_plant_step", ctx, (function, constants)
+
+    def after_compiled_steps(self) -> None:
+        """The plant's state (and spool) from the context the shim stepped."""
+        assert self._armed is not None and self.plant is not None
+        ctx = self._armed[0]
+        self.plant.state = (ctx.state[0], ctx.state[1], ctx.state[2])
+        if ctx.n == 5:
+            self.plant.spool = (ctx.state[3], ctx.state[4])
+        self.plant.forget_flow()

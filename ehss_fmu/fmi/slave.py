@@ -52,6 +52,7 @@ from pythonfmu.enums import Fmi2Status
 
 from .. import __version__
 from ..experiment import START_TIME, STEP_SIZE, STOP_TIME
+from . import fast_step
 from .variables import Variable
 
 _TYPES = {"Real": Real, "Integer": Integer, "String": String}
@@ -83,11 +84,15 @@ class _FastValues(ctypes.Structure):
         ("values", ctypes.POINTER(ctypes.c_double)),
         ("slot", ctypes.POINTER(ctypes.c_int)),
         ("attached", ctypes.c_int),
+        ("stepped", ctypes.c_int),  # point 11 (fast_step.py)
+        ("step", ctypes.c_void_p),
+        ("ctx", ctypes.c_void_p),
+        ("compiled", ctypes.c_longlong),
     ]
 
 
-def offered_slab(resources: str | None, model_identifier: str) -> Any:
-    """The FMI shim's slab for the slave being created, or None.
+def offered_slab(resources: str | None, model_identifier: str) -> tuple[Any, Any] | None:
+    """The FMI shim's slab for the slave being created and the shim (ctypes), or None.
 
     None without a shim (no linux64 shim loaded beside ``resources``, an older shim
     without ``ehss_fast_values``, another platform), when the shim offers none (no
@@ -110,9 +115,9 @@ def offered_slab(resources: str | None, model_identifier: str) -> Any:
     if not pointer:
         return None
     slab = pointer.contents
-    if slab.magic != _FAST_MAGIC or slab.version != 1 or slab.n <= 0:
+    if slab.magic != _FAST_MAGIC or slab.version != 2 or slab.n <= 0:
         return None
-    return slab
+    return slab, lib
 
 
 def _tuple_getter(names: tuple[str, ...]) -> Any:
@@ -143,7 +148,10 @@ class _Slots:
     ``struct`` call moves each group (about 1 us for the controller's 31 outputs).
     """
 
-    def __init__(self, slab: Any, inputs: list[tuple[int, str]], outputs: list[tuple[int, str]]):
+    def __init__(
+        self, slab: Any, lib: Any, inputs: list[tuple[int, str]], outputs: list[tuple[int, str]]
+    ):
+        self.slab, self.lib = slab, lib
         # The slots as a typed array over the shim's memory (it lives as long as the
         # instance, which outlives this slave).
         array_type = ctypes.c_double * slab.n
@@ -154,8 +162,12 @@ class _Slots:
         self.in_names = tuple(name for _, name in inputs)
         self.out_names = tuple(name for _, name in outputs)
         self.slot_of = {vr: k for k, (vr, _) in enumerate(inputs + outputs)}
+        #: Variable name -> slot (the compiled steps' contexts name their slots).
+        self.slot_by_name = {name: k for k, (_, name) in enumerate(inputs + outputs)}
         for vr, k in self.slot_of.items():
             slab.slot[vr] = k
+        self._all = struct.Struct(f"{len(inputs) + len(outputs)}d")
+        self._store_all = dict_assigner(self.in_names + self.out_names)
         self._inputs = struct.Struct(f"{len(inputs)}d")
         self._outputs = struct.Struct(f"{len(outputs)}d")
         self._out_offset = 8 * len(inputs)
@@ -171,6 +183,10 @@ class _Slots:
         store = dict_assigner(self.in_names)
         unpack, view = self._inputs.unpack_from, self.bytes
         return lambda values: store(values, unpack(view))
+
+    def pull_all(self, values: dict[str, Any]) -> None:
+        """Every served variable from the slab into ``values`` (after compiled steps)."""
+        self._store_all(values, self._all.unpack_from(self.bytes))
 
     def push_outputs(self, values: dict[str, Any]) -> None:
         """Outputs from ``values`` into the slab (where the shim answers the host)."""
@@ -234,9 +250,12 @@ class EhssSlave(Fmi2Slave):
                 (inputs if var.causality == "input" else outputs).append((vr, var.name))
         #: The FMI shim's value slots (module docstring), or None: every call in Python.
         self._slots: _Slots | None = None
-        slab = offered_slab(self.resources, self.modelName or type(self).__name__)
-        if slab is not None and all(vr < slab.n for vr, _ in inputs + outputs):
-            self._slots = _Slots(slab, inputs, outputs)
+        #: What the armed compiled step's context points into (fast_step.py), kept alive.
+        self._armed: tuple | None = None
+        offer = offered_slab(self.resources, self.modelName or type(self).__name__)
+        if offer is not None and all(vr < offer[0].n for vr, _ in inputs + outputs):
+            slab, lib = offer
+            self._slots = _Slots(slab, lib, inputs, outputs)
             self._slots.push_all(self.values)
             slab.attached = 1
 
@@ -281,6 +300,7 @@ class EhssSlave(Fmi2Slave):
         names = self._real_names
         values = self.values
         if self._slots is not None:  # a host may have set served inputs in the slab
+            self.sync()
             self._slots.pull_inputs(values)
         try:
             return [values[names[vr]] for vr in vrs]
@@ -316,16 +336,71 @@ class EhssSlave(Fmi2Slave):
         slots.pull_inputs(self.values)
         self.on_exit_initialization_mode()  # an exception is fmi2Fatal: no outputs then
         slots.push_outputs(self.values)
+        self.arm()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """fmi2DoStep: :meth:`on_do_step` between the slab exchange (see above)."""
+        """fmi2DoStep: :meth:`on_do_step` between the slab exchange (see above); then the
+        compiled step is armed for the next step, where it applies."""
         slots = self._slots
         if slots is None:
             return self.on_do_step(current_time, step_size)
+        self.sync()
         slots.pull_inputs(self.values)
         ok = self.on_do_step(current_time, step_size)  # an exception is fmi2Fatal
         slots.push_outputs(self.values)  # also after a refused step: as the dict shows
+        self.arm()
         return ok
+
+    # ------------------------------------------------- compiled steps (fast_step.py)
+    def compiled_step(self) -> tuple[str, Any, tuple] | None:
+        """(the shim's step function, its filled context, what the context points into)
+        for the next step, or None: that step stays in Python. Subclasses decide."""
+        return None
+
+    def after_compiled_steps(self) -> None:
+        """Bring the core objects up to date after compiled steps (the slab's outputs are
+        in ``values`` already). Subclasses whose state the context holds implement it."""
+
+    def arm(self) -> None:
+        """Arm the compiled step for the next fmi2DoStep, or disarm it."""
+        slots = self._slots
+        if slots is None:
+            return
+        slab = slots.slab
+        slab.step = None  # first: the context may change below
+        self._armed = None
+        if fast_step.switched_off():
+            return
+        offer = self.compiled_step()
+        if offer is None:
+            return
+        function, ctx, keep = offer
+        step = fast_step.shim_step(slots.lib, function)
+        if step is None:
+            return
+        self._armed = (ctx, keep)
+        slab.ctx = ctypes.addressof(ctx)
+        slab.step = step
+
+    def terminate(self) -> None:
+        """fmi2Terminate: says how many steps the shim took compiled (status OK: only a
+        host that turned logging on sees it)."""
+        slots = self._slots
+        if slots is not None and slots.slab.compiled:
+            self.log(
+                f"compiled steps: {slots.slab.compiled} steps taken by the FMI shim's "
+                f"compiled step ({fast_step.NO_COMPILED_STEP}=1 keeps every step in Python)"
+            )
+
+    def sync(self) -> None:
+        """After compiled steps: the slab's values into ``values``, then the core objects
+        (:meth:`after_compiled_steps`). Called before the Python side reads anything."""
+        slots = self._slots
+        if slots is None or not slots.slab.stepped:
+            return
+        slots.pull_all(self.values)
+        self.after_compiled_steps()
+        slots.slab.stepped = 0
 
     def on_exit_initialization_mode(self) -> None:
         """Validate the parameters, build the core objects, compute the outputs at t_0."""
@@ -347,6 +422,7 @@ class EhssSlave(Fmi2Slave):
     def _get_fmu_state(self) -> dict[str, Any]:
         """A deep copy of the variables and core objects (fmi2GetFMUstate)."""
         if self._slots is not None:
+            self.sync()
             self._slots.pull_inputs(self.values)
         return copy.deepcopy(
             {"values": self.values, **{name: getattr(self, name) for name in self.STATE_ATTRS}}
@@ -355,12 +431,16 @@ class EhssSlave(Fmi2Slave):
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         """Restore a state (fmi2SetFMUstate); the state object stays reusable."""
         state = copy.deepcopy(state)
+        if self._slots is not None:
+            self._slots.slab.step = None  # its context points into the objects replaced
+            self._slots.slab.stepped = 0  # what they did is replaced too
         self.values.clear()  # in place: the variable getters/setters close over this dict
         self.values.update(state.pop("values"))
         for name, value in state.items():
             setattr(self, name, value)
         if self._slots is not None:
             self._slots.push_all(self.values)
+            self.arm()
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:

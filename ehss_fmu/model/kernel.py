@@ -61,7 +61,9 @@ def make_advance(constants: dict[str, float], valve: bool = False):
     ``valve``: the step with the spool's dynamics, state (y, v, p_L, x_v, w_v). The call
     goes through ``ehss_plant_step``: the arguments in one array, no ctypes argtypes.
     ``advance.flow()`` returns the last step's (x_v [m], Q_L [m3/s]) at its new state,
-    what :meth:`ehss_fmu.model.plant.Plant.flow` computes there.
+    what :meth:`ehss_fmu.model.plant.Plant.flow` computes there; ``advance.raw`` is
+    (``ehss_plant_step`` or ``ehss_plant_step_valve``, the constants array), for a host
+    that calls the kernel itself (the FMI shim's compiled step).
     """
     lib = _load()
     if lib is None:
@@ -85,6 +87,7 @@ def make_advance(constants: dict[str, float], valve: bool = False):
             return io5[5], io5[6], io5[7], io5[8], io5[9]
 
         advance_valve.flow = lambda: (io5[10], io5[11])  # type: ignore[attr-defined]
+        advance_valve.raw = (fn5, c)  # type: ignore[attr-defined]
         return advance_valve
     fn = lib.ehss_plant_step
     io = (ctypes.c_double * 10)()
@@ -98,4 +101,5 @@ def make_advance(constants: dict[str, float], valve: bool = False):
         return io[5], io[6], io[7]
 
     advance.flow = lambda: (io[8], io[9])  # type: ignore[attr-defined]
+    advance.raw = (fn, c)  # type: ignore[attr-defined]
     return advance

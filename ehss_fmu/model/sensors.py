@@ -45,6 +45,11 @@ class Sensors:
         self._noisy = p.noise_y > 0.0 or p.noise_p > 0.0
         self.reset()
 
+    @property
+    def noisy(self) -> bool:
+        """True if a sample adds noise (a noise standard deviation is > 0)."""
+        return self._noisy
+
     def reset(self) -> None:
         """Restart the noise sequence from the seed."""
         self.rng = random.Random(self.params.seed)

@@ -75,6 +75,16 @@
  * 10. Thread states. pythonfmu takes the GIL with PyGILState_Ensure/Release around each
  *    call; on a host thread without a Python thread state that creates and destroys one
  *    every time. The shim keeps one per calling thread instead (keep_thread_state).
+ * 11. Compiled steps. A slave may arm a step of this shim for its next fmi2DoStep
+ *    (FastValues.step and .ctx; ehss_fmu/fmi/fast_step.py): the plant's kernel step
+ *    without sensor noise, the controller's compiled backstepping law on a block of
+ *    reference samples. fmi2DoStep calls it after its own checks; it repeats the slave's
+ *    Python step operand for operand, on the slab, without entering Python, and where that
+ *    step would do anything else (an input or a result it would refuse, a warning, a
+ *    changed bound input, a sample outside the block) it changes nothing and the call is
+ *    forwarded as before. After a compiled step `stepped` is set; the slave brings its
+ *    Python side up to date from the slab before it next runs. fmi2LastSuccessfulTime is
+ *    answered here after a compiled step (pythonfmu did not see it).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -489,15 +499,22 @@ typedef struct {
 } Header;
 static const char MAGIC[8] = {'E', 'H', 'S', 'S', 'S', 'T', '0', '1'};
 
-/* Point 9. The layout is shared with ehss_fmu/fmi/slave.py (_FastValues): keep both. */
+/* Points 9 and 11. The layout is shared with ehss_fmu/fmi/slave.py (_FastValues): keep
+ * both. */
 #define FAST_MAGIC "EHSSFV01"
+/* Point 11: a step done here; 0 done, else nothing changed and the step is forwarded. */
+typedef int (*FastStep)(void *ctx, double *values, double t, double h);
 typedef struct {
     char magic[8];
-    int version;            /* 1 */
+    int version;            /* 2 */
     int n;                  /* value references 0 .. n-1 (the variable table's) */
     double *values;         /* n slots of values (the slave chooses the layout) */
     int *slot;              /* n: the slot of each value reference; -1 = not served */
     int attached;           /* set to 1 by the slave once values and slot are filled */
+    int stepped;            /* point 11: set here after a compiled step; the slave clears it */
+    FastStep step;          /* point 11: set by the slave (NULL: every step forwarded) */
+    void *ctx;              /* its argument */
+    long long compiled;     /* point 11: the compiled steps of this slave */
 } FastValues;
 
 /* One instance: the host's callbacks, ours for the real FMU, the worst logged status,
@@ -513,6 +530,8 @@ typedef struct Wrap {
     char lost_in[64];        /* the call that returned fmi2Fatal */
     Saved *states;
     FastValues fast;         /* point 9; its arrays follow the struct in one allocation */
+    int last_fast;           /* point 11: the last step was a compiled one, ending at */
+    double last_time;        /* this time (fmi2LastSuccessfulTime) */
     struct Wrap *next;
 } Wrap;
 
@@ -783,7 +802,7 @@ __attribute__((visibility("default"))) FastValues *ehss_fast_values(void) { retu
 
 static void init_fast(Wrap *w, size_t n) {
     memcpy(w->fast.magic, FAST_MAGIC, sizeof w->fast.magic);
-    w->fast.version = 1;
+    w->fast.version = 2;
     w->fast.n = (int)n;
     w->fast.values = n ? (double *)(w + 1) : NULL;
     w->fast.slot = n ? (int *)(w->fast.values + n) : NULL;
@@ -793,6 +812,11 @@ static void init_fast(Wrap *w, size_t n) {
  * offered afresh and served only if the new slave attaches it. */
 static void offer_fast(Wrap *w) {
     w->fast.attached = 0;
+    w->fast.step = NULL; /* the old slave's context dies with it */
+    w->fast.ctx = NULL;
+    w->fast.stepped = 0;
+    w->fast.compiled = 0;
+    w->last_fast = 0;
     for (int i = 0; i < w->fast.n; i++) w->fast.slot[i] = -1;
     pending = w->fast.n ? &w->fast : NULL;
 }
@@ -823,6 +847,109 @@ static int fast_set(Wrap *w, const fmi2ValueReference vr[], size_t n, const fmi2
     const int *slot = w->fast.slot;
     for (size_t i = 0; i < n; i++) values[slot[vr[i]]] = v[i];
     return 1;
+}
+
+/* ------------------------------------------------------------------ compiled steps */
+/* Point 11. The contexts are shared with ehss_fmu/fmi/fast_step.py: keep both layouts.
+ * Each step repeats its slave's Python step for the case the slave armed it for, operand
+ * for operand, and gives up (returns 1, nothing changed) wherever that step would do
+ * anything else: a bad input, an error, a warning, a sample outside the reference block. */
+
+/* The plant (PlantSlave.on_do_step, Plant.step, PlantSlave._publish) without noise. */
+typedef struct {
+    int (*advance)(const double *c, double *io); /* ehss_plant_step(_valve) */
+    const double *c;                             /* its constants */
+    int n;                                       /* 3 states, or 5 with the spool */
+    int slot_u, slot_F;                          /* inputs */
+    int slot_y, slot_v, slot_p, slot_xv, slot_Q, slot_ym, slot_pm; /* outputs */
+    double res_y, res_p;                         /* sensor resolutions (0: none) */
+    double state[5];                             /* the plant's state, kept here */
+} PlantCtx;
+
+static double quantise(double x, double resolution) {
+    return resolution <= 0.0 ? x : resolution * floor(x / resolution + 0.5);
+}
+
+__attribute__((visibility("default"))) int ehss_fast_plant_step(void *ctx, double *values,
+                                                                double t, double h) {
+    PlantCtx *x = ctx;
+    double u = values[x->slot_u], F = values[x->slot_F];
+    if (!isfinite(u) || !isfinite(F)) return 1;
+    double io[12] = {t, h, u, F, 0.0};
+    memcpy(io + 5, x->state, sizeof(double) * x->n);
+    x->advance(x->c, io);
+    for (int i = 0; i < x->n; i++)
+        if (!isfinite(io[5 + i])) return 1;
+    memcpy(x->state, io + 5, sizeof(double) * x->n);
+    values[x->slot_y] = io[5];
+    values[x->slot_v] = io[6];
+    values[x->slot_p] = io[7];
+    values[x->slot_xv] = io[5 + x->n];
+    values[x->slot_Q] = io[6 + x->n];
+    values[x->slot_ym] = quantise(io[5], x->res_y);
+    values[x->slot_pm] = quantise(io[7], x->res_p);
+    return 0;
+}
+
+/* The controller (ControllerSlave._do_step with a compiled backstepping law, no valve
+ * model, a built-in reference, after the first step). */
+#define MAX_BOUND_INPUTS 16
+#define MAX_INTERNALS 32
+typedef struct {
+    double (*law)(const double *c, double *s); /* ehss_ctrl_step */
+    const double *c;
+    double *s;                     /* the law's state */
+    double *saved;                 /* room for a copy of it */
+    int n_state;
+    int in_y, in_r0, out0;         /* indices in s */
+    int flags;                     /* index in s of the three governor flags; -1: none */
+    int needs_u;                   /* index in s of the c_u flag */
+    int warned;                    /* bits 0-3: c_y, c_v, c_p, c_u already reported */
+    int uses_v;
+    const double *rows;            /* jets of samples block_k .. block_k + block_n, 4 each */
+    long long block_k, block_n;
+    double h, t_start, tolerance;  /* the fixed step, t_start, GRID_TOLERANCE */
+    int slot_y, slot_v, slot_p;
+    int slot_u, slot_e, slot_yd, slot_dyd;
+    int n_bounds;
+    int slot_bound[MAX_BOUND_INPUTS];
+    double bound_key[MAX_BOUND_INPUTS];
+    int n_internals;
+    int slot_internal[MAX_INTERNALS];
+} ControllerCtx;
+
+__attribute__((visibility("default"))) int ehss_fast_controller_step(void *ctx, double *values,
+                                                                     double t, double h) {
+    ControllerCtx *x = ctx;
+    if (h != x->h && !(fabs(h - x->h) <= 1e-9 * fmax(fabs(h), fabs(x->h)))) return 1;
+    double y = values[x->slot_y], v = values[x->slot_v], p = values[x->slot_p];
+    if (!(isfinite(y) && isfinite(p) && (isfinite(v) || !x->uses_v))) return 1;
+    for (int i = 0; i < x->n_bounds; i++)
+        if (!(values[x->slot_bound[i]] == x->bound_key[i])) return 1;
+    if (t <= x->t_start + 0.5 * h) return 1; /* the first step checks the initial state */
+    double k = nearbyint((t - x->t_start) / x->h); /* Python's round: half to even */
+    if (fabs(x->t_start + k * x->h - t) > x->tolerance * x->h) return 1;
+    if (!(k >= (double)x->block_k && k < (double)(x->block_k + x->block_n))) return 1;
+    const double *jet = x->rows + 4 * (long long)(k - (double)x->block_k), *next = jet + 4;
+    double *s = x->s;
+    memcpy(x->saved, s, sizeof(double) * x->n_state);
+    s[x->in_y] = y, s[x->in_y + 1] = v, s[x->in_y + 2] = p;
+    for (int j = 0; j < 4; j++) s[x->in_r0 + j] = jet[j];
+    double u = x->law(x->c, s);
+    int shaped = 0;
+    if (x->flags >= 0)
+        shaped = (s[x->flags] != 0.0) | (s[x->flags + 1] != 0.0) << 1 |
+                 (s[x->flags + 2] != 0.0) << 2 | (s[x->needs_u] != 0.0) << 3;
+    if ((shaped & ~x->warned) || !isfinite(u)) { /* a warning or an error: Python's */
+        memcpy(s, x->saved, sizeof(double) * x->n_state);
+        return 1;
+    }
+    values[x->slot_u] = u;
+    values[x->slot_e] = y - jet[0];
+    for (int i = 0; i < x->n_internals; i++) values[x->slot_internal[i]] = s[x->out0 + i];
+    values[x->slot_yd] = next[0];
+    values[x->slot_dyd] = next[1];
+    return 0;
 }
 
 static void instantiate_failed(const fmi2CallbackFunctions *cb, fmi2String name,
@@ -1082,6 +1209,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
     if (!w || !(p = unknown_state(w, call, s))) return fmi2Error;
     REAL(fmi2SetFMUstate);
     if (!f_) return fmi2Error;
+    w->last_fast = 0;
     return judged(w, call, f_(w->real, p->real), p->phase); /* the machine state too */
 }
 
@@ -1247,8 +1375,17 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
         refuse(w, "%s: communicationStepSize = %g s must be > 0 and finite", call, h);
         return fmi2Error;
     }
+    /* Point 11: the slave's compiled step, where it has armed one and takes this step. */
+    if (w->fast.attached && w->fast.step && w->fast.step(w->fast.ctx, w->fast.values, t, h) == 0) {
+        w->fast.stepped = 1;
+        w->fast.compiled++;
+        w->last_fast = 1;
+        w->last_time = t + h;
+        return fmi2OK;
+    }
     REAL(fmi2DoStep);
     if (!f_) return fmi2Error;
+    w->last_fast = 0;
     fmi2Status st = judged(w, call, f_(w->real, t, h, no_prior), STEP_COMPLETE);
     if (st == fmi2Discard) w->phase = STEP_FAILED;
     return st;
@@ -1263,8 +1400,16 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
     return fmi2Error;
 }
 
+/* fmi2LastSuccessfulTime after a compiled step (point 11): pythonfmu never saw that step. */
+#define FAST_TIME                                                             \
+    if (k == fmi2LastSuccessfulTime && w->last_fast) {                       \
+        *v = w->last_time;                                                   \
+        return fmi2OK;                                                       \
+    }
+#define NO_HOOK
+
 /* Status queries: pythonfmu answers fmi2LastSuccessfulTime; the rest it refuses. */
-#define STATUS(name, ctype, zero)                                             \
+#define STATUS(name, ctype, zero, hook)                                       \
     fmi2Status name(fmi2Component c, const fmi2StatusKind k, ctype *v) {     \
         if (v) *v = zero;                                                    \
         Wrap *w = admit(checked(c, #name), #name, STATUS_QUERY);             \
@@ -1273,6 +1418,7 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
             refuse(w, "%s: the value pointer is NULL", #name);               \
             return fmi2Error;                                                \
         }                                                                    \
+        hook                                                                 \
         REAL(name);                                                          \
         if (!f_) return fmi2Error;                                           \
         int before = w->phase; /* a refused query changes no state */       \
@@ -1280,8 +1426,8 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
         if (st == fmi2Error) w->phase = before;                              \
         return st;                                                           \
     }
-STATUS(fmi2GetStatus, fmi2Status, fmi2Error)
-STATUS(fmi2GetRealStatus, fmi2Real, 0.0)
-STATUS(fmi2GetIntegerStatus, fmi2Integer, 0)
-STATUS(fmi2GetBooleanStatus, fmi2Boolean, fmi2False)
-STATUS(fmi2GetStringStatus, fmi2String, "")
+STATUS(fmi2GetStatus, fmi2Status, fmi2Error, NO_HOOK)
+STATUS(fmi2GetRealStatus, fmi2Real, 0.0, FAST_TIME)
+STATUS(fmi2GetIntegerStatus, fmi2Integer, 0, NO_HOOK)
+STATUS(fmi2GetBooleanStatus, fmi2Boolean, fmi2False, NO_HOOK)
+STATUS(fmi2GetStringStatus, fmi2String, "", NO_HOOK)
