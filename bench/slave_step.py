@@ -5,9 +5,11 @@ the controller on ``arctan_sine`` with its inputs held at their start values, so
 commands its limit), then stepped ``--steps`` times through the raw ctypes function
 (``fmi2DoStep`` without fmpy's wrapper), interleaved over ``--repeat`` rounds with two bare
 ``pythonfmu.Fmi2Slave`` FMUs that register the same connected variables and do nothing in
-``do_step`` (bench/cosim.py's null pythonfmu pair). Then the in-process pieces of a step
-(no FMI): the plant's ``Plant.step`` and ``flow``, the sensors, the reference jet, the
-controller's ``step`` and the copy of its internals; and the two slave classes built
+``do_step`` (bench/cosim.py's null pythonfmu pair); ours take the FMI shim's compiled
+steps where they apply (``EHSS_NO_COMPILED_STEP=1``: every step through the slaves'
+Python). Then the in-process pieces of a step (no FMI): the plant's ``Plant.step`` and
+``flow``, the sensors, the reference jet, the controller's ``step`` and the copy of its
+internals; and the two slave classes built
 in-process in a closed loop on ``arctan_sine``, each ``do_step`` beside the core step inside
 it (their difference: the slave's own Python). Prints best and median per call [us].
 
