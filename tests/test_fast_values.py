@@ -275,6 +275,7 @@ def _probe_plant(unpacked, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> t
         p.fmu.doStep(k * H, H)
     out["on"] = p.get("y", "v", "p_L", "x_v", "Q_L")
     p.fmu.setFMUstate(state)
+    out["time after restore"] = p.fmu.getRealStatus(fmi2LastSuccessfulTime)
     out["restored"] = p.get("y", "v", "p_L")
     for k in range(40, 60):
         p.fmu.doStep(k * H, H)
@@ -296,7 +297,7 @@ def test_a_plant_stepped_compiled_answers_as_stepped_in_python(
     fast, said = _probe_plant(unpacked, True, monkeypatch)
     slow, said_slow = _probe_plant(unpacked, False, monkeypatch)
     assert fast == slow
-    assert fast["time"] == 40 * H
+    assert fast["time"] == 40 * H and fast["time after restore"] == 59 * H + H
     assert fast["mixed"][0] == fast["at 40"][0] and fast["restored"] == fast["at 40"]
     assert fast["replayed"] == fast["on"]
     assert len(said) == 1 and said[0].startswith("compiled steps: 80 steps")

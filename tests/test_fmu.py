@@ -441,6 +441,25 @@ def test_compiled_steps_equal_the_python_steps(fmu_dir: Path, case: str, monkeyp
     assert compiled_steps(slow) == {}
 
 
+def test_compiled_steps_give_way_to_pythons_errors(fmu_dir: Path, monkeypatch) -> None:
+    """A sensor resolution so fine that y / resolution overflows: Python's quantisation
+    raises (math.floor of inf) and the plant refuses the step with fmi2Error. The
+    compiled step gives that step to Python: the same error, the same samples."""
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    runs = {}
+    for off in ("", "1"):
+        monkeypatch.setenv(NO_COMPILED_STEP, off)
+        runs[off] = run_ssp(
+            fmu_dir / "ehss.ssp", overrides={"plant.resolution_p": 1e-306}, stop_time=0.05
+        )
+    fast, slow = runs[""], runs["1"]
+    assert slow.error is not None and "plant" in slow.error
+    assert fast.error == slow.error
+    for name in slow.data.dtype.names:
+        np.testing.assert_array_equal(fast[name], slow[name], err_msg=name)
+
+
 def test_committed_generated_files_are_current() -> None:
     """ssp/ and the README's variable tables equal what the core generates."""
     from ehss_fmu.fmi.generate import generated_files

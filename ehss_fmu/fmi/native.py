@@ -158,7 +158,7 @@ def compile_shim(out: Path, libpython_path: str | None = None) -> Path:
         raise RuntimeError(f"libpython path {lib!r} cannot be compiled into the shim")
     shim = out / "shim.so"
     subprocess.run(
-        [cc, "-shared", "-fPIC", "-O2", "-Wall",
+        [cc, "-shared", "-fPIC", "-O2", "-Wall", "-ffp-contract=off",
          f'-DEHSS_PY_VERSION="{python_version()}"', f'-DEHSS_LIBPYTHON_BUILD="{lib}"',
          f"-I{fmi_headers()}", "-o", str(shim), str(SHIM_SOURCE), "-ldl", "-lpthread", "-lm"],
         check=True, capture_output=True, text=True,

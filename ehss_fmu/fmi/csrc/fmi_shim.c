@@ -531,7 +531,8 @@ typedef struct Wrap {
     Saved *states;
     FastValues fast;         /* point 9; its arrays follow the struct in one allocation */
     int last_fast;           /* point 11: the last step was a compiled one, ending at */
-    double last_time;        /* this time (fmi2LastSuccessfulTime) */
+    double last_time;        /* this time (fmi2LastSuccessfulTime; pythonfmu keeps its own
+                                through fmi2SetFMUstate and fmi2Reset, and so does this) */
     struct Wrap *next;
 } Wrap;
 
@@ -816,7 +817,6 @@ static void offer_fast(Wrap *w) {
     w->fast.ctx = NULL;
     w->fast.stepped = 0;
     w->fast.compiled = 0;
-    w->last_fast = 0;
     for (int i = 0; i < w->fast.n; i++) w->fast.slot[i] = -1;
     pending = w->fast.n ? &w->fast : NULL;
 }
@@ -866,6 +866,13 @@ typedef struct {
     double state[5];                             /* the plant's state, kept here */
 } PlantCtx;
 
+/* Python's round() of a float: to the nearest integer, ties to even, in any FPU mode. */
+static double round_half_even(double x) {
+    double r = floor(x), d = x - r;
+    if (d > 0.5 || (d == 0.5 && fmod(r, 2.0) != 0.0)) r += 1.0;
+    return r;
+}
+
 static double quantise(double x, double resolution) {
     return resolution <= 0.0 ? x : resolution * floor(x / resolution + 0.5);
 }
@@ -880,6 +887,10 @@ __attribute__((visibility("default"))) int ehss_fast_plant_step(void *ctx, doubl
     x->advance(x->c, io);
     for (int i = 0; i < x->n; i++)
         if (!isfinite(io[5 + i])) return 1;
+    /* Python's math.floor raises on an infinite quotient (a tiny resolution): its error */
+    if ((x->res_y > 0.0 && !isfinite(io[5] / x->res_y + 0.5)) ||
+        (x->res_p > 0.0 && !isfinite(io[7] / x->res_p + 0.5)))
+        return 1;
     memcpy(x->state, io + 5, sizeof(double) * x->n);
     values[x->slot_y] = io[5];
     values[x->slot_v] = io[6];
@@ -927,7 +938,7 @@ __attribute__((visibility("default"))) int ehss_fast_controller_step(void *ctx, 
     for (int i = 0; i < x->n_bounds; i++)
         if (!(values[x->slot_bound[i]] == x->bound_key[i])) return 1;
     if (t <= x->t_start + 0.5 * h) return 1; /* the first step checks the initial state */
-    double k = nearbyint((t - x->t_start) / x->h); /* Python's round: half to even */
+    double k = round_half_even((t - x->t_start) / x->h);
     if (fabs(x->t_start + k * x->h - t) > x->tolerance * x->h) return 1;
     if (!(k >= (double)x->block_k && k < (double)(x->block_k + x->block_n))) return 1;
     const double *jet = x->rows + 4 * (long long)(k - (double)x->block_k), *next = jet + 4;
@@ -1209,7 +1220,6 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
     if (!w || !(p = unknown_state(w, call, s))) return fmi2Error;
     REAL(fmi2SetFMUstate);
     if (!f_) return fmi2Error;
-    w->last_fast = 0;
     return judged(w, call, f_(w->real, p->real), p->phase); /* the machine state too */
 }
 
