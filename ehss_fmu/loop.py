@@ -30,7 +30,7 @@ import numpy as np
 
 from .control import make_controller
 from .control.base import Controller
-from .control.gains import Bounds, bound_margins
+from .control.gains import BOUND_NAMES, Bounds, bound_margins
 from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
 from .model.params import (
     PAPER_DISTURBANCE,
@@ -207,10 +207,6 @@ def constraint_stress(algorithm: str, t_end: float = 1.0, gains: Any = None) -> 
         initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
         bounds=STRESS_BOUNDS,
     )
-
-
-#: The bounds a constraint case tightens, in the order of :meth:`Bounds.as_tuple`.
-BOUND_NAMES = ("c_y", "c_v", "c_p", "c_u")
 
 
 def reference_needs(

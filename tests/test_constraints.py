@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 
 from ehss_fmu.cli import main
 from ehss_fmu.control import make_controller
-from ehss_fmu.control.gains import Bounds, bound_margins
+from ehss_fmu.control.gains import BOUND_NAMES, Bounds, bound_margins
 from ehss_fmu.experiment import sample_delay
-from ehss_fmu.loop import BOUND_NAMES, reference_needs, simulate, tightened
+from ehss_fmu.loop import reference_needs, simulate, tightened
 from ehss_fmu.signals import SIGNALS
 
 T_END = 1.0

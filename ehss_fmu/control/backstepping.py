@@ -76,7 +76,7 @@ from .blocks import (
     SecondOrderFilter,
     ValveCompensator,
 )
-from .gains import ANCGains, BCGains, Bounds, NDOANCGains
+from .gains import BOUND_NAMES, ANCGains, BCGains, Bounds, NDOANCGains
 from .governor import ReferenceGovernor, stoppable_speed
 from .kernel import (
     IN_Y,
@@ -102,7 +102,7 @@ _OUT0 = OUT_U + 1
 
 #: Shape flags (c_y, c_v, c_p, c_u) -> the names of the bounds that are on.
 _SHAPED = {
-    flags: tuple(name for name, on in zip(("c_y", "c_v", "c_p", "c_u"), flags, strict=True) if on)
+    flags: tuple(name for name, on in zip(BOUND_NAMES, flags, strict=True) if on)
     for flags in itertools.product((False, True), repeat=4)
 }
 

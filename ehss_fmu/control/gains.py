@@ -55,6 +55,10 @@ class Bounds(ParamSet):
         return self.lower() == self.as_tuple()
 
 
+#: The bounds' names, in the order of :meth:`Bounds.as_tuple` and :meth:`Bounds.intervals`.
+BOUND_NAMES = ("c_y", "c_v", "c_p", "c_u")
+
+
 def check_initial_state(initial: InitialState, bounds: Bounds, prefix: str = "") -> None:
     """Raise ``ValueError`` if the initial state lies on or outside the state bounds."""
     for name, value, (lo, hi) in zip(

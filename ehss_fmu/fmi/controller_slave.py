@@ -18,7 +18,7 @@ import numpy as np
 from ..control import kernel as control_kernel
 from ..control import make_controller
 from ..control.backstepping import Backstepping
-from ..control.gains import GAINS
+from ..control.gains import BOUND_NAMES, GAINS
 from ..control.step_range import check_step
 from ..signals import make_reference
 from . import fast_step
@@ -63,8 +63,9 @@ class ControllerSlave(EhssSlave):
         self.start_time = 0.0
         self.groups: dict = {}
         self.ready = False  # parameters accepted in exit_initialization_mode
-        # (reference, h, k_b, jets at t_start + (k_b + j) h): a block of the built-in
-        # reference's samples, evaluated at once (derived data: not in the FMU state).
+        # (reference, h, k_b, jets at t_start + (k_b + j) h as tuples, as an array, its
+        # address): a block of the built-in reference's samples, evaluated at once
+        # (derived data: not in the FMU state).
         self.jet_block: tuple | None = None
         self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
@@ -73,6 +74,9 @@ class ControllerSlave(EhssSlave):
         # (names, store): values[name] = ... for the controller's internals, made for the
         # names of the controller in use (a restored FMU state may bring another one).
         self.store_internals: tuple | None = None
+        # (kernel parts, context, what it points into): the compiled step's context for the
+        # controller whose kernel parts these are (fast_step.py; derived, not in the state).
+        self.step_context: tuple | None = None
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.start_time = start_time
@@ -97,7 +101,8 @@ class ControllerSlave(EhssSlave):
             self.controller = None  # built at the first do_step, with its step size
             self.jet_block = None
             self.values["u"] = 0.0
-            jet = self._reference_jet(self.start_time, None)
+            ref = self.reference
+            jet = ref(self.start_time) if ref is not None else self._external_jet(None)
             self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
         except Exception as exc:
             # A raised exception becomes fmi2Fatal in pythonfmu and kills the instance;
@@ -157,11 +162,10 @@ class ControllerSlave(EhssSlave):
             g["estimator"],
         )
 
-    def _reference_jet(self, t: float, h: float | None):
-        if self.reference is not None:
-            return self.reference(t) if h is None else self._block_jets(t, h)[0]
+    def _external_jet(self, h: float | None):
+        """The external reference's jet from its inputs; the third derivative from
+        successive ddy_ref samples (0 at the start, ``h`` None)."""
         values = self.values
-        # External reference: the third derivative from successive ddy_ref samples.
         dddy = 0.0 if (self.ddy_prev is None or not h) else (values["ddy_ref"] - self.ddy_prev) / h
         return (values["y_ref"], values["dy_ref"], values["ddy_ref"], dddy)
 
@@ -185,8 +189,9 @@ class ControllerSlave(EhssSlave):
             and block[2] <= k < block[2] + JET_BLOCK
         ):
             rows = self.reference.jet_rows(t_start + (k + np.arange(JET_BLOCK + 1)) * h)
-            # The same floats as one array too: the compiled step's (fast_step.py).
-            block = (self.reference, h, k, rows, np.array(rows, dtype=float))
+            # The same floats as one array too, and its address: the compiled step's.
+            array = np.array(rows, dtype=float)
+            block = (self.reference, h, k, rows, array, array.ctypes.data)
             self.jet_block = block
         i = k - block[2]
         rows = block[3]
@@ -267,7 +272,7 @@ class ControllerSlave(EhssSlave):
         if reference is not None:
             jet, nxt = self._block_jets(current_time, self.h)
         else:  # y_d, dy_d of the next sample: the external reference's, as now
-            nxt = jet = self._reference_jet(current_time, self.h)
+            nxt = jet = self._external_jet(self.h)
             self.ddy_prev = values["ddy_ref"]
         u = controller.step(current_time, meas, jet)
         shaped = controller.shaped()
@@ -311,11 +316,29 @@ class ControllerSlave(EhssSlave):
         parts = c.kernel_parts()
         if parts is None:
             return None
-        law, constants, state = parts
-        slot = slots.slot_by_name
-        names = ("y", "v", "p_L", "u", "e", "y_d", "dy_d", *BOUND_INPUTS, *c.INTERNALS)
-        if any(name not in slot for name in names) or len(BOUND_INPUTS) > 16:
+        cached = self.step_context
+        if cached is None or cached[0] is not parts:  # a new controller, or new constants
+            cached = self.step_context = (parts, *self._context(c, parts, slots.slot_by_name))
+        _, ctx, keep = cached
+        if ctx is None:
             return None
+        # What changes from one arming to the next: the block, the warned bounds, the key.
+        ctx.rows, ctx.block_k = block[5], block[2]
+        ctx.warned = sum(1 << i for i, n in enumerate(BOUND_NAMES) if n in self.warned)
+        ctx.bound_key[: len(self.bound_inputs)] = self.bound_inputs
+        return "ehss_fast_controller_step", ctx, (keep, block[4])
+
+    def _context(self, c: Backstepping, parts: tuple, slot: dict[str, int]) -> tuple:
+        """(the context's fixed fields for this controller, what they point into), or
+        (None, None) where a name has no slot or a table is longer than the context's."""
+        law, constants, state = parts
+        names = ("y", "v", "p_L", "u", "e", "y_d", "dy_d", *BOUND_INPUTS, *c.INTERNALS)
+        if (
+            any(name not in slot for name in names)
+            or len(BOUND_INPUTS) > fast_step.MAX_BOUND_INPUTS
+            or len(c.INTERNALS) > fast_step.MAX_INTERNALS
+        ):
+            return None, None
         layout = control_kernel.KERNEL_STATE
         ctx = fast_step.ControllerContext()
         saved = (ctypes.c_double * len(state))()
@@ -326,31 +349,24 @@ class ControllerSlave(EhssSlave):
         ctx.out0 = control_kernel.OUT_U + 1
         ctx.flags = layout.index("act1") if c.constrained else -1
         ctx.needs_u = layout.index("needs_u")
-        ctx.warned = sum(1 << i for i, n in enumerate(fast_step.BOUND_NAMES) if n in self.warned)
         ctx.uses_v = int(self.uses_v)
-        rows = block[4]
-        ctx.rows, ctx.block_k, ctx.block_n = rows.ctypes.data, block[2], JET_BLOCK
+        ctx.block_n = JET_BLOCK
         ctx.h, ctx.t_start, ctx.tolerance = self.h, self.start_time, GRID_TOLERANCE
         ctx.slot_y, ctx.slot_v, ctx.slot_p = slot["y"], slot["v"], slot["p_L"]
-        ctx.slot_u, ctx.slot_e, ctx.slot_yd, ctx.slot_dyd = (
-            slot["u"],
-            slot["e"],
-            slot["y_d"],
-            slot["dy_d"],
-        )
-        key = self.bound_inputs if len(BOUND_INPUTS) > 1 else (self.bound_inputs,)
+        ctx.slot_u, ctx.slot_e = slot["u"], slot["e"]
+        ctx.slot_yd, ctx.slot_dyd = slot["y_d"], slot["dy_d"]
         ctx.n_bounds = len(BOUND_INPUTS)
-        for i, (name, value) in enumerate(zip(BOUND_INPUTS, key, strict=True)):
-            ctx.slot_bound[i], ctx.bound_key[i] = slot[name], value
+        for i, name in enumerate(BOUND_INPUTS):
+            ctx.slot_bound[i] = slot[name]
         ctx.n_internals = len(c.INTERNALS)
         for i, name in enumerate(c.INTERNALS):
             ctx.slot_internal[i] = slot[name]
-        return "ehss_fast_controller_step", ctx, (c, law, constants, state, saved, rows)
+        return ctx, (c, law, constants, state, saved)
 
 
 def _describe(bounds, name: str) -> str:
     """'lower < x < upper' of the bound ``name`` (c_y, c_v, c_p or c_u)."""
-    index = ("c_y", "c_v", "c_p", "c_u").index(name)
+    index = BOUND_NAMES.index(name)
     lo, hi = bounds.intervals()[index]
     x = ("y [m]", "v [m/s]", "p_L [Pa]", "u [V]")[index]
     return f"{lo:g} < {x} < {hi:g}"

@@ -20,8 +20,8 @@ Python side up to date from the slab and the context before it next reads anythi
 (:meth:`ehss_fmu.fmi.slave.EhssSlave.sync`).
 
 The contexts' layouts are the C structs ``PlantCtx`` and ``ControllerCtx`` of the shim:
-keep both. ``EHSS_NO_COMPILED_STEP=1`` (read when a slave arms) keeps every step in
-Python; results are bit for bit the same either way (tests/test_fmu.py).
+keep both. ``EHSS_NO_COMPILED_STEP=1`` (read when an instance is made) keeps every step
+in Python; results are bit for bit the same either way (tests/test_fmu.py).
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ from typing import Any
 NO_COMPILED_STEP = "EHSS_NO_COMPILED_STEP"
 MAX_BOUND_INPUTS = 16
 MAX_INTERNALS = 32
-#: The controller's bounds, in the order of the governor's flags and the shim's bits.
-BOUND_NAMES = ("c_y", "c_v", "c_p", "c_u")
 
 
 def switched_off() -> bool:

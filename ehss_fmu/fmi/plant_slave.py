@@ -95,10 +95,10 @@ class PlantSlave(EhssSlave):
         return "ehss_fast_plant_step", ctx, (function, constants)
 
     def after_compiled_steps(self) -> None:
-        """The plant's state (and spool) from the context the shim stepped."""
+        """The plant's state (and spool) from the context the shim stepped (a new state
+        object: ``Plant.flow`` computes at it, its cache is for the object it stepped to)."""
         assert self._armed is not None and self.plant is not None
         ctx = self._armed[0]
         self.plant.state = (ctx.state[0], ctx.state[1], ctx.state[2])
         if ctx.n == 5:
             self.plant.spool = (ctx.state[3], ctx.state[4])
-        self.plant.forget_flow()

@@ -252,6 +252,8 @@ class EhssSlave(Fmi2Slave):
         self._slots: _Slots | None = None
         #: What the armed compiled step's context points into (fast_step.py), kept alive.
         self._armed: tuple | None = None
+        #: The shim may take compiled steps (``EHSS_NO_COMPILED_STEP`` unset).
+        self._compiled_steps = not fast_step.switched_off()
         offer = offered_slab(self.resources, self.modelName or type(self).__name__)
         if offer is not None and all(vr < offer[0].n for vr, _ in inputs + outputs):
             slab, lib = offer
@@ -369,7 +371,7 @@ class EhssSlave(Fmi2Slave):
         slab = slots.slab
         slab.step = None  # first: the context may change below
         self._armed = None
-        if fast_step.switched_off():
+        if not self._compiled_steps:
             return
         offer = self.compiled_step()
         if offer is None:

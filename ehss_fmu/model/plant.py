@@ -636,10 +636,6 @@ class Plant:
             self._flow = (u, new, flow())
         return new
 
-    def forget_flow(self) -> None:
-        """Drop the compiled step's flow (the state was set from outside :meth:`step`)."""
-        self._flow = None
-
     def flow(self, u: float) -> tuple[float, float]:
         """(x_v [m], Q_L [m3/s]) at the current state for the command ``u`` [V].
 

@@ -17,8 +17,8 @@ import csv
 import sys
 from pathlib import Path
 
-from ..control.gains import ALGORITHMS
-from ..loop import BOUND_NAMES, constraint_sweep
+from ..control.gains import ALGORITHMS, BOUND_NAMES
+from ..loop import constraint_sweep
 from ..markdown import markdown_table
 from ..signals import SIGNALS
 from .paper import check_selection
