@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import random
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
@@ -31,7 +32,7 @@ import numpy as np
 from .control import make_controller
 from .control.base import Controller
 from .control.gains import BOUND_NAMES, Bounds, bound_margins
-from .experiment import STEP_SIZE, STOP_TIME, check_order, sample_delay
+from .experiment import ORDERS, STEP_SIZE, STOP_TIME, check_order, sample_delay
 from .model.params import (
     PAPER_DISTURBANCE,
     InitialState,
@@ -287,4 +288,52 @@ def constraint_sweep(
                         "ratio": mu / mu_slack,
                     }
                 )
+    return rows
+
+
+def constraint_draws(
+    bound: str,
+    draws: int = 200,
+    rng_seed: int = 7,
+    t_end: float = 0.6,
+    algorithm: str = "ndo_anc",
+    references: Sequence[str] = ("arctan_sine", "multisine", "quasi_sine", "sine"),
+) -> list[dict[str, Any]]:
+    """Random tight-bound cases, as the property tests of tests/test_constraints.py draw
+    them, but many: how often a bound is reached, and where.
+
+    Each draw takes a reference (uniform over ``references``), a factor U(1.01, 3), a
+    +-10 % plant seed in [0, 999] and the master's order, from ``random.Random(rng_seed)``
+    in that order; ``bound`` (a name of :data:`BOUND_NAMES`, or ``all``) is set to factor x
+    what the reference needs (:func:`reference_needs` over ``t_end``) and the run records
+    its largest x / bound (``worst``), the bound's own ratio, and the time [s] of the
+    largest |p_L|, the bound that is reached most often.
+    """
+    if draws < 1:
+        raise ValueError(f"draws = {draws!r} must be at least 1")
+    tightened((1.0,) * len(BOUND_NAMES), bound, 1.0)  # an unknown bound fails before any run
+    rng = random.Random(rng_seed)
+    cases = [
+        (rng.choice(references), rng.uniform(1.01, 3.0), rng.randint(0, 999), rng.choice(ORDERS))
+        for _ in range(draws)
+    ]
+    rows = []
+    for reference, factor, seed, order in cases:
+        plant = paper_plant(seed)
+        b = tightened(reference_needs(reference, plant, order, t_end), bound, factor)
+        c = make_controller(algorithm, bounds=b, sample_delay=sample_delay(order))
+        r = simulate(c, reference, t_end, plant=plant, order=order, bounds=b)
+        margins = bound_margins(r.y, r.v, r.p_L, r.u, b)
+        rows.append(
+            {
+                "reference": reference,
+                "factor": factor,
+                "seed": seed,
+                "order": order,
+                "worst": max(margins.values()),
+                **{f"m_{k}": v for k, v in margins.items()},
+                "t_p_L": float(r.t[int(np.argmax(np.abs(r.p_L)))]),
+                "error": r.error,
+            }
+        )
     return rows

@@ -16,7 +16,7 @@ from ehss_fmu.cli import main
 from ehss_fmu.control import make_controller
 from ehss_fmu.control.gains import BOUND_NAMES, Bounds, bound_margins
 from ehss_fmu.experiment import sample_delay
-from ehss_fmu.loop import reference_needs, simulate, tightened
+from ehss_fmu.loop import constraint_draws, reference_needs, simulate, tightened
 from ehss_fmu.signals import SIGNALS
 
 T_END = 1.0
@@ -89,16 +89,27 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
     _inside(reference, bound, factor, seed, order)
 
 
+def test_pressure_bound_is_reached_rarely_on_random_draws() -> None:
+    """The c_p property is known not to hold on every +-10 % plant (docs/constraints.md,
+    "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
+    property tests draw them (``loop.constraint_draws``, seed 7). Measured: 3 reach c_p, by
+    at most 1.1 %, all in the start from rest; before the one-sided correction of the
+    pressure barrier 9 did, by up to 6.4 %."""
+    rows = constraint_draws("c_p", draws=200, rng_seed=7)
+    reached = [r for r in rows if r["worst"] >= 1.0]
+    assert len(reached) <= 4, reached
+    assert max(r["worst"] for r in rows) < 1.03
+    assert all(r["error"] is None for r in rows)
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="known (docs/constraints.md): on some +-10 % plants p_L overshoots c_p by up to "
-    "3 % in the start-up catch-up (sine, c_p 2x, plant 3: 1.030 c_p at t = 65 ms)",
+    reason="known (docs/constraints.md): in the start from rest p_L overshoots c_p on some "
+    "+-10 % plants (sine, c_p 2.14x, plant 40, Jacobi: 1.035 c_p at t = 81 ms)",
 )
-@PROPERTY
-@given(**CASES)
-def test_property_pressure_bound(reference, factor, seed, order):
-    """The same property for c_p."""
-    _inside(reference, "c_p", factor, seed, order)
+def test_pressure_bound_in_the_start_from_rest() -> None:
+    """The worst of 1000 random c_p draws: the catch-up after a start from rest."""
+    _inside("sine", "c_p", 2.1393, 40, "jacobi")
 
 
 @pytest.mark.parametrize("order", ORDERS)
@@ -206,3 +217,25 @@ def test_compare_constraints_writes_the_table_and_figure(tmp_path) -> None:
     assert all(float(r["worst"]) < 1.0 for r in ndo), "NDO-ANC left a single bound"
     assert (out / "constraints.png").stat().st_size > 0
     assert "ndo_anc max x/c" in (out / "constraints.md").read_text()
+
+
+def test_constraint_draws_repeat_the_runs_they_name() -> None:
+    """``loop.constraint_draws``: the same draws for the same seed, inside the ranges the
+    property tests draw from, and each row's ``worst`` is that of the run it names (the
+    docs' failure rate over 1000 draws comes from it)."""
+    from ehss_fmu.study.constraints import draws_table
+
+    rows = constraint_draws("c_p", draws=3, rng_seed=7)
+    assert rows == constraint_draws("c_p", draws=3, rng_seed=7)
+    assert [r["seed"] for r in rows] != [r["seed"] for r in constraint_draws("c_p", 3, 8)]
+    for row in rows:
+        assert row["reference"] in SIGNALS and row["order"] in ORDERS
+        assert 1.01 <= row["factor"] <= 3.0 and 0 <= row["seed"] <= 999
+        r, bounds, _ = tight_run(row["reference"], "c_p", row["factor"], row["seed"],
+                                 row["order"], t_end=0.6)  # fmt: skip
+        assert row["worst"] == max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values())
+    assert "| all | J, GS | 3 |" in draws_table(rows)
+    with pytest.raises(ValueError, match="draws = 0"):
+        constraint_draws("c_p", draws=0)
+    with pytest.raises(ValueError, match="bound = 'c_q'"):
+        constraint_draws("c_q", draws=1)

@@ -7,10 +7,13 @@ recorded (``ehss_fmu.loop.constraint_sweep``). Reproduce::
 
     PYTHONPATH=. python3 tools/constraints.py ndo    # NDO-ANC, plants 0-2, Jacobi and GS
     PYTHONPATH=. python3 tools/constraints.py five   # all five controllers, plant 0, Jacobi
+    PYTHONPATH=. python3 tools/constraints.py random --bound c_p --draws 1000
+        # NDO-ANC on random draws as the property tests draw them (loop.constraint_draws)
 
 Each writes ``constraints_<which>.json`` and ``constraints_<which>.md`` in ``--out``;
 ``five`` also writes ``constraints.png`` (per bound: worst max|x|/c over the references,
-and the median mean error over the slack-bound one, against the factor).
+and the median mean error over the slack-bound one, against the factor); ``random``
+writes ``constraints_random_<bound>.json``/``.md`` and prints the draws that reached a bound.
 """
 
 from __future__ import annotations
@@ -20,16 +23,31 @@ import json
 from pathlib import Path
 
 from ehss_fmu.control.gains import ALGORITHMS
-from ehss_fmu.loop import constraint_sweep
-from ehss_fmu.study.constraints import figure, five_table, ndo_table
+from ehss_fmu.loop import constraint_draws, constraint_sweep
+from ehss_fmu.study.constraints import draws_table, figure, five_table, ndo_table
 
 
 def main() -> None:
     """Run one sweep and write its table (and the figure for ``five``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("which", choices=("ndo", "five"))
+    ap.add_argument("which", choices=("ndo", "five", "random"))
     ap.add_argument("--out", type=Path, default=Path("."))
+    ap.add_argument("--bound", default="c_p", help="random: c_y, c_v, c_p, c_u or all")
+    ap.add_argument("--draws", type=int, default=200, help="random: number of draws")
+    ap.add_argument("--rng-seed", type=int, default=7, help="random: seed of the draws")
     args = ap.parse_args()
+    if args.which == "random":
+        rows = constraint_draws(args.bound, args.draws, args.rng_seed)
+        table = draws_table(rows)
+        print(table)
+        for r in rows:
+            if r["worst"] >= 1.0:
+                case = f"{r['reference']} factor {r['factor']:.4f} plant {r['seed']} {r['order']}"
+                print(f"reached: {case}: {r['worst']:.4f} (max |p_L| at {r['t_p_L']:.3f} s)")
+        name = f"random_{args.bound}"
+        (args.out / f"constraints_{name}.json").write_text(json.dumps(rows))
+        (args.out / f"constraints_{name}.md").write_text(table + "\n")
+        return
     if args.which == "ndo":
         rows = constraint_sweep()
         table = ndo_table(rows)

@@ -32,6 +32,8 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
 * one-sample barriers: alpha_1, alpha_2 and u are clamped so that the Euler step of the
   nominal model plus the NDO estimate, x_i+ = x_i + h (f_i + D_i + g_i w), satisfies
   H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
+  the pressure's barrier also moves x_3+ by the last one-sample prediction's error
+  e = x_3 - x_3,pred, towards the edge it points to only (one-sided);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -268,6 +270,7 @@ class Backstepping(Controller):
         self._trust = (0.0, 0.0, 0.0)
         self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
+        self._x3_pred: float | None = None  # x3 predicted for the next sample (constrained)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
@@ -382,7 +385,14 @@ class Backstepping(Controller):
         return n[0].update(x1, mean_1), n[1].update(x2, mean_2), n[2].update(x3, mean_3)
 
     def _barrier(
-        self, i: int, x_i: float, drift: float, value: float, gain_pos: float, gain_neg: float
+        self,
+        i: int,
+        x_i: float,
+        drift: float,
+        value: float,
+        gain_pos: float,
+        gain_neg: float,
+        correction: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -393,11 +403,19 @@ class Backstepping(Controller):
         the NDO converges after a start its estimate is not yet a prediction: rho_i is
         scaled by 1 - exp(-kappa_i t / 2) (measured on sine, c_p 1.05x: p_L 1.015 c_p at
         t = 5 ms without it, 1.001 c_p with 1 - exp(-kappa_i t), 0.985 c_p with this).
+        ``correction`` [unit of x_i] is the last one-sample prediction's error (measured
+        minus predicted); it tightens only the side it points to: the next sample's x_i
+        is predicted that much further towards that edge (one-sided, so a stale error
+        never loosens the barrier).
         """
         lo, hi = self._band[i]
         r = self.rho[i] * self._trust[i] / self.h
         v_hi = r * (hi - x_i) - drift
         v_lo = r * (lo - x_i) - drift
+        if correction > 0.0:
+            v_hi -= correction / self.h
+        elif correction < 0.0:
+            v_lo -= correction / self.h
         v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
         v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
         if value > v_hi:
@@ -473,6 +491,9 @@ class Backstepping(Controller):
         f3 = model.f3(x2, x3)
         D = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
+        # How far the pressure's last one-sample prediction missed (the barrier's
+        # correction; the model error the NDO has not yet caught up with).
+        x3_error = 0.0 if self._x3_pred is None else x3 - self._x3_pred
         if self.constrained and self._trust != FULL_TRUST:
             # Samples the NDOs have had to converge (they start at 0 with the first sample);
             # 1 - exp(-x) rounds to 1 for good (x >= ~38), after which nothing changes.
@@ -488,6 +509,8 @@ class Backstepping(Controller):
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
             x1, x2, x3 = model.predict((x1, x2, x3), self.u_history[0], D, self.h)
+            if self.constrained:
+                self._x3_pred = x3
             reference = shift_jet(reference, self.h)
             f2 = model.f2(x1, x2)
             f3 = model.f3(x2, x3)
@@ -536,9 +559,12 @@ class Backstepping(Controller):
         if self.constrained:
             u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
             if self.rho[2]:
-                u = self._barrier(2, x3, f3 + D[2], u, model.g3(x3, 1.0), model.g3(x3, -1.0))
+                g_pos, g_neg = model.g3(x3, 1.0), model.g3(x3, -1.0)
+                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error)
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
+            if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction
+                self._x3_pred = x3 + self.h * (f3 + D[2] + model.g3(x3, u) * u)
         else:
             u = clip(alpha[2], self.u_range[0], self.u_range[1])
 

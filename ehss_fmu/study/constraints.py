@@ -55,6 +55,21 @@ def ndo_table(rows: list[dict]) -> str:
     return markdown_table(header, out, 3)
 
 
+def draws_table(rows: list[dict]) -> str:
+    """Random draws (:func:`ehss_fmu.loop.constraint_draws`) per reference and order: how
+    many, how many reached a bound, and the largest x / bound."""
+    groups = collections.defaultdict(list)
+    for r in rows:
+        groups[r["reference"], r["order"]].append(r["worst"])
+    out = [
+        (ref, "GS" if order == "gauss_seidel" else "J", len(ws), sum(w >= 1.0 for w in ws), max(ws))
+        for (ref, order), ws in sorted(groups.items())
+    ]
+    every = [r["worst"] for r in rows]
+    out.append(("all", "J, GS", len(every), sum(w >= 1.0 for w in every), max(every)))
+    return markdown_table(["reference", "order", "draws", "reached", "max x/c"], out, 4)
+
+
 def five_table(rows: list[dict]) -> str:
     """Per bound, factor, reference: each controller's max x/c and mean error."""
     d = {(r["algorithm"], r["bound"], r["factor"], r["reference"]): r for r in rows}

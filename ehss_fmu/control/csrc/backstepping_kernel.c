@@ -50,7 +50,7 @@ enum {
     S_SAMPLES, S_TRUST1, S_TRUST2, S_TRUST3,
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
-    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U,
+    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_HAS_X3_PRED,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
     S_COUNT = S_OUT0 + 18
@@ -192,12 +192,16 @@ static double map_saturate(const double *mp, double alpha, double lam, double kn
 
 /* ---------------------------------------------------------------- the step's parts */
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
-                      double value, double gain_pos, double gain_neg)
+                      double value, double gain_pos, double gain_neg, double correction)
 {
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
     double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
     double v_hi = r * (hi - x_i) - drift;
     double v_lo = r * (lo - x_i) - drift;
+    if (correction > 0.0)
+        v_hi -= correction / c[C_H];
+    else if (correction < 0.0)
+        v_lo -= correction / c[C_H];
     v_hi /= v_hi >= 0.0 ? gain_pos : gain_neg;
     v_lo /= v_lo >= 0.0 ? gain_pos : gain_neg;
     if (value > v_hi) value = v_hi;
@@ -325,6 +329,8 @@ double ehss_ctrl_step(const double *c, double *s)
     s[S_PREV2] = x2;
     s[S_PREV3] = x3;
     s[S_HAS_PREV] = 1.0;
+    /* how far the pressure's last one-sample prediction missed (the barrier's correction) */
+    double x3_error = s[S_HAS_X3_PRED] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
 
     int constrained = c[C_CONSTRAINED] != 0.0;
     if (constrained && !(s[S_TRUST1] == 1.0 && s[S_TRUST2] == 1.0 && s[S_TRUST3] == 1.0)) {
@@ -357,6 +363,10 @@ double ehss_ctrl_step(const double *c, double *s)
         x1 = x[0];
         x2 = x[1];
         x3 = x[2];
+        if (constrained) {
+            s[S_X3_PRED] = x3;
+            s[S_HAS_X3_PRED] = 1.0;
+        }
         double r0 = ref[0], d1 = ref[1], d2 = ref[2], d3 = ref[3];
         ref[0] = r0 + h * (d1 + h * (d2 / 2.0 + h * d3 / 6.0));
         ref[1] = d1 + h * (d2 + h * d3 / 2.0);
@@ -410,7 +420,8 @@ double ehss_ctrl_step(const double *c, double *s)
             alpha[i] = a;
             const double *nxt = maps + MAP_SIZE * (i + 1);
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
-            if (c[C_RHO1 + i] != 0.0) a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0);
+            if (c[C_RHO1 + i] != 0.0)
+                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -435,9 +446,14 @@ double ehss_ctrl_step(const double *c, double *s)
         const double *m3 = maps + MAP_SIZE * 3;
         u = map_saturate(m3, alpha[2], c[C_LAM3], c[C_KNEE]);
         if (c[C_RHO3] != 0.0) {
-            u = barrier(c, s, 2, x3, f3 + D[2], u, g3_of(c, x3, 1.0), g3_of(c, x3, -1.0));
+            double g_pos = g3_of(c, x3, 1.0), g_neg = g3_of(c, x3, -1.0);
+            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
+        }
+        if (c[C_SAMPLE_DELAY] == 0.0) { /* u acts now: the barrier's own (Euler) prediction */
+            s[S_X3_PRED] = x3 + h * (f3 + D[2] + g3_of(c, x3, u) * u);
+            s[S_HAS_X3_PRED] = 1.0;
         }
     } else {
         double lo = c[C_U_LO], hi = c[C_U_HI];
