@@ -43,7 +43,7 @@ from .model.params import (
 from .model.plant import Plant, PlantModel, paper_plant
 from .model.sensors import Sensors
 from .results import RunResult, structured
-from .signals import make_reference
+from .signals import SIGNALS, make_reference
 
 
 def simulate(
@@ -268,10 +268,9 @@ def constraint_sweep(
             base = simulate(algorithm, reference, t_end, plant=plant, order=order)
             mu_slack = base.indices(steady).mu_e
             for bound, factor in itertools.product(bounds, factors):
-                b = tightened(needs, bound, factor)
-                c = make_controller(algorithm, bounds=b, sample_delay=sample_delay(order))
-                r = simulate(c, reference, t_end, plant=plant, order=order, bounds=b)
-                margins = bound_margins(r.y, r.v, r.p_L, r.u, b)
+                r, margins = _bounded_run(
+                    algorithm, reference, plant, order, tightened(needs, bound, factor), t_end
+                )
                 mu = r.indices(steady).mu_e if r.error is None else math.nan
                 rows.append(
                     {
@@ -291,6 +290,15 @@ def constraint_sweep(
     return rows
 
 
+def _bounded_run(
+    algorithm: str, reference: str, plant: PlantModel, order: str, bounds: Bounds, t_end: float
+) -> tuple[RunResult, dict[str, float]]:
+    """One run of ``algorithm`` under ``bounds`` and its x / bound per state (y, v, p_L, u)."""
+    c = make_controller(algorithm, bounds=bounds, sample_delay=sample_delay(order))
+    r = simulate(c, reference, t_end, plant=plant, order=order, bounds=bounds)
+    return r, bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+
+
 def constraint_draws(
     bound: str,
     draws: int = 200,
@@ -299,18 +307,44 @@ def constraint_draws(
     algorithm: str = "ndo_anc",
     references: Sequence[str] = ("arctan_sine", "multisine", "quasi_sine", "sine"),
 ) -> list[dict[str, Any]]:
-    """Random tight-bound cases, as the property tests of tests/test_constraints.py draw
-    them, but many: how often a bound is reached, and where.
+    """Random tight-bound cases, drawn as the property tests of tests/test_constraints.py
+    draw them but many: how often a bound is reached, and where.
 
-    Each draw takes a reference (uniform over ``references``), a factor U(1.01, 3), a
-    +-10 % plant seed in [0, 999] and the master's order, from ``random.Random(rng_seed)``
-    in that order; ``bound`` (a name of :data:`BOUND_NAMES`, or ``all``) is set to factor x
-    what the reference needs (:func:`reference_needs` over ``t_end``) and the run records
-    its largest x / bound (``worst``), the bound's own ratio, and the time [s] of the
-    largest |p_L|, the bound that is reached most often.
+    Each draw takes, from ``random.Random(rng_seed)`` in this order, a reference (uniform
+    over ``references``), a factor U(1.01, 3), a +-10 % plant seed in [0, 999] and the
+    master's order; ``bound`` is set to factor x what the reference needs on that plant
+    (:func:`reference_needs` over ``t_end``).
+
+    Parameters
+    ----------
+    bound : str
+        A name of :data:`BOUND_NAMES` (``c_y``, ``c_v``, ``c_p``, ``c_u``) or ``all``.
+    draws : int
+        Number of draws (>= 1).
+    rng_seed : int
+        Seed of the draws; the same seed gives the same cases for every ``bound``.
+    t_end : float
+        Length of each run [s].
+    algorithm : str
+        The controller (default ``ndo_anc``).
+    references : sequence of str
+        The references drawn from (names of :data:`ehss_fmu.signals.SIGNALS`).
+
+    Returns
+    -------
+    list of dict
+        Per draw: ``reference``, ``factor``, ``seed``, ``order``, ``worst`` (the largest
+        x / bound over y, v, p_L, u), ``m_y``, ``m_v``, ``m_p_L``, ``m_u`` (each state's
+        largest x / bound), ``t_p_L`` (the time [s] of the largest |p_L|, the state that
+        reaches its bound) and ``error`` (the run's error, None if it ran through).
     """
-    if draws < 1:
-        raise ValueError(f"draws = {draws!r} must be at least 1")
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise ValueError(f"draws = {draws!r} must be an integer >= 1")
+    unknown = [name for name in references if name not in SIGNALS]
+    if not references or unknown:
+        raise ValueError(
+            f"references = {list(references)!r} must name one or more of {', '.join(SIGNALS)}"
+        )
     tightened((1.0,) * len(BOUND_NAMES), bound, 1.0)  # an unknown bound fails before any run
     rng = random.Random(rng_seed)
     cases = [
@@ -321,9 +355,7 @@ def constraint_draws(
     for reference, factor, seed, order in cases:
         plant = paper_plant(seed)
         b = tightened(reference_needs(reference, plant, order, t_end), bound, factor)
-        c = make_controller(algorithm, bounds=b, sample_delay=sample_delay(order))
-        r = simulate(c, reference, t_end, plant=plant, order=order, bounds=b)
-        margins = bound_margins(r.y, r.v, r.p_L, r.u, b)
+        r, margins = _bounded_run(algorithm, reference, plant, order, b, t_end)
         rows.append(
             {
                 "reference": reference,

@@ -18,6 +18,7 @@ from ehss_fmu.control.gains import BOUND_NAMES, Bounds, bound_margins
 from ehss_fmu.experiment import sample_delay
 from ehss_fmu.loop import constraint_draws, reference_needs, simulate, tightened
 from ehss_fmu.signals import SIGNALS
+from ehss_fmu.study.constraints import draws_table
 
 T_END = 1.0
 STEADY = 0.5
@@ -96,14 +97,15 @@ def test_pressure_bound_is_reached_rarely_on_random_draws() -> None:
     at most 1.1 %, all in the start from rest; before the one-sided correction of the
     pressure barrier 9 did, by up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=7)
-    reached = [r for r in rows if r["worst"] >= 1.0]
+    reached = [r for r in rows if r["m_p_L"] >= 1.0]
     assert len(reached) <= 4, reached
-    assert max(r["worst"] for r in rows) < 1.03
+    assert max(r["m_p_L"] for r in rows) < 1.03
     assert all(r["error"] is None for r in rows)
 
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="known (docs/constraints.md): in the start from rest p_L overshoots c_p on some "
     "+-10 % plants (sine, c_p 2.14x, plant 40, Jacobi: 1.035 c_p at t = 81 ms)",
 )
@@ -223,8 +225,6 @@ def test_constraint_draws_repeat_the_runs_they_name() -> None:
     """``loop.constraint_draws``: the same draws for the same seed, inside the ranges the
     property tests draw from, and each row's ``worst`` is that of the run it names (the
     docs' failure rate over 1000 draws comes from it)."""
-    from ehss_fmu.study.constraints import draws_table
-
     rows = constraint_draws("c_p", draws=3, rng_seed=7)
     assert rows == constraint_draws("c_p", draws=3, rng_seed=7)
     assert [r["seed"] for r in rows] != [r["seed"] for r in constraint_draws("c_p", 3, 8)]
@@ -237,5 +237,7 @@ def test_constraint_draws_repeat_the_runs_they_name() -> None:
     assert "| all | J, GS | 3 |" in draws_table(rows)
     with pytest.raises(ValueError, match="draws = 0"):
         constraint_draws("c_p", draws=0)
+    with pytest.raises(ValueError, match="references = \\[\\]"):
+        constraint_draws("c_p", draws=1, references=())
     with pytest.raises(ValueError, match="bound = 'c_q'"):
         constraint_draws("c_q", draws=1)

@@ -10,6 +10,8 @@ recorded (``ehss_fmu.loop.constraint_sweep``). Reproduce::
     PYTHONPATH=. python3 tools/constraints.py random --bound c_p --draws 1000
         # NDO-ANC on random draws as the property tests draw them (loop.constraint_draws)
 
+(``--out DIR`` goes before the subcommand.)
+
 Each writes ``constraints_<which>.json`` and ``constraints_<which>.md`` in ``--out``;
 ``five`` also writes ``constraints.png`` (per bound: worst max|x|/c over the references,
 and the median mean error over the slack-bound one, against the factor); ``random``
@@ -28,13 +30,16 @@ from ehss_fmu.study.constraints import draws_table, figure, five_table, ndo_tabl
 
 
 def main() -> None:
-    """Run one sweep and write its table (and the figure for ``five``)."""
+    """Run one sweep (or the random draws) and write its table (and the figure for ``five``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("which", choices=("ndo", "five", "random"))
     ap.add_argument("--out", type=Path, default=Path("."))
-    ap.add_argument("--bound", default="c_p", help="random: c_y, c_v, c_p, c_u or all")
-    ap.add_argument("--draws", type=int, default=200, help="random: number of draws")
-    ap.add_argument("--rng-seed", type=int, default=7, help="random: seed of the draws")
+    sub = ap.add_subparsers(dest="which", required=True)
+    sub.add_parser("ndo", help="NDO-ANC, plants 0-2, Jacobi and GS")
+    sub.add_parser("five", help="all five controllers, plant 0, Jacobi")
+    draws = sub.add_parser("random", help="NDO-ANC on random draws (loop.constraint_draws)")
+    draws.add_argument("--bound", default="c_p", help="c_y, c_v, c_p, c_u or all")
+    draws.add_argument("--draws", type=int, default=200, help="number of draws")
+    draws.add_argument("--rng-seed", type=int, default=7, help="seed of the draws")
     args = ap.parse_args()
     if args.which == "random":
         rows = constraint_draws(args.bound, args.draws, args.rng_seed)
@@ -45,18 +50,17 @@ def main() -> None:
                 case = f"{r['reference']} factor {r['factor']:.4f} plant {r['seed']} {r['order']}"
                 print(f"reached: {case}: {r['worst']:.4f} (max |p_L| at {r['t_p_L']:.3f} s)")
         name = f"random_{args.bound}"
-        (args.out / f"constraints_{name}.json").write_text(json.dumps(rows))
-        (args.out / f"constraints_{name}.md").write_text(table + "\n")
-        return
-    if args.which == "ndo":
+    elif args.which == "ndo":
         rows = constraint_sweep()
         table = ndo_table(rows)
+        name = "ndo"
     else:
         rows = constraint_sweep(algorithms=ALGORITHMS, seeds=(0,), orders=("jacobi",))
         table = five_table(rows)
         figure(rows, args.out / "constraints.png")
-    (args.out / f"constraints_{args.which}.json").write_text(json.dumps(rows))
-    (args.out / f"constraints_{args.which}.md").write_text(table + "\n")
+        name = "five"
+    (args.out / f"constraints_{name}.json").write_text(json.dumps(rows))
+    (args.out / f"constraints_{name}.md").write_text(table + "\n")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,11 @@ BOUNDS = (*BOUND_NAMES, "all")
 FACTORS = (1.01, 1.05, 1.5, 3.0)
 
 
+def _order_label(order: str) -> str:
+    """The tables' short name of a master's order."""
+    return "GS" if order == "gauss_seidel" else "J"
+
+
 def ndo_table(rows: list[dict]) -> str:
     """Per bound, factor, reference, order: worst over the plants."""
     groups = collections.defaultdict(list)
@@ -42,7 +47,7 @@ def ndo_table(rows: list[dict]) -> str:
                 bound,
                 factor,
                 ref,
-                "GS" if order == "gauss_seidel" else "J",
+                _order_label(order),
                 worst,
                 max(r["mu_e"] for r in rs) * 1e3,
                 max(r["ratio"] for r in rs),
@@ -57,12 +62,12 @@ def ndo_table(rows: list[dict]) -> str:
 
 def draws_table(rows: list[dict]) -> str:
     """Random draws (:func:`ehss_fmu.loop.constraint_draws`) per reference and order: how
-    many, how many reached a bound, and the largest x / bound."""
+    many, how many reached a bound (``worst`` >= 1), and the largest x / bound."""
     groups = collections.defaultdict(list)
     for r in rows:
         groups[r["reference"], r["order"]].append(r["worst"])
     out = [
-        (ref, "GS" if order == "gauss_seidel" else "J", len(ws), sum(w >= 1.0 for w in ws), max(ws))
+        (ref, _order_label(order), len(ws), sum(w >= 1.0 for w in ws), max(ws))
         for (ref, order), ws in sorted(groups.items())
     ]
     every = [r["worst"] for r in rows]
