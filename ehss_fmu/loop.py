@@ -237,10 +237,16 @@ def reference_needs(
 def tightened(needs: tuple[float, ...], bound: str, factor: float) -> Bounds:
     """Default bounds with ``bound`` (a name of :data:`BOUND_NAMES`, or ``all``) set to
     ``factor`` times what the reference needs."""
+    names = _bound_names(bound)
+    return Bounds().replace(**{n: factor * needs[BOUND_NAMES.index(n)] for n in names})
+
+
+def _bound_names(bound: str) -> tuple[str, ...]:
+    """The names ``bound`` stands for (one of :data:`BOUND_NAMES`, or ``all``)."""
     names = BOUND_NAMES if bound == "all" else (bound,)
     if not set(names) <= set(BOUND_NAMES):
         raise ValueError(f"bound = {bound!r} is unknown; allowed: {', '.join(BOUND_NAMES)}, all")
-    return Bounds().replace(**{n: factor * needs[BOUND_NAMES.index(n)] for n in names})
+    return names
 
 
 def constraint_sweep(
@@ -345,7 +351,7 @@ def constraint_draws(
         raise ValueError(
             f"references = {list(references)!r} must name one or more of {', '.join(SIGNALS)}"
         )
-    tightened((1.0,) * len(BOUND_NAMES), bound, 1.0)  # an unknown bound fails before any run
+    _bound_names(bound)  # an unknown bound fails before any run
     rng = random.Random(rng_seed)
     cases = [
         (rng.choice(references), rng.uniform(1.01, 3.0), rng.randint(0, 999), rng.choice(ORDERS))

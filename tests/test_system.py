@@ -169,6 +169,32 @@ def test_later_runs_take_the_loaded_fmus_and_agree(fmu_dir: Path) -> None:
             np.testing.assert_array_equal(run[name], first[name], err_msg=name)
 
 
+def test_a_fresh_unpacking_closes_the_pooled_libraries(fmu_dir: Path, tmp_path: Path) -> None:
+    """Unpacking a package again into the same folder first closes the libraries the pool
+    held for it (overwriting a mapped library crashed the process, measured; dlopen of the
+    same path would hand the old code back) and runs the same."""
+    from ehss_fmu.cosim import master
+
+    package = fmu_dir / "ehss.ssp"
+    folder = tmp_path / "unpacked"
+    first = run_ssp(package, stop_time=0.05, unpacked=folder)
+    pooled = [f for key, fmus in master._LOADED.items() if str(folder) in key[0] for f in fmus]
+    assert len(pooled) == 2
+    closed = []
+
+    def recording(fmu):
+        free = fmu.freeLibrary
+        return lambda: (closed.append(fmu), free())
+
+    for fmu in pooled:
+        fmu.freeLibrary = recording(fmu)
+    (folder / master._UNPACKED_MARK).unlink()  # as if the folder were new
+    again = run_ssp(package, stop_time=0.05, unpacked=folder)
+    assert sorted(map(id, closed)) == sorted(map(id, pooled))
+    for name in first.data.dtype.names:
+        np.testing.assert_array_equal(again[name], first[name], err_msg=name)
+
+
 @pytest.mark.parametrize("what", ["missing", "folder"])
 def test_master_names_an_ssp_path_that_is_not_a_file(tmp_path: Path, what: str) -> None:
     from ehss_fmu.cosim.master import MasterError

@@ -270,7 +270,7 @@ class Backstepping(Controller):
         self._trust = (0.0, 0.0, 0.0)
         self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
-        self._x3_pred: float | None = None  # x3 predicted for the next sample (constrained)
+        self._x3_pred = 0.0  # x3 predicted for the next sample (constrained members)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
@@ -489,11 +489,11 @@ class Backstepping(Controller):
         x1, x2, x3 = y, vel, model.p_to_x3 * p_L
         f2 = model.f2(x1, x2)
         f3 = model.f3(x2, x3)
+        # How far the pressure's last one-sample prediction (made at every constrained
+        # step) missed: the barrier's correction, the model error the NDO lags behind.
+        x3_error = x3 - self._x3_pred if self._prev is not None else 0.0
         D = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
-        # How far the pressure's last one-sample prediction missed (the barrier's
-        # correction; the model error the NDO has not yet caught up with).
-        x3_error = 0.0 if self._x3_pred is None else x3 - self._x3_pred
         if self.constrained and self._trust != FULL_TRUST:
             # Samples the NDOs have had to converge (they start at 0 with the first sample);
             # 1 - exp(-x) rounds to 1 for good (x >= ~38), after which nothing changes.

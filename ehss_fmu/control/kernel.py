@@ -56,7 +56,7 @@ KERNEL_STATE = (
     "samples", "trust1", "trust2", "trust3",
     "gd0", "gd1", "gd2", "gstarted", "act1", "act2", "act3",
     "f1_q1", "f1_r2", "f1_started", "f2_q1", "f2_r2", "f2_started",
-    "th1", "th2", "th3", "u1", "u2", "needs_u", "x3_pred", "has_x3_pred",
+    "th1", "th2", "th3", "u1", "u2", "needs_u", "x3_pred",
     "in_y", "in_v", "in_p", "in_r0", "in_r1", "in_r2", "in_r3", "out_u",
     *(f"out{i}" for i in range(18)),
 )  # fmt: skip

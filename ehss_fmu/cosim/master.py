@@ -191,6 +191,21 @@ def _process_copy(ssp: Path) -> Path:
         return _PROCESS_FOLDER[pid] / digest
 
 
+def _unpack_beside(fmu: str, folder: Path) -> None:
+    """Unpack ``fmu`` into ``folder`` through a new sibling folder renamed into place.
+
+    A library of the old files may still be mapped in this process (the FMI shim stays
+    loaded for good); writing over it in place crashed the process (measured), while
+    unlinked files stay valid for their mappings and the new files are new inodes, which
+    dlopen loads afresh.
+    """
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    fresh = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+    extract(fmu, unzipdir=str(fresh))
+    shutil.rmtree(folder, ignore_errors=True)
+    os.replace(fresh, folder)
+
+
 class _Component:
     """One FMU instance with its variable maps and batched I/O references."""
 
@@ -210,9 +225,11 @@ class _Component:
         folder = str(workdir / name)
         self.pool_key = (key, name)
         if unzip:
-            extract(key, unzipdir=folder)
             with _LOADED_LOCK:
-                _LOADED.pop(self.pool_key, None)  # new files: never reuse the old library
+                stale = _LOADED.pop(self.pool_key, [])
+            for old in stale:  # the pool's handles on the files replaced below
+                old.freeLibrary()
+            _unpack_beside(key, Path(folder))
         self.sink = sink
         with _LOADED_LOCK:
             idle = _LOADED.get(self.pool_key)

@@ -345,7 +345,7 @@ class ControllerSlave(EhssSlave):
         ctx.law, ctx.c = fast_step.address(law), fast_step.address(constants)
         ctx.s = fast_step.address(state)
         ctx.saved, ctx.n_state = fast_step.address(saved), len(state)
-        ctx.in_y, ctx.in_r0 = layout.index("in_y"), layout.index("in_r0")
+        ctx.in_y, ctx.in_r0 = control_kernel.IN_Y, layout.index("in_r0")
         ctx.out0 = control_kernel.OUT_U + 1
         ctx.flags = layout.index("act1") if c.constrained else -1
         ctx.needs_u = layout.index("needs_u")

@@ -50,7 +50,7 @@ enum {
     S_SAMPLES, S_TRUST1, S_TRUST2, S_TRUST3,
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
-    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_HAS_X3_PRED,
+    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
     S_COUNT = S_OUT0 + 18
@@ -308,6 +308,9 @@ double ehss_ctrl_step(const double *c, double *s)
     double x1 = y, x2 = vel, x3 = c[C_P_TO_X3] * p_L;
     double f2 = f2_of(c, x1, x2);
     double f3 = f3_of(c, x2, x3);
+    /* how far the pressure's last one-sample prediction (made at every constrained step)
+       missed: the barrier's correction */
+    double x3_error = s[S_HAS_PREV] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
 
     if (c[C_USE_NDO] != 0.0) {
         double mean_1 = 0.0, mean_2 = 0.0, mean_3 = 0.0;
@@ -329,8 +332,6 @@ double ehss_ctrl_step(const double *c, double *s)
     s[S_PREV2] = x2;
     s[S_PREV3] = x3;
     s[S_HAS_PREV] = 1.0;
-    /* how far the pressure's last one-sample prediction missed (the barrier's correction) */
-    double x3_error = s[S_HAS_X3_PRED] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
 
     int constrained = c[C_CONSTRAINED] != 0.0;
     if (constrained && !(s[S_TRUST1] == 1.0 && s[S_TRUST2] == 1.0 && s[S_TRUST3] == 1.0)) {
@@ -363,10 +364,7 @@ double ehss_ctrl_step(const double *c, double *s)
         x1 = x[0];
         x2 = x[1];
         x3 = x[2];
-        if (constrained) {
-            s[S_X3_PRED] = x3;
-            s[S_HAS_X3_PRED] = 1.0;
-        }
+        if (constrained) s[S_X3_PRED] = x3;
         double r0 = ref[0], d1 = ref[1], d2 = ref[2], d3 = ref[3];
         ref[0] = r0 + h * (d1 + h * (d2 / 2.0 + h * d3 / 6.0));
         ref[1] = d1 + h * (d2 + h * d3 / 2.0);
@@ -451,10 +449,8 @@ double ehss_ctrl_step(const double *c, double *s)
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
-        if (c[C_SAMPLE_DELAY] == 0.0) { /* u acts now: the barrier's own (Euler) prediction */
+        if (c[C_SAMPLE_DELAY] == 0.0) /* u acts now: the barrier's own (Euler) prediction */
             s[S_X3_PRED] = x3 + h * (f3 + D[2] + g3_of(c, x3, u) * u);
-            s[S_HAS_X3_PRED] = 1.0;
-        }
     } else {
         double lo = c[C_U_LO], hi = c[C_U_HI];
         u = alpha[2] > hi ? hi : (alpha[2] < lo ? lo : alpha[2]);
