@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from ehss_fmu.cli import main
 from ehss_fmu.control import make_controller
-from ehss_fmu.control.gains import BOUND_NAMES, Bounds, bound_margins
+from ehss_fmu.control.gains import BOUND_NAMES, Bounds, NDOANCGains, bound_margins
 from ehss_fmu.experiment import sample_delay
 from ehss_fmu.loop import constraint_draws, reference_needs, simulate, tightened
 from ehss_fmu.signals import SIGNALS
@@ -93,25 +93,45 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
 def test_pressure_bound_is_reached_rarely_on_random_draws() -> None:
     """The c_p property is known not to hold on every +-10 % plant (docs/constraints.md,
     "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
-    property tests draw them (``loop.constraint_draws``, seed 7). Measured: 3 reach c_p, by
-    at most 1.1 %, all in the start from rest; before the one-sided correction of the
-    pressure barrier 9 did, by up to 6.4 %."""
+    property tests draw them (``loop.constraint_draws``, seed 7). Measured: none reaches
+    c_p (largest 0.9991 c_p; of 1000 draws 3 do, by at most 1.3 %, all at t = 9 ms);
+    without the pressure barrier's lead (``curvature = 0``) 3 of these 200 did, by up to
+    1.1 %, and before the one-sided correction 9, by up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=7)
     reached = [r for r in rows if r["m_p_L"] >= 1.0]
-    assert len(reached) <= 4, reached
-    assert max(r["m_p_L"] for r in rows) < 1.03
+    assert len(reached) <= 1, reached
+    assert max(r["m_p_L"] for r in rows) < 1.01
     assert all(r["error"] is None for r in rows)
+
+
+def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
+    """The case that was the worst of 1000 draws before the lead (sine, c_p 2.14x, plant
+    40, Jacobi): the catch-up after the start from rest brakes, p_L swings from 0.97 to
+    0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
+    v falls. With the one-sided second-order term p_L stays inside; without it
+    (curvature = 0) it reaches 1.034 c_p at t = 81 ms."""
+    needs, _ = slack("sine", 40, "jacobi", 0.6)
+    bounds = tightened(needs, "c_p", 2.1393)
+    worst = {}
+    for curvature in (NDOANCGains().curvature, 0.0):
+        gains = NDOANCGains().replace(curvature=curvature)
+        c = make_controller("ndo_anc", gains=gains, bounds=bounds, sample_delay=1)
+        r = simulate(c, "sine", 0.6, plant=uncertain_plant(40), order="jacobi")
+        assert r.error is None
+        worst[curvature] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
+    assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="known (docs/constraints.md): in the start from rest p_L overshoots c_p on some "
-    "+-10 % plants (sine, c_p 2.14x, plant 40, Jacobi: 1.035 c_p at t = 81 ms)",
+    reason="known (docs/constraints.md): at t = 9 ms, while the NDOs converge, p_L "
+    "overshoots c_p on some +-10 % plants (multisine, c_p 1.085x, plant 348, Jacobi: "
+    "1.013 c_p)",
 )
 def test_pressure_bound_in_the_start_from_rest() -> None:
-    """The worst of 1000 random c_p draws: the catch-up after a start from rest."""
-    _inside("sine", "c_p", 2.1393, 40, "jacobi")
+    """The worst of 1000 random c_p draws: the first rise of p_L after a start from rest."""
+    _inside("multisine", "c_p", 1.0845, 348, "jacobi")
 
 
 @pytest.mark.parametrize("order", ORDERS)
@@ -122,6 +142,19 @@ def test_all_bounds_at_1_01x_hold_on_arctan_sine(seed, order) -> None:
     r, bounds, _ = tight_run("arctan_sine", "all", 1.01, seed, order)
     assert r.error is None
     assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("reference", ["sine", "multisine"])
+def test_all_bounds_at_1_01x_hold_on_the_plants_that_broke_them(reference, order) -> None:
+    """All four bounds 1 % above their needs on plants 3-5, where p_L reached up to
+    1.063 c_p under Jacobi before the pressure barrier's lead (docs/constraints.md);
+    measured with it: at most 0.990 of a bound."""
+    for seed in (3, 4, 5):
+        r, bounds, _ = tight_run(reference, "all", 1.01, seed, order)
+        assert r.error is None
+        margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+        assert max(margins.values()) < 1.0, (seed, margins)
 
 
 @pytest.mark.parametrize("reference", ["sine", "multisine", "quasi_sine"])

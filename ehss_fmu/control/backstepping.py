@@ -33,7 +33,9 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   nominal model plus the NDO estimate, x_i+ = x_i + h (f_i + D_i + g_i w), satisfies
   H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
   the pressure's barrier also moves x_3+ by the last one-sample prediction's error
-  e = x_3 - x_3,pred, towards the edge it points to only (one-sided);
+  e = x_3 - x_3,pred, and by the lead -curvature (1 + sample_delay) (h/2) th1 dx_2/dt (the
+  velocity's change over the sample, which the Euler step leaves out), each towards the
+  edge it points to only (one-sided);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -191,6 +193,12 @@ class Backstepping(Controller):
             self.nn_gain_cap = gains.nn_cap / self.h
             self.rho = (gains.rho_1, gains.rho_2, gains.rho_3)
             self.tau_b = gains.tau_b
+            # The pressure barrier's one-sided second-order term per unit of dv/dt [1/s]
+            # (the lead is -lead_gain dv/dt, in units of dx3/dt): h/2 th1 for the velocity's
+            # change over the sample, once more under a delay, whose prediction rests on
+            # the NDO's estimate from one sample earlier.
+            horizon = 1 + self.sample_delay
+            self.lead_gain = gains.curvature * horizon * 0.5 * self.h * self.model.th1
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
                 (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
@@ -202,6 +210,7 @@ class Backstepping(Controller):
             self.nn_gain_cap = math.inf
             self.rho = (0.0, 0.0, 0.0)
             self.tau_b = -1.0
+            self.lead_gain = 0.0
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
         if self.constrained:
@@ -298,7 +307,7 @@ class Backstepping(Controller):
             if self.constrained:
                 c[f"band{i + 1}_lo"], c[f"band{i + 1}_hi"] = self._band[i]
         c["u_lo"], c["u_hi"] = self.u_range
-        c["tau_b"], c["spring"] = self.tau_b, self.spring
+        c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
                 c[f"kappa{i}"], c[f"ndo_decay{i}"], c[f"ndo_h{i}"] = ndo.kappa, ndo._decay, ndo.h
@@ -393,6 +402,7 @@ class Backstepping(Controller):
         gain_pos: float,
         gain_neg: float,
         correction: float = 0.0,
+        lead: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -406,7 +416,10 @@ class Backstepping(Controller):
         ``correction`` [unit of x_i] is the last one-sample prediction's error (measured
         minus predicted); it tightens only the side it points to: the next sample's x_i
         is predicted that much further towards that edge (one-sided, so a stale error
-        never loosens the barrier).
+        never loosens the barrier). ``lead`` [unit of x_i / s] is a second-order term of
+        the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times a
+        safety factor); it too tightens only the side it points to (one-sided, as the
+        Euler step errs on the safe side on the other).
         """
         lo, hi = self._band[i]
         r = self.rho[i] * self._trust[i] / self.h
@@ -416,6 +429,10 @@ class Backstepping(Controller):
             v_hi -= correction / self.h
         elif correction < 0.0:
             v_lo -= correction / self.h
+        if lead > 0.0:
+            v_hi -= lead
+        elif lead < 0.0:
+            v_lo -= lead
         v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
         v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
         if value > v_hi:
@@ -560,7 +577,10 @@ class Backstepping(Controller):
             u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
             if self.rho[2]:
                 g_pos, g_neg = model.g3(x3, 1.0), model.g3(x3, -1.0)
-                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error)
+                # While v changes, -th1 v moves x3's drift within the sample: Euler then
+                # under-predicts x3+ on the side the change points to (braking: upwards).
+                lead = -self.lead_gain * (x3 + f2 + D[1])
+                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead)
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction

@@ -303,6 +303,16 @@ class NDOANCGains(ANCGains):
         lo=0.0,
         hi=1.0,
     )
+    curvature: float = param(
+        1.0,
+        "1",
+        "",
+        "the pressure barrier's prediction adds curvature * (1 + sample_delay) * h^2/2 * "
+        "(-th1 dv/dt), the velocity's change over the sample and, under a delay, the NDO's "
+        "estimate one sample older, on the side it tightens only (0 = Euler prediction)",
+        lo=0.0,
+        hi=10.0,
+    )
     tau_b: float = param(
         4.0e-3,
         "s",

@@ -36,7 +36,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -192,7 +192,8 @@ static double map_saturate(const double *mp, double alpha, double lam, double kn
 
 /* ---------------------------------------------------------------- the step's parts */
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
-                      double value, double gain_pos, double gain_neg, double correction)
+                      double value, double gain_pos, double gain_neg, double correction,
+                      double lead)
 {
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
     double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
@@ -202,6 +203,10 @@ static double barrier(const double *c, const double *s, int i, double x_i, doubl
         v_hi -= correction / c[C_H];
     else if (correction < 0.0)
         v_lo -= correction / c[C_H];
+    if (lead > 0.0)
+        v_hi -= lead;
+    else if (lead < 0.0)
+        v_lo -= lead;
     v_hi /= v_hi >= 0.0 ? gain_pos : gain_neg;
     v_lo /= v_lo >= 0.0 ? gain_pos : gain_neg;
     if (value > v_hi) value = v_hi;
@@ -419,7 +424,7 @@ double ehss_ctrl_step(const double *c, double *s)
             const double *nxt = maps + MAP_SIZE * (i + 1);
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
             if (c[C_RHO1 + i] != 0.0)
-                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0);
+                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -445,7 +450,9 @@ double ehss_ctrl_step(const double *c, double *s)
         u = map_saturate(m3, alpha[2], c[C_LAM3], c[C_KNEE]);
         if (c[C_RHO3] != 0.0) {
             double g_pos = g3_of(c, x3, 1.0), g_neg = g3_of(c, x3, -1.0);
-            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error);
+            /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
+            double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
+            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
