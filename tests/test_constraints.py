@@ -90,14 +90,16 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
     _inside(reference, bound, factor, seed, order)
 
 
-def test_pressure_bound_is_reached_rarely_on_random_draws() -> None:
+@pytest.mark.parametrize("rng_seed", [7, 8])
+def test_pressure_bound_is_reached_rarely_on_random_draws(rng_seed) -> None:
     """The c_p property is known not to hold on every +-10 % plant (docs/constraints.md,
     "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
-    property tests draw them (``loop.constraint_draws``, seed 7). Measured: none reaches
-    c_p (largest 0.9991 c_p; of 1000 draws 3 do, by at most 1.3 %, all at t = 9 ms);
-    without the pressure barrier's lead (``curvature = 0``) 3 of these 200 did, by up to
-    1.1 %, and before the one-sided correction 9, by up to 6.4 %."""
-    rows = constraint_draws("c_p", draws=200, rng_seed=7)
+    property tests draw them (``loop.constraint_draws``). Seed 7's draws are those the
+    pressure barrier's lead was designed on, seed 8's played no part in it. Measured: none
+    reaches c_p (largest 0.9991 and 0.9823 c_p; of 1000 draws 3 and 1 do, by at most
+    1.3 %); without the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and
+    2.9 %, and before the one-sided correction 9 of seed 7's, by up to 6.4 %."""
+    rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
     reached = [r for r in rows if r["m_p_L"] >= 1.0]
     assert len(reached) <= 1, reached
     assert max(r["m_p_L"] for r in rows) < 1.01
