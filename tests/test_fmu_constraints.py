@@ -10,10 +10,10 @@ import numpy as np
 from conftest import uncertain_plant
 
 from ehss_fmu.control import make_controller
-from ehss_fmu.control.gains import Bounds
+from ehss_fmu.control.gains import Bounds, NDOANCGains
 from ehss_fmu.cosim.master import MasterError, run_ssp
 from ehss_fmu.fmi import ssp
-from ehss_fmu.loop import simulate
+from ehss_fmu.loop import reference_needs, simulate, tightened
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT = [("plant", ROOT / "ssp" / "plant_uncertain.ssv")]
@@ -50,6 +50,30 @@ def test_tight_velocity_bound_holds_gauss_seidel(fmu_dir: Path) -> None:
     )
     assert result.error is None
     assert np.max(np.abs(result["plant.v"])) < c_v
+
+
+def test_the_pressure_barriers_lead_is_an_fmu_parameter(fmu_dir: Path) -> None:
+    """``controller.ndo_anc.curvature`` reaches the law: `sine` with c_p 5 % above its
+    need, through the FMUs with the default lead and with none, each equal to the core
+    loop with the same gains, and the two commands differ (by 0.10 V, measured)."""
+    plant = uncertain_plant(ssp.UNCERTAIN_SEED)
+    bounds = tightened(reference_needs("sine", plant, "jacobi", 0.6), "c_p", 1.05)
+    commands = []
+    for curvature in (NDOANCGains().curvature, 0.0):
+        start = {
+            "controller.reference": "sine",
+            "controller.c_p": bounds.c_p,
+            "controller.ndo_anc.curvature": curvature,
+        }
+        result = run_ssp(fmu_dir / "ehss.ssp", PLANT, start, stop_time=0.6)
+        assert result.error is None
+        gains = NDOANCGains().replace(curvature=curvature)
+        c = make_controller("ndo_anc", gains=gains, bounds=bounds, sample_delay=1)
+        core = simulate(c, "sine", 0.6, plant=uncertain_plant(ssp.UNCERTAIN_SEED))
+        assert np.max(np.abs(result["plant.u"] - core.u)) <= 1e-9 * np.max(np.abs(core.u))
+        assert np.max(np.abs(result["plant.p_L"])) < bounds.c_p
+        commands.append(result["plant.u"])
+    assert np.max(np.abs(commands[0] - commands[1])) > 1e-3
 
 
 def test_infeasible_bound_is_warned_once_and_held(fmu_dir: Path) -> None:
