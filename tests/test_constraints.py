@@ -111,7 +111,7 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     40, Jacobi): the catch-up after the start from rest brakes, p_L swings from 0.97 to
     0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
     v falls. With the one-sided second-order term p_L stays inside; without it
-    (curvature = 0) it reaches 1.034 c_p at t = 81 ms."""
+    (curvature = 0) it reaches 1.035 c_p at t = 81 ms."""
     needs, _ = slack("sine", 40, "jacobi", 0.6)
     bounds = tightened(needs, "c_p", 2.1393)
     worst = {}
@@ -150,8 +150,9 @@ def test_all_bounds_at_1_01x_hold_on_arctan_sine(seed, order) -> None:
 @pytest.mark.parametrize("reference", ["sine", "multisine"])
 def test_all_bounds_at_1_01x_hold_on_the_plants_that_broke_them(reference, order) -> None:
     """All four bounds 1 % above their needs on plants 3-5, where p_L reached up to
-    1.063 c_p under Jacobi before the pressure barrier's lead (docs/constraints.md);
-    measured with it: at most 0.990 of a bound."""
+    1.063 c_p under Jacobi before the pressure barrier's lead (5 of the 6 Jacobi runs; the
+    GS runs stayed inside, 0.980, and are here for both orders); measured with it: at most
+    0.990 of a bound (docs/constraints.md)."""
     for seed in (3, 4, 5):
         r, bounds, _ = tight_run(reference, "all", 1.01, seed, order)
         assert r.error is None

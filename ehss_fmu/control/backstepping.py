@@ -33,9 +33,9 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   nominal model plus the NDO estimate, x_i+ = x_i + h (f_i + D_i + g_i w), satisfies
   H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
   the pressure's barrier also moves x_3+ by the last one-sample prediction's error
-  e = x_3 - x_3,pred, and by the lead -curvature (1 + sample_delay) (h/2) th1 dx_2/dt (the
-  velocity's change over the sample, which the Euler step leaves out), each towards the
-  edge it points to only (one-sided);
+  e = x_3 - x_3,pred, and by h times the lead -curvature (1 + sample_delay) (h/2) th1 dx_2/dt
+  (the velocity's change over the sample, which the Euler step leaves out), each towards
+  the edge it points to only (one-sided);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
