@@ -417,9 +417,9 @@ class Backstepping(Controller):
         minus predicted); it tightens only the side it points to: the next sample's x_i
         is predicted that much further towards that edge (one-sided, so a stale error
         never loosens the barrier). ``lead`` [unit of x_i / s] is a second-order term of
-        the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times a
-        safety factor); it too tightens only the side it points to (one-sided, as the
-        Euler step errs on the safe side on the other).
+        the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times
+        curvature (1 + sample_delay): docs/constraints.md); it too tightens only the side
+        it points to (one-sided, as the Euler step errs on the safe side on the other).
         """
         lo, hi = self._band[i]
         r = self.rho[i] * self._trust[i] / self.h
