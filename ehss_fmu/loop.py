@@ -311,7 +311,7 @@ def constraint_draws(
     rng_seed: int = 7,
     t_end: float = 0.6,
     algorithm: str = "ndo_anc",
-    references: Sequence[str] = ("arctan_sine", "multisine", "quasi_sine", "sine"),
+    references: Sequence[str] = tuple(sorted(SIGNALS)),
 ) -> list[dict[str, Any]]:
     """Random tight-bound cases, drawn as the property tests of tests/test_constraints.py
     draw them but many: how often a bound is reached, and where.

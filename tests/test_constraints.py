@@ -33,10 +33,14 @@ def slack(reference: str, seed: int, order: str, t_end: float = T_END):
     return needs, r.indices(min(STEADY, t_end / 2)).mu_e
 
 
-def tight_run(reference: str, bound: str, factor: float, seed: int, order: str, t_end=T_END):
+def tight_run(
+    reference: str, bound: str, factor: float, seed: int, order: str, t_end=T_END, gains=None
+):
     needs, mu_slack = slack(reference, seed, order, t_end)
     bounds = tightened(needs, bound, factor)
-    controller = make_controller("ndo_anc", bounds=bounds, sample_delay=sample_delay(order))
+    controller = make_controller(
+        "ndo_anc", gains=gains, bounds=bounds, sample_delay=sample_delay(order)
+    )
     r = simulate(controller, reference, t_end, plant=uncertain_plant(seed), order=order)
     return r, bounds, mu_slack
 
@@ -112,13 +116,10 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
     v falls. With the one-sided second-order term p_L stays inside; without it
     (curvature = 0) it reaches 1.035 c_p at t = 81 ms."""
-    needs, _ = slack("sine", 40, "jacobi", 0.6)
-    bounds = tightened(needs, "c_p", 2.1393)
     worst = {}
     for curvature in (NDOANCGains().curvature, 0.0):
         gains = NDOANCGains().replace(curvature=curvature)
-        c = make_controller("ndo_anc", gains=gains, bounds=bounds, sample_delay=1)
-        r = simulate(c, "sine", 0.6, plant=uncertain_plant(40), order="jacobi")
+        r, bounds, _ = tight_run("sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6, gains=gains)
         assert r.error is None
         worst[curvature] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst

@@ -575,8 +575,9 @@ class Backstepping(Controller):
                 alpha[i] = a / model.g3(x3, a)
         if self.constrained:
             u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
+            # g3 for each sign of u: the barrier's gains and the Euler prediction's.
+            g_pos, g_neg = model.g3(x3, 1.0), model.g3(x3, -1.0)
             if self.rho[2]:
-                g_pos, g_neg = model.g3(x3, 1.0), model.g3(x3, -1.0)
                 # While v changes, -th1 v moves x3's drift within the sample: Euler then
                 # under-predicts x3+ on the side the change points to (braking: upwards).
                 lead = -self.lead_gain * (x3 + f2 + D[1])
@@ -584,7 +585,7 @@ class Backstepping(Controller):
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction
-                self._x3_pred = x3 + self.h * (f3 + D[2] + model.g3(x3, u) * u)
+                self._x3_pred = x3 + self.h * (f3 + D[2] + (g_pos if u >= 0.0 else g_neg) * u)
         else:
             u = clip(alpha[2], self.u_range[0], self.u_range[1])
 

@@ -448,8 +448,9 @@ double ehss_ctrl_step(const double *c, double *s)
     if (constrained) {
         const double *m3 = maps + MAP_SIZE * 3;
         u = map_saturate(m3, alpha[2], c[C_LAM3], c[C_KNEE]);
+        /* g3 for each sign of u: the barrier's gains and the Euler prediction's */
+        double g_pos = g3_of(c, x3, 1.0), g_neg = g3_of(c, x3, -1.0);
         if (c[C_RHO3] != 0.0) {
-            double g_pos = g3_of(c, x3, 1.0), g_neg = g3_of(c, x3, -1.0);
             /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
             double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
             u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead);
@@ -457,7 +458,7 @@ double ehss_ctrl_step(const double *c, double *s)
             u = u > hi ? hi : (u < lo ? lo : u);
         }
         if (c[C_SAMPLE_DELAY] == 0.0) /* u acts now: the barrier's own (Euler) prediction */
-            s[S_X3_PRED] = x3 + h * (f3 + D[2] + g3_of(c, x3, u) * u);
+            s[S_X3_PRED] = x3 + h * (f3 + D[2] + (u >= 0.0 ? g_pos : g_neg) * u);
     } else {
         double lo = c[C_U_LO], hi = c[C_U_HI];
         u = alpha[2] > hi ? hi : (alpha[2] < lo ? lo : alpha[2]);
