@@ -3,6 +3,7 @@
 With e = y - y_d: Me = max|e|, mu_e = mean|e|, sigma_e = sqrt(mean((|e| - mu_e)^2)).
 Constraint margin: max_t |x_i(t)| / c_i for x = (y, v, p_L, u) (< 1 means inside).
 Control effort: RMS of u and RMS of du/dt (backward differences).
+Limit cycle: RMS of x's second difference over max|x| (a swing from sample to sample).
 """
 
 from __future__ import annotations
@@ -54,3 +55,24 @@ def control_effort(t: np.ndarray, u: np.ndarray) -> dict[str, float]:
     u = np.asarray(u, dtype=float)
     du = np.diff(u) / np.diff(np.asarray(t, dtype=float)) if u.size > 1 else np.zeros(1)
     return {"u_rms": float(np.sqrt(np.mean(u**2))), "du_rms": float(np.sqrt(np.mean(du**2)))}
+
+
+def limit_cycle_index(x: np.ndarray) -> float:
+    """RMS of the second difference x_(k+1) - 2 x_k + x_(k-1) over max|x| [1].
+
+    A signal sampled well above its bandwidth scores about 0 (a sine of n samples per
+    period: (2 pi / n)^2 / sqrt(2)); a swing of the sampled loop at or near the sample
+    rate scores about 1 or more (+1, -1, +1, ...: 4). On the +-10 % plants 0-299 with the
+    paper's disturbances, NDO-ANC's p_L scores <= 0.041 (t >= 0.3 s of 0.6 s, every
+    reference and order) but on the plants whose pressure loop limit-cycles, 0.05-3.5
+    (docs/constraints.md).
+    """
+    x = np.asarray(x, dtype=float)
+    if x.size < 3:
+        raise ValueError(f"a limit-cycle index needs >= 3 samples, got {x.size}")
+    peak = float(np.max(np.abs(x)))
+    if not np.isfinite(peak):
+        raise ValueError("the signal contains non-finite values")
+    if peak == 0.0:
+        return 0.0
+    return float(np.sqrt(np.mean(np.diff(x, 2) ** 2)) / peak)

@@ -13,10 +13,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ehss_fmu.cli import main
-from ehss_fmu.control import make_controller
+from ehss_fmu.control import backstepping, make_controller
+from ehss_fmu.control.backstepping import ndo_lag_gain
+from ehss_fmu.control.blocks import DisturbanceObserver
 from ehss_fmu.control.gains import BOUND_NAMES, Bounds, NDOANCGains, bound_margins
 from ehss_fmu.experiment import sample_delay
 from ehss_fmu.loop import constraint_draws, reference_needs, simulate, tightened
+from ehss_fmu.metrics import limit_cycle_index
 from ehss_fmu.signals import SIGNALS
 from ehss_fmu.study.constraints import draws_table
 
@@ -99,10 +102,12 @@ def test_pressure_bound_is_reached_rarely_on_random_draws(rng_seed) -> None:
     """The c_p property is known not to hold on every +-10 % plant (docs/constraints.md,
     "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
     property tests draw them (``loop.constraint_draws``). Seed 7's draws are those the
-    pressure barrier's lead was designed on, seed 8's played no part in it. Measured: none
-    reaches c_p (largest 0.9991 and 0.9823 c_p; of 1000 draws 3 and 1 do, by at most
-    1.3 %); without the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and
-    2.9 %, and before the one-sided correction 9 of seed 7's, by up to 6.4 %."""
+    pressure barrier's lead and the NDO-lag term were designed on, seed 8's played no part
+    in them. Measured: none reaches c_p (largest 0.9977 and 0.9772 c_p; of 1000 draws 1
+    and 1 do, by at most 4.6 %; of seeds 9 and 10's, 2 and 3, by up to 24 % on a plant
+    whose pressure loop limit-cycles); without the lead (``curvature = 0``) 3 of each 200
+    did, by up to 1.1 % and 2.9 %, and before the one-sided correction 9 of seed 7's, by
+    up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
     reached = [r for r in rows if r["m_p_L"] >= 1.0]
     assert len(reached) <= 1, reached
@@ -125,16 +130,93 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
+@pytest.mark.parametrize("sample_delay_", [0, 1, 2])
+@pytest.mark.parametrize("kappa", [100.0, 600.0, 3000.0])
+def test_ndo_lag_gain_is_what_the_sampled_observer_misses_on_a_ramp(kappa, sample_delay_):
+    """``ndo_lag_gain`` against the sampled NDO itself: drive it with x' = d(t), d a ramp,
+    and add up what a prediction with its estimate misses over the 1 + sample_delay
+    samples the pressure barrier looks ahead, less the last sample's miss (the barrier's
+    correction); all in units of the ramp's rise per sample."""
+    h, slope = 1e-3, 2.0e4  # d(t) = slope t
+    ndo = DisturbanceObserver(kappa, h)
+    n = round(40.0 / (kappa * h)) + 10  # long past the start: the estimate's lag is steady
+    for k in range(n + 1):
+        # x(t) = slope t^2 / 2 exactly; the model F = 0, so the residual is the mean of d.
+        estimate_prev = ndo.estimate
+        estimate = ndo.update(0.5 * slope * (k * h) ** 2, 0.0)
+    t_k = n * h
+
+    def miss(start: float, estimate_used: float) -> float:
+        # The integral of d - estimate over [start, start + h], per unit of slope h^2.
+        mean_d = slope * (start + 0.5 * h)
+        return (mean_d - estimate_used) * h / (slope * h * h)
+
+    ahead = sum(miss(t_k + j * h, estimate) for j in range(sample_delay_ + 1))
+    correction = miss(t_k - h, estimate_prev)
+    # The gain is in units of dx3/dt per unit of Dhat_3's change per sample (slope h).
+    assert ndo_lag_gain(kappa, h, sample_delay_) == pytest.approx(
+        ahead - correction, rel=1e-6, abs=1e-9
+    )
+
+
+def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
+    """The worst of seed 7's 1000 c_p draws before the NDO-lag term (multisine, c_p 1.085x,
+    plant 348, Jacobi): p_L's first rise at t = 9 ms, while the disturbance the NDO tracks
+    ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
+    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md)."""
+    worst = {}
+    for on in (True, False):
+        if not on:
+            monkeypatch.setattr(backstepping, "ndo_lag_gain", lambda *args: 0.0)
+        r, bounds, _ = tight_run("multisine", "c_p", 1.0845, 348, "jacobi", t_end=0.6)
+        assert r.error is None
+        worst[on] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
+    assert worst[True] < 1.0 < worst[False], worst
+
+
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="known (docs/constraints.md): at t = 9 ms, while the NDOs converge, p_L "
-    "overshoots c_p on some +-10 % plants (multisine, c_p 1.085x, plant 348, Jacobi: "
-    "1.013 c_p)",
+    reason="known (docs/constraints.md, 'The pressure loop's limit cycle'): on plants "
+    "whose valve gain is ~1.3x the nominal the pressure loop limit-cycles at the sample "
+    "rate even with slack bounds, and a tight c_p cannot hold it (multisine, c_p 1.23x, "
+    "plant 829, Jacobi: 1.241 c_p)",
 )
-def test_pressure_bound_in_the_start_from_rest() -> None:
-    """The worst of 1000 random c_p draws: the first rise of p_L after a start from rest."""
-    _inside("multisine", "c_p", 1.0845, 348, "jacobi")
+def test_pressure_bound_on_a_plant_whose_pressure_loop_limit_cycles() -> None:
+    """The worst of 4000 random c_p draws (seeds 7-10)."""
+    _inside("multisine", "c_p", 1.2318, 829, "jacobi")
+
+
+def test_limit_cycle_index_against_closed_forms() -> None:
+    """A sine of n samples per period scores (2 pi / n)^2 / sqrt(2) (to the sampled sine's
+    own second difference, 2 (1 - cos(2 pi / n))); a swing +-1 from sample to sample 4;
+    too few samples or a NaN is named."""
+    n = 48  # a multiple of 4: the samples hit the peak
+    k = np.arange(100 * n + 2)
+    sine = 3.0 * np.sin(2.0 * np.pi * k / n)
+    assert limit_cycle_index(sine) == pytest.approx(
+        2.0 * (1.0 - np.cos(2.0 * np.pi / n)) / np.sqrt(2.0), rel=1e-9
+    )
+    assert limit_cycle_index(np.array([1.0, -1.0] * 50)) == pytest.approx(4.0)
+    assert limit_cycle_index(np.zeros(5)) == 0.0
+    with pytest.raises(ValueError, match=">= 3 samples"):
+        limit_cycle_index(np.array([1.0, 2.0]))
+    with pytest.raises(ValueError, match="non-finite"):
+        limit_cycle_index(np.array([1.0, np.nan, 2.0]))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="known (docs/constraints.md, 'The pressure loop's limit cycle'): k_3 h = 1.5 "
+    "puts the sampled pressure loop's stability edge inside the +-10 % family "
+    "(plant 829, valve gain 1.36x: 3.45 under Gauss-Seidel)",
+)
+def test_the_pressure_loop_does_not_limit_cycle_with_slack_bounds() -> None:
+    """Default bounds, plant 829, multisine, Gauss-Seidel: p_L should follow smoothly (the
+    other plants of the same run: 0.00)."""
+    r = simulate("ndo_anc", "multisine", 0.6, plant=uncertain_plant(829), order="gauss_seidel")
+    assert limit_cycle_index(r.p_L[r.t >= 0.3]) < 0.05
 
 
 @pytest.mark.parametrize("order", ORDERS)

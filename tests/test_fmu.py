@@ -163,11 +163,14 @@ def test_reference_blocks_follow_a_start_time_off_zero() -> None:
     slave.values["reference"] = "quasi_sine"
     slave.exit_initialization_mode()
     ref = make_reference("quasi_sine")
+    # The block is evaluated by numpy, the expected jet by math: numpy 2.4's SIMD exp is
+    # an ulp off math.exp at some t, and dy_d's cancellation makes that 4e-15 relative.
+    # A block one sample off would be 1e-3 relative off.
     for k in range(700):
         assert slave.do_step(0.25 + k * 1e-3, 1e-3)
         jet = ref(0.25 + (k + 1) * 1e-3)
-        assert slave.values["y_d"] == pytest.approx(jet[0], rel=1e-15, abs=1e-18)
-        assert slave.values["dy_d"] == pytest.approx(jet[1], rel=1e-15, abs=1e-18)
+        assert slave.values["y_d"] == pytest.approx(jet[0], rel=1e-13, abs=1e-18)
+        assert slave.values["dy_d"] == pytest.approx(jet[1], rel=1e-13, abs=1e-18)
 
 
 def test_a_hosts_rounded_times_are_the_grids_samples() -> None:

@@ -34,8 +34,10 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
   the pressure's barrier also moves x_3+ by the last one-sample prediction's error
   e = x_3 - x_3,pred, and by h times the lead -curvature (1 + sample_delay) (h/2) th1 dx_2/dt
-  (the velocity's change over the sample, which the Euler step leaves out), each towards
-  the edge it points to only (one-sided);
+  (the velocity's change over the sample, which the Euler step leaves out), and by h times
+  ndo_lag_gain (:func:`ndo_lag_gain`) times Dhat_3's slope per sample (the minmod of its
+  last two changes: what the NDO's lag behind a ramping disturbance adds beyond e), each
+  towards the edge it points to only (one-sided);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -97,6 +99,30 @@ from .nominal import NominalModel
 #: The barriers trust the NDO estimates as 1 - exp(-kappa t / TRUST_SLOWDOWN) after a start.
 TRUST_SLOWDOWN = 2.0
 FULL_TRUST = (1.0, 1.0, 1.0)
+
+
+def ndo_lag_gain(kappa: float, h: float, sample_delay: int) -> float:
+    """What the pressure barrier's prediction misses per unit of Dhat_3's change per
+    sample [1] while the disturbance ramps (docs/constraints.md, "The NDO's lag").
+
+    For a disturbance d rising by s per sample, the sampled NDO's estimate
+    Dhat_k = a Dhat_(k-1) + (1 - a) r_k (a = exp(-kappa h), r_k the residual over the
+    last sample, d at its middle) trails d(t_k) by s (a / (1 - a) + 1/2). The barrier
+    predicts x3 over the 1 + sample_delay samples to the one its command reaches, each
+    with the same Dhat_k; the j-th misses h s (a / (1 - a) + 1/2 + j) per unit of h s,
+    and the correction (the last sample's miss, h s (a / (1 - a) + 1/2)) covers one of
+    them. The rest, in units of s / h [dx3/dt]:
+
+        sample_delay (a / (1 - a) + 1/2) + ((1 + sample_delay)^2 - 1) / 2
+
+    (0 without a delay: then the correction covers it; 3.22 at kappa h = 0.6 with one).
+    """
+    if kappa <= 0.0 or not sample_delay:
+        return 0.0
+    a = math.exp(-kappa * h)
+    d = sample_delay
+    return d * (a / (1.0 - a) + 0.5) + ((d + 1) ** 2 - 1) / 2.0
+
 
 _ACT1 = KERNEL_STATE.index("act1")
 _NEEDS_U = KERNEL_STATE.index("needs_u")
@@ -199,6 +225,7 @@ class Backstepping(Controller):
             # the NDO's estimate from one sample earlier.
             horizon = 1 + self.sample_delay
             self.lead_gain = gains.curvature * horizon * 0.5 * self.h * self.model.th1
+            self.ndo_lag_gain = ndo_lag_gain(gains.kappa_3, self.h, self.sample_delay)
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
                 (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
@@ -211,6 +238,7 @@ class Backstepping(Controller):
             self.rho = (0.0, 0.0, 0.0)
             self.tau_b = -1.0
             self.lead_gain = 0.0
+            self.ndo_lag_gain = 0.0
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
         if self.constrained:
@@ -280,6 +308,9 @@ class Backstepping(Controller):
         self._shaped: tuple[str, ...] = ()
         self._prev: tuple[float, float, float] | None = None
         self._x3_pred = 0.0  # x3 predicted for the next sample (constrained members)
+        # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
+        self._d3_last = 0.0
+        self._d3_step = 0.0
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
@@ -308,6 +339,7 @@ class Backstepping(Controller):
                 c[f"band{i + 1}_lo"], c[f"band{i + 1}_hi"] = self._band[i]
         c["u_lo"], c["u_hi"] = self.u_range
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
+        c["ndo_lag"] = self.ndo_lag_gain
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
                 c[f"kappa{i}"], c[f"ndo_decay{i}"], c[f"ndo_h{i}"] = ndo.kappa, ndo._decay, ndo.h
@@ -403,6 +435,7 @@ class Backstepping(Controller):
         gain_neg: float,
         correction: float = 0.0,
         lead: float = 0.0,
+        lag: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -420,6 +453,9 @@ class Backstepping(Controller):
         the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times
         curvature (1 + sample_delay): docs/constraints.md); it too tightens only the side
         it points to (one-sided, as the Euler step errs on the safe side on the other).
+        ``lag`` [unit of x_i / s] is what a ramping disturbance adds to the prediction
+        beyond the correction while the NDO's estimate lags it (:func:`ndo_lag_gain`);
+        one-sided like the others.
         """
         lo, hi = self._band[i]
         r = self.rho[i] * self._trust[i] / self.h
@@ -433,6 +469,10 @@ class Backstepping(Controller):
             v_hi -= lead
         elif lead < 0.0:
             v_lo -= lead
+        if lag > 0.0:
+            v_hi -= lag
+        elif lag < 0.0:
+            v_lo -= lag
         v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
         v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
         if value > v_hi:
@@ -581,7 +621,18 @@ class Backstepping(Controller):
                 # While v changes, -th1 v moves x3's drift within the sample: Euler then
                 # under-predicts x3+ on the side the change points to (braking: upwards).
                 lead = -self.lead_gain * (x3 + f2 + D[1])
-                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead)
+                # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
+                # over the last two samples, limited (minmod) so that an alternating one
+                # gives none.
+                step_now, step_last = D[2] - self._d3_last, self._d3_step
+                if step_now > 0.0 and step_last > 0.0:
+                    slope = step_now if step_now < step_last else step_last
+                elif step_now < 0.0 and step_last < 0.0:
+                    slope = step_now if step_now > step_last else step_last
+                else:
+                    slope = 0.0
+                lag = self.ndo_lag_gain * slope
+                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag)
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction
@@ -598,6 +649,8 @@ class Backstepping(Controller):
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u
         if self.constrained:
+            self._d3_step = D[2] - self._d3_last
+            self._d3_last = D[2]
             gov = self.governor.active if self.governor is not None else (False,) * 3
             lo, hi = self.u_range
             lam_u = self.lams[2]

@@ -36,7 +36,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -50,7 +50,7 @@ enum {
     S_SAMPLES, S_TRUST1, S_TRUST2, S_TRUST3,
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
-    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED,
+    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
     S_COUNT = S_OUT0 + 18
@@ -193,7 +193,7 @@ static double map_saturate(const double *mp, double alpha, double lam, double kn
 /* ---------------------------------------------------------------- the step's parts */
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
                       double value, double gain_pos, double gain_neg, double correction,
-                      double lead)
+                      double lead, double lag)
 {
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
     double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
@@ -207,6 +207,10 @@ static double barrier(const double *c, const double *s, int i, double x_i, doubl
         v_hi -= lead;
     else if (lead < 0.0)
         v_lo -= lead;
+    if (lag > 0.0)
+        v_hi -= lag;
+    else if (lag < 0.0)
+        v_lo -= lag;
     v_hi /= v_hi >= 0.0 ? gain_pos : gain_neg;
     v_lo /= v_lo >= 0.0 ? gain_pos : gain_neg;
     if (value > v_hi) value = v_hi;
@@ -424,7 +428,7 @@ double ehss_ctrl_step(const double *c, double *s)
             const double *nxt = maps + MAP_SIZE * (i + 1);
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
             if (c[C_RHO1 + i] != 0.0)
-                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0);
+                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -453,7 +457,17 @@ double ehss_ctrl_step(const double *c, double *s)
         if (c[C_RHO3] != 0.0) {
             /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
             double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
-            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead);
+            /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
+               last two samples */
+            double step_now = D[2] - s[S_D3_LAST], step_last = s[S_D3_STEP], slope;
+            if (step_now > 0.0 && step_last > 0.0)
+                slope = step_now < step_last ? step_now : step_last;
+            else if (step_now < 0.0 && step_last < 0.0)
+                slope = step_now > step_last ? step_now : step_last;
+            else
+                slope = 0.0;
+            double lag = c[C_NDO_LAG] * slope;
+            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
@@ -482,6 +496,8 @@ double ehss_ctrl_step(const double *c, double *s)
     s[S_U2] = s[S_U1];
     s[S_U1] = u;
     if (constrained) {
+        s[S_D3_STEP] = D[2] - s[S_D3_LAST];
+        s[S_D3_LAST] = D[2];
         double lam_u = c[C_LAM3];
         s[S_NEEDS_U] = !(lam_u * c[C_U_LO] <= alpha[2] && alpha[2] <= lam_u * c[C_U_HI]);
     }
