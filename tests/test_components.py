@@ -1,4 +1,5 @@
-"""The reusable pieces alone: constraint map, RBF network, adaptive law, NDO, filter."""
+"""The reusable pieces alone: constraint map, RBF network, adaptive law, NDO, filter,
+valve-gain estimate."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from ehss_fmu.control.blocks import (
     MLPAdaptiveLaw,
     RBFNetwork,
     SecondOrderFilter,
+    ValveGainEstimator,
     expm,
 )
 
@@ -181,6 +183,49 @@ def test_second_order_filter_is_unbiased_on_a_ramp() -> None:
             filt.update(2.5 * k * 1e-3)
         assert filt.q2 == pytest.approx(2.5, rel=1e-9)
         assert filt.ramp_gain < 1.0  # the raw sampled state reads low
+
+
+def _valve_gain_run(r: float, alternating: float, t_end: float = 0.3) -> ValveGainEstimator:
+    """x' = r G u + D(t) with u held over each 1 ms sample (a 5 Hz sine plus +-alternating
+    from sample to sample, random sign flips), integrated by DOP853; the estimate sees the
+    samples of x and the nominal input term G u."""
+    h, G = 1e-3, 2.0e3
+    rng = np.random.default_rng(5)
+    est = ValveGainEstimator(0.01 * G**2)
+    x = 0.0
+    for k in range(round(t_end / h)):
+        t = k * h
+        u = 0.3 * math.sin(2 * math.pi * 5 * t) + alternating * rng.choice([-1.0, 1.0])
+        sol = solve_ivp(
+            lambda s, y, u=u: [r * G * u + 40.0 * math.sin(2 * math.pi * 3 * s) + 25.0],
+            (t, t + h),
+            [x],
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-12,
+        )
+        x_next = float(sol.y[0, -1])
+        est.update((x_next - x) / h, G * u)
+        x = x_next
+    return est
+
+
+@pytest.mark.parametrize("r", [0.75, 1.3])
+def test_valve_gain_estimate_finds_the_gain_from_sample_rate_content(r: float) -> None:
+    """A command that moves at the sample rate (+-0.05 V) reveals r to 1e-3 despite a
+    smooth disturbance 40x the input term's swing."""
+    assert _valve_gain_run(r, 0.05).ratio == pytest.approx(r, rel=1e-3)
+
+
+def test_valve_gain_estimate_keeps_its_prior_without_sample_rate_content() -> None:
+    """A smooth command (5 Hz) leaves r_hat at its prior 1 (to 1 %) on a plant whose gain
+    is 1.3x; it is clipped to [0.5, 2]; without a prior it is off (exactly 1)."""
+    assert _valve_gain_run(1.3, 0.0).ratio == pytest.approx(1.0, abs=0.01)
+    assert _valve_gain_run(3.0, 0.05, t_end=0.05).ratio == ValveGainEstimator.RANGE[1]
+    off = ValveGainEstimator(0.0)
+    for k in range(10):
+        off.update(float(k % 2), 1.0 - k % 2)
+    assert off.ratio == 1.0
 
 
 def test_component_bad_parameters_are_named() -> None:

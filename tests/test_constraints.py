@@ -103,11 +103,11 @@ def test_pressure_bound_is_reached_rarely_on_random_draws(rng_seed) -> None:
     "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
     property tests draw them (``loop.constraint_draws``). Seed 7's draws are those the
     pressure barrier's lead and the NDO-lag term were designed on, seed 8's played no part
-    in them. Measured: none reaches c_p (largest 0.9977 and 0.9772 c_p; of 1000 draws 1
-    and 1 do, by at most 4.6 %; of seeds 9 and 10's, 2 and 3, by up to 24 % on a plant
-    whose pressure loop limit-cycles); without the lead (``curvature = 0``) 3 of each 200
-    did, by up to 1.1 % and 2.9 %, and before the one-sided correction 9 of seed 7's, by
-    up to 6.4 %."""
+    in them. Measured: none reaches c_p (largest 0.9788 and 0.9772 c_p; of 1000 draws of
+    each of seeds 7-10 none, none, none and 1, by 0.09 %). Before the valve-gain estimate
+    1, 1, 2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled;
+    without the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and
+    before the one-sided correction 9 of seed 7's, by up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
     reached = [r for r in rows if r["m_p_L"] >= 1.0]
     assert len(reached) <= 1, reached
@@ -174,17 +174,23 @@ def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
     assert worst[True] < 1.0 < worst[False], worst
 
 
+def test_pressure_bound_on_a_plant_whose_pressure_loop_limit_cycled() -> None:
+    """The worst of 4000 random c_p draws (seeds 7-10) before the valve-gain estimate
+    (1.241 c_p): plant 829, r = 1.28, whose pressure loop limit-cycled with slack bounds."""
+    _inside("multisine", "c_p", 1.2318, 829, "jacobi")
+
+
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="known (docs/constraints.md, 'The pressure loop's limit cycle'): on plants "
-    "whose valve gain is ~1.3x the nominal the pressure loop limit-cycles at the sample "
-    "rate even with slack bounds, and a tight c_p cannot hold it (multisine, c_p 1.23x, "
-    "plant 829, Jacobi: 1.241 c_p)",
+    reason="known (docs/constraints.md, 'Where the guarantee ends'): the first pressure "
+    "rise from rest, t = 8 ms, while the NDOs are not yet trusted (multisine, c_p 1.15x, "
+    "plant 628, Jacobi: 1.0009 c_p, with and without the valve-gain estimate)",
 )
-def test_pressure_bound_on_a_plant_whose_pressure_loop_limit_cycles() -> None:
-    """The worst of 4000 random c_p draws (seeds 7-10)."""
-    _inside("multisine", "c_p", 1.2318, 829, "jacobi")
+def test_pressure_bound_at_the_first_rise_from_rest() -> None:
+    """The one c_p draw of 4000 (seeds 7-10) that reaches its bound with the valve-gain
+    estimate."""
+    _inside("multisine", "c_p", 1.1518, 628, "jacobi")
 
 
 def test_limit_cycle_index_against_closed_forms() -> None:
@@ -205,18 +211,28 @@ def test_limit_cycle_index_against_closed_forms() -> None:
         limit_cycle_index(np.array([1.0, np.nan, 2.0]))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="known (docs/constraints.md, 'The pressure loop's limit cycle'): k_3 h = 1.5 "
-    "puts the sampled pressure loop's stability edge inside the +-10 % family "
-    "(plant 829, valve gain 1.36x: 3.45 under Gauss-Seidel)",
+@pytest.mark.parametrize(
+    ("seed", "reference", "order"),
+    [
+        (829, "multisine", "gauss_seidel"),  # r 1.28; without the estimate: index 3.45
+        (9, "quasi_sine", "jacobi"),  # r 1.29: 1.42
+        (84, "multisine", "jacobi"),  # r 0.77: 3.10
+        (996, "sine", "jacobi"),  # r 0.77: 2.72
+    ],
 )
-def test_the_pressure_loop_does_not_limit_cycle_with_slack_bounds() -> None:
-    """Default bounds, plant 829, multisine, Gauss-Seidel: p_L should follow smoothly (the
-    other plants of the same run: 0.00)."""
-    r = simulate("ndo_anc", "multisine", 0.6, plant=uncertain_plant(829), order="gauss_seidel")
-    assert limit_cycle_index(r.p_L[r.t >= 0.3]) < 0.05
+def test_the_valve_gain_estimate_ends_the_pressure_loops_limit_cycle(seed, reference, order):
+    """Default bounds on plants whose valve gain r lies outside the band the sampled
+    pressure loop is stable in: with the estimate p_L follows smoothly (index < 0.05, as
+    on the other plants), without it (``valve_gain_prior = 0``) it swings at the sample
+    rate (index > 0.5; docs/constraints.md, "The pressure loop's limit cycle")."""
+    index = {}
+    for prior in (NDOANCGains().valve_gain_prior, 0.0):
+        gains = NDOANCGains(valve_gain_prior=prior)
+        controller = make_controller("ndo_anc", gains, sample_delay=sample_delay(order))
+        r = simulate(controller, reference, 0.6, plant=uncertain_plant(seed), order=order)
+        assert r.error is None
+        index[prior] = limit_cycle_index(r.p_L[r.t >= 0.3])
+    assert index[NDOANCGains().valve_gain_prior] < 0.05 < 0.5 < index[0.0], index
 
 
 @pytest.mark.parametrize("order", ORDERS)

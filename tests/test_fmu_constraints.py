@@ -4,6 +4,7 @@ and an initial state outside them are fmi2Error naming the value."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from ehss_fmu.control.gains import Bounds, NDOANCGains
 from ehss_fmu.cosim.master import MasterError, run_ssp
 from ehss_fmu.fmi import ssp
 from ehss_fmu.loop import reference_needs, simulate, tightened
+from ehss_fmu.metrics import limit_cycle_index
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANT = [("plant", ROOT / "ssp" / "plant_uncertain.ssv")]
@@ -74,6 +76,35 @@ def test_the_pressure_barriers_lead_is_an_fmu_parameter(fmu_dir: Path) -> None:
         assert np.max(np.abs(result["plant.p_L"])) < bounds.c_p
         commands.append(result["plant.u"])
     assert np.max(np.abs(commands[0] - commands[1])) > 1e-3
+
+
+def test_the_valve_gain_band_is_an_fmu_parameter(fmu_dir: Path) -> None:
+    """The uncertain plant with its valve 1.3x stronger (``plant.k_v``), `multisine`,
+    default bounds: through the FMUs with the default ``controller.ndo_anc.valve_gain_prior``
+    p_L follows smoothly and ``controller.r_hat`` reads the gain (1.33, measured); with 0
+    the pressure loop limit-cycles (index 1.37) and r_hat stays 1. Each run equals the
+    core loop with the same gains."""
+    plant = uncertain_plant(ssp.UNCERTAIN_SEED)
+    plant = replace(plant, params=replace(plant.params, k_v=1.3 * plant.params.k_v))
+    runs = {}
+    for prior in (NDOANCGains().valve_gain_prior, 0.0):
+        start = {
+            "controller.reference": "multisine",
+            "controller.ndo_anc.valve_gain_prior": prior,
+            "plant.k_v": plant.params.k_v,
+        }
+        result = run_ssp(fmu_dir / "ehss.ssp", PLANT, start, stop_time=0.6)
+        assert result.error is None
+        c = make_controller("ndo_anc", NDOANCGains(valve_gain_prior=prior), sample_delay=1)
+        core = simulate(c, "multisine", 0.6, plant=plant)
+        assert np.max(np.abs(result["plant.u"] - core.u)) <= 1e-9 * np.max(np.abs(core.u))
+        runs[prior] = result
+    on, off = runs[NDOANCGains().valve_gain_prior], runs[0.0]
+    steady = on["time"] >= 0.3
+    assert limit_cycle_index(on["plant.p_L"][steady]) < 0.05
+    assert limit_cycle_index(off["plant.p_L"][steady]) > 0.5
+    assert 1.2 < on["controller.r_hat"][-1] < 1.45
+    assert np.all(off["controller.r_hat"] == 1.0)
 
 
 def test_infeasible_bound_is_warned_once_and_held(fmu_dir: Path) -> None:

@@ -169,10 +169,11 @@ def test_valve_plant_matches_radau(
 
 
 def test_rig_closed_loop_plant_matches_radau() -> None:
-    """NDO-ANC on the rig (valve, Stribeck, noisy sensors): the plant's trajectory
-    equals Radau's driven by the same commands."""
+    """NDO-ANC with its rig gains on the rig (valve, Stribeck, noisy sensors): the plant's
+    trajectory equals Radau's driven by the same commands."""
     model = rig_plant(1)
-    run = simulate("ndo_anc", "sine", 0.3, plant=model, sensors=RIG_SENSORS)
+    ctrl = make_controller("ndo_anc", rig_gains("ndo_anc"), velocity_source="estimated")
+    run = simulate(ctrl, "sine", 0.3, plant=model, sensors=RIG_SENSORS)
     assert run.error is None
     ours = np.column_stack([run["plant.y"], run["plant.v"], run["plant.p_L"]])
     theirs = radau_valve(model, run["plant.u"][:-1], np.r_[ours[0], 0.0, 0.0])[:, :3]

@@ -10,7 +10,7 @@ recorded (``ehss_fmu.loop.constraint_sweep``). Reproduce::
     PYTHONPATH=. python3 tools/constraints.py random --bound c_p --draws 1000
         # NDO-ANC on random draws as the property tests draw them (loop.constraint_draws)
 
-(``--out DIR`` goes before the subcommand.)
+(``--out DIR`` goes before the subcommand; default ``results/constraints``, a build output.)
 
 Each writes ``constraints_<which>.json`` and ``constraints_<which>.md`` in ``--out``;
 ``five`` also writes ``constraints.png`` (per bound: worst max|x|/c over the references,
@@ -32,7 +32,7 @@ from ehss_fmu.study.constraints import draws_table, figure, five_table, ndo_tabl
 def main() -> None:
     """Run one sweep (or the random draws) and write its table (and the figure for ``five``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("."))
+    ap.add_argument("--out", type=Path, default=Path("results/constraints"))
     sub = ap.add_subparsers(dest="which", required=True)
     sub.add_parser("ndo", help="NDO-ANC, plants 0-2, Jacobi and GS")
     sub.add_parser("five", help="all five controllers, plant 0, Jacobi")
@@ -41,6 +41,7 @@ def main() -> None:
     draws.add_argument("--draws", type=int, default=200, help="number of draws")
     draws.add_argument("--rng-seed", type=int, default=7, help="seed of the draws")
     args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
     if args.which == "random":
         rows = constraint_draws(args.bound, args.draws, args.rng_seed)
         table = draws_table(rows)

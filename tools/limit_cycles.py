@@ -4,11 +4,12 @@ Runs NDO-ANC with its default gains and bounds on the +-10 % plants 0..N-1 with 
 disturbances (``paper_plant(seed)``, 0.6 s, 1 ms) for every reference and both master
 orders, and counts the runs whose p_L over t >= 0.3 s has a limit-cycle index
 (``ehss_fmu.metrics.limit_cycle_index``) above the threshold; prints per reference and
-order the count, the plants and their index, and the valve-gain ratio of those plants
-(g_3 of the plant over g_3 of the nominal model). Gain overrides go in ``--gains`` as
-JSON, e.g. ``--gains '{"kappa_3": 400}'``. Reproduce::
+order the count, the plants and their index, and the valve-gain ratio r of those plants
+(dp_L/du of the plant over that of the nominal model: what ``r_hat`` estimates). Gain
+overrides go in ``--gains`` as JSON, e.g. ``--gains '{"valve_gain_prior": 0}'`` (the
+design without the valve-gain band). Reproduce::
 
-    PYTHONPATH=. python3 tools/limit_cycles.py --plants 1000    # about 100 s on 2 cores
+    PYTHONPATH=. python3 tools/limit_cycles.py --plants 1000    # about 35 s
 """
 
 from __future__ import annotations
@@ -38,7 +39,10 @@ def main() -> None:
     nominal = NominalModel(PlantParams())
 
     def gain_ratio(seed: int) -> float:
-        return NominalModel(paper_plant(seed).params).g3(0.0, 1.0) / nominal.g3(0.0, 1.0)
+        # In the controller's units: x_3 is measured as p_L times the nominal A/m.
+        plant = NominalModel(paper_plant(seed).params)
+        g = plant.g3(0.0, 1.0) / nominal.g3(0.0, 1.0)
+        return g / (plant.p_to_x3 / nominal.p_to_x3)
 
     for order in ORDERS:
         for reference in sorted(SIGNALS):
@@ -50,7 +54,7 @@ def main() -> None:
                 r = simulate(controller, reference, 0.6, plant=paper_plant(seed), order=order)
                 index = limit_cycle_index(r.p_L[r.t >= 0.3])
                 if index > args.threshold:
-                    cycling.append(f"{seed} ({index:.2f}, g {gain_ratio(seed):.2f})")
+                    cycling.append(f"{seed} ({index:.2f}, r {gain_ratio(seed):.2f})")
             print(f"{order} {reference}: {len(cycling)} of {args.plants}: {', '.join(cycling)}")
 
 

@@ -44,6 +44,14 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
 
 Bounds may be asymmetric (-c_lo < x < c_hi) and change between samples (:meth:`set_bounds`).
 
+The valve-gain band (``ndo_anc``, ``valve_gain_prior > 0``; docs/constraints.md, "The
+valve-gain estimate"): :class:`~.blocks.ValveGainEstimator` estimates r, the plant's
+dx_3/du over the nominal g_3, from the sample-rate part of x_3's increments. Wherever the
+law, the NDO, the delay predictor and the barrier use g_3 they use r g_3 with
+r = r_hat / clip(r_hat, r_lo, r_hi): 1.0 exactly while r_hat is inside [r_lo, r_hi], so
+that the sampled pressure loop (k_3 h = 1.5) sees a gain ratio inside the band it is
+stable in (it limit-cycles at r <= 0.84 under Jacobi and r >= 1.22 under Gauss-Seidel).
+
 The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
 turns it into u = sat(k_r alpha - K X_v), X_v a spool estimate (the known second-order
@@ -81,6 +89,7 @@ from .blocks import (
     RBFNetwork,
     SecondOrderFilter,
     ValveCompensator,
+    ValveGainEstimator,
 )
 from .gains import BOUND_NAMES, ANCGains, BCGains, Bounds, NDOANCGains
 from .governor import ReferenceGovernor, stoppable_speed
@@ -143,6 +152,7 @@ BACKSTEPPING_INTERNALS = (
     "q1_1", "q2_1", "q1_2", "q2_2",
     "Dhat_1", "Dhat_2", "Dhat_3",
     "theta_1", "theta_2", "theta_3",
+    "r_hat",
 )  # fmt: skip
 
 
@@ -192,6 +202,11 @@ class Backstepping(Controller):
         self.sample_delay = sample_delay
         self.use_nn, self.use_ndo, self.constrained = nn, ndo, constrained
         self.name = name
+        # The valve-gain estimate's prior P [m2/s6], in the units of sum d3p^2: the weight
+        # (samples of a 1 V third difference of u) times (g_3 at p_L = 0 for 1 V)^2.
+        weight = getattr(gains, "valve_gain_prior", 0.0)
+        self.valve_gain_prior = weight * self.model.g3(0.0, 1.0) ** 2
+        self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -311,7 +326,9 @@ class Backstepping(Controller):
         # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
         self._d3_last = 0.0
         self._d3_step = 0.0
+        self.valve_gain = ValveGainEstimator(self.valve_gain_prior)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
+        self._last["r_hat"] = 1.0
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
         self._compiled = kernel_enabled()
@@ -339,7 +356,8 @@ class Backstepping(Controller):
                 c[f"band{i + 1}_lo"], c[f"band{i + 1}_hi"] = self._band[i]
         c["u_lo"], c["u_hi"] = self.u_range
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
-        c["ndo_lag"] = self.ndo_lag_gain
+        c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
+        c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
                 c[f"kappa{i}"], c[f"ndo_decay{i}"], c[f"ndo_h{i}"] = ndo.kappa, ndo._decay, ndo.h
@@ -404,24 +422,23 @@ class Backstepping(Controller):
         return state
 
     def _observe(
-        self, x1: float, x2: float, x3: float, f2: float, f3: float
-    ) -> tuple[float, float, float]:
+        self, x1: float, x2: float, x3: float, f2: float, f3: float, f3_prev: float,
+        g_now: float, g_prev: float, ru_app: float,
+    ) -> tuple[float, float, float]:  # fmt: skip
         """Update the three NDOs with this sample; returns (Dhat_1, Dhat_2, Dhat_3).
 
         Each NDO is driven by the nominal model's derivative averaged over the last
-        sample (trapezoid), with the command that was applied during it.
+        sample (trapezoid), with the command that was applied during it (``ru_app``,
+        times r_hat; ``g_now``, ``g_prev`` nominal g_3 at x_3 and the last sample's).
         """
         model = self.model
         prev = self._prev
         if prev is None:
             mean_1 = mean_2 = mean_3 = 0.0
         else:
-            u_app = self.u_history[self.sample_delay]
-            g_now = model.g3(x3, u_app)
-            g_prev = model.g3(prev[2], u_app)
             mean_1 = 0.5 * (prev[1] + x2)
             mean_2 = 0.5 * (prev[2] + model.f2(prev[0], prev[1]) + x3 + f2)
-            mean_3 = 0.5 * (model.f3(prev[1], prev[2]) + g_prev * u_app + f3 + g_now * u_app)
+            mean_3 = 0.5 * (f3_prev + g_prev * ru_app + f3 + g_now * ru_app)
         n = self.ndos
         return n[0].update(x1, mean_1), n[1].update(x2, mean_2), n[2].update(x3, mean_3)
 
@@ -549,7 +566,28 @@ class Backstepping(Controller):
         # How far the pressure's last one-sample prediction (made at every constrained
         # step) missed: the barrier's correction, the model error the NDO lags behind.
         x3_error = x3 - self._x3_pred if self._prev is not None else 0.0
-        D = self._observe(x1, x2, x3, f2, f3) if self.use_ndo else (0.0, 0.0, 0.0)
+        estimator = self.valve_gain
+        r_hat = estimator.ratio
+        prev = self._prev
+        g_now = g_prev = f3_prev = u_app = 0.0
+        if prev is not None and (self.use_ndo or self.valve_gain_prior > 0.0):
+            u_app = self.u_history[self.sample_delay]
+            g_now = model.g3(x3, u_app)
+            g_prev = model.g3(prev[2], u_app)
+            f3_prev = model.f3(prev[1], prev[2])
+            if estimator.prior > 0.0:
+                # What the model leaves over the sample, and the nominal input term in it.
+                q = (x3 - prev[2]) / self.h - 0.5 * (f3_prev + f3)
+                r_hat = estimator.update(q, 0.5 * (g_prev + g_now) * u_app)
+        # The input gain the law divides by, over the nominal: 1.0 exactly while r_hat lies
+        # in the band; outside it the loop's gain ratio (the plant's over r g_3) is about
+        # the band's nearer edge.
+        lo, hi = self.valve_gain_band
+        r = r_hat / clip(r_hat, lo, hi)
+        if self.use_ndo:
+            D = self._observe(x1, x2, x3, f2, f3, f3_prev, g_now, g_prev, r * u_app)
+        else:
+            D = (0.0, 0.0, 0.0)
         self._prev = (x1, x2, x3)
         if self.constrained and self._trust != FULL_TRUST:
             # Samples the NDOs have had to converge (they start at 0 with the first sample);
@@ -565,7 +603,7 @@ class Backstepping(Controller):
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
-            x1, x2, x3 = model.predict((x1, x2, x3), self.u_history[0], D, self.h)
+            x1, x2, x3 = model.predict((x1, x2, x3), r * self.u_history[0], D, self.h)
             if self.constrained:
                 self._x3_pred = x3
             reference = shift_jet(reference, self.h)
@@ -612,11 +650,11 @@ class Backstepping(Controller):
                 betas[i], q1s[i], q2s[i] = beta, filt.q1, filt.q2
                 target, d_target = beta, filt.q2
             else:
-                alpha[i] = a / model.g3(x3, a)
+                alpha[i] = a / (r * model.g3(x3, a))
         if self.constrained:
             u = self.maps[3].saturate(alpha[2], self.lams[2], self.knee)
             # g3 for each sign of u: the barrier's gains and the Euler prediction's.
-            g_pos, g_neg = model.g3(x3, 1.0), model.g3(x3, -1.0)
+            g_pos, g_neg = r * model.g3(x3, 1.0), r * model.g3(x3, -1.0)
             if self.rho[2]:
                 # While v changes, -th1 v moves x3's drift within the sample: Euler then
                 # under-predicts x3+ on the side the change points to (braking: upwards).
@@ -666,6 +704,7 @@ class Backstepping(Controller):
         last["q1_1"], last["q2_1"] = w2 * q1s[0], w2 * q2s[0]
         last["q1_2"], last["q2_2"] = w3 * q1s[1], w3 * q2s[1]
         last["Dhat_1"], last["Dhat_2"], last["Dhat_3"] = D
+        last["r_hat"] = r_hat
         if self.use_nn:
             laws = self.laws
             last["theta_1"], last["theta_2"], last["theta_3"] = (

@@ -33,6 +33,8 @@ import math
 
 import numpy as np
 
+from ..scalar import clip
+
 
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential by scaling and squaring of a degree-18 Taylor series.
@@ -310,6 +312,67 @@ class DisturbanceObserver:
             self.estimate = self._decay * self.estimate + (1.0 - self._decay) * residual
         self.x_prev = x
         return self.estimate
+
+
+class ValveGainEstimator:
+    """Least-squares estimate r_hat of the plant's input gain over the nominal model's.
+
+    Per sample, q = (x_k - x_(k-1)) / h - F_mean [m/s3] is what the model leaves to the
+    command and the disturbance, and p = G_mean u_app the nominal input term over the
+    sample (G_mean = (g_3,prev + g_3) / 2), so q = r p + D. Third differences
+    d3 z_k = z_k - 3 z_(k-1) + 3 z_(k-2) - z_(k-3) keep what alternates from sample to
+    sample (a gain of 8) and drop a smooth D (by (2 pi f h)^3: 2.5e-4 at 10 Hz, 1 ms)::
+
+        r_hat = (P + sum d3p d3q) / (P + sum d3p^2),  clipped to [0.5, 2]
+
+    P [m2/s6] is the prior's weight (r_hat = 1 until the command moves at the sample
+    rate); nothing is forgotten, as r is a constant of the plant. It reads the gain at the
+    sample rate: a valve whose spool lags within the sample reads low (docs/constraints.md).
+
+    Parameters
+    ----------
+    prior : float
+        P [m2/s6]; 0 switches the estimate off (``ratio`` stays 1).
+    """
+
+    __slots__ = ("n", "p", "prior", "q", "sxx", "sxy")
+
+    #: The range r_hat is clipped to [1].
+    RANGE = (0.5, 2.0)
+
+    def __init__(self, prior: float):
+        self.prior = prior
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.q = [0.0, 0.0, 0.0]  # q_(k-1), q_(k-2), q_(k-3)
+        self.p = [0.0, 0.0, 0.0]
+        self.n = 0
+        self.sxx = 0.0
+        self.sxy = 0.0
+
+    @property
+    def ratio(self) -> float:
+        """r_hat [1] (1 before any sample, and without the estimate)."""
+        prior = self.prior
+        if prior <= 0.0:
+            return 1.0
+        return clip((prior + self.sxy) / (prior + self.sxx), *self.RANGE)
+
+    def update(self, q: float, p: float) -> float:
+        """Take one sample's increment ``q`` and input term ``p`` [m/s3]; returns r_hat."""
+        qs, ps = self.q, self.p
+        if self.n >= 3:
+            d3q = q - 3.0 * qs[0] + 3.0 * qs[1] - qs[2]
+            d3p = p - 3.0 * ps[0] + 3.0 * ps[1] - ps[2]
+            self.sxx += d3p * d3p
+            self.sxy += d3p * d3q
+        else:
+            self.n += 1
+        qs[2], qs[1], qs[0] = qs[1], qs[0], q
+        ps[2], ps[1], ps[0] = ps[1], ps[0], p
+        return self.ratio
 
 
 class SecondOrderFilter:

@@ -313,6 +313,35 @@ class NDOANCGains(ANCGains):
         lo=0.0,
         hi=10.0,
     )
+    valve_gain_prior: float = param(
+        0.01,
+        "1",
+        "",
+        "weight of r_hat = 1 in the valve-gain estimate r_hat (the plant's input gain over "
+        "the nominal model's, by least squares on the sample-rate part of x_3's increments), "
+        "in samples of a 1 V third difference of the applied command (0 = no estimate; it "
+        "assumes the command reaches the flow within a sample)",
+        lo=0.0,
+        hi=1.0e6,
+    )
+    r_lo: float = param(
+        0.9,
+        "1",
+        "",
+        "lower edge of the valve-gain band: below it the law divides by r_hat / r_lo times "
+        "the nominal g_3, so that the loop sees at least r_lo (1 = no correction below 1)",
+        lo=0.5,
+        hi=1.0,
+    )
+    r_hi: float = param(
+        1.15,
+        "1",
+        "",
+        "upper edge of the valve-gain band: above it the law divides by r_hat / r_hi times "
+        "the nominal g_3, so that the loop sees at most r_hi (1 = no correction above 1)",
+        lo=1.0,
+        hi=2.0,
+    )
     tau_b: float = param(
         4.0e-3,
         "s",
@@ -368,7 +397,9 @@ GAINS: dict[str, type] = {
 #: the rig's servo-valve model and the lag its compensated spool follows (docs/rig.md,
 #: "The valve in the design"); the others none.
 RIG_DESIGN: dict[str, dict[str, float]] = {
-    "ndo_anc": {**asdict(RIG_VALVE), "valve_omega_f": 1500.0},
+    # No valve-gain estimate: its regression takes the command to reach the flow within the
+    # sample, which the spool's lag and the noisy p_L break (docs/constraints.md).
+    "ndo_anc": {**asdict(RIG_VALVE), "valve_omega_f": 1500.0, "valve_gain_prior": 0.0},
 }
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (

@@ -62,8 +62,8 @@ CONTROLLER_INPUTS += [
 ]
 
 _COORDINATES = "(ndo_anc: constraint-map coordinates; bc, anc: the state over its bound)"
-#: Output -> (unit, description) of every controller internal, per algorithm family.
-INTERNAL_DOC: dict[str, tuple[str, str]] = {
+#: Output -> (unit, description[, start]) of every controller internal, per algorithm family.
+INTERNAL_DOC: dict[str, tuple[str, str] | tuple[str, str, float]] = {
     "z_1": ("1", f"backstepping error of step 1 {_COORDINATES}"),
     "z_2": ("1", f"backstepping error of step 2 {_COORDINATES}"),
     "z_3": ("1", f"backstepping error of step 3 {_COORDINATES}"),
@@ -82,6 +82,11 @@ INTERNAL_DOC: dict[str, tuple[str, str]] = {
     "theta_1": ("m2/s3", "adaptive NN parameter theta_hat_1"),
     "theta_2": ("m2/s5", "adaptive NN parameter theta_hat_2"),
     "theta_3": ("m2/s7", "adaptive NN parameter theta_hat_3"),
+    "r_hat": (
+        "1",
+        "valve-gain estimate: the plant's dx_3/du over the nominal g_3 (1 without it)",
+        1.0,
+    ),
     "smc.S": ("m/s2", "sliding variable S = e'' + 2 lam e' + lam^2 e (smc)"),
     "smc.e": ("m", "predicted error e = y - y_d one sample ahead (smc)"),
     "smc.de": ("m/s", "its derivative e' (smc)"),

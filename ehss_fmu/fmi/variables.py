@@ -77,13 +77,16 @@ def parameters_of(cls: type, prefix: str, group: str) -> list[Variable]:
     return out
 
 
-def io_variable(name: str, causality: str, unit: str, description: str) -> Variable:
+def io_variable(
+    name: str, causality: str, unit: str, description: str, start: float = 0.0
+) -> Variable:
+    """An input or output Real (``start`` its value before the first step)."""
     return Variable(
         name=name,
         type="Real",
         causality=causality,
         variability="continuous",
-        start=0.0,
+        start=start,
         unit=unit,
         description=description,
     )

@@ -36,7 +36,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG, C_VG_PRIOR, C_VG_LO, C_VG_HI,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -51,9 +51,10 @@ enum {
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
     S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP,
+    S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
-    S_COUNT = S_OUT0 + 18
+    S_COUNT = S_OUT0 + 19
 };
 
 #ifndef EHSS_KERNEL_HASH
@@ -307,6 +308,37 @@ static double ndo_update(const double *c, double *s, int i, double x, double F_m
     return s[S_EST1 + i];
 }
 
+/* r_hat from the valve-gain estimate's sums (1 before any, and without the estimate) */
+static double valve_gain_ratio(const double *c, const double *s)
+{
+    double prior = c[C_VG_PRIOR];
+    if (prior <= 0.0) return 1.0;
+    double r = (prior + s[S_VG_SXY]) / (prior + s[S_VG_SXX]);
+    return r > 2.0 ? 2.0 : (r < 0.5 ? 0.5 : r);
+}
+
+/* One sample into the valve-gain estimate: the increment q = r p + D, third differences */
+static void valve_gain_update(const double *c, double *s, double x3, double f3, double f3_prev,
+                              double g_now, double g_prev, double u_app)
+{
+    double q = (x3 - s[S_PREV3]) / c[C_H] - 0.5 * (f3_prev + f3);
+    double p = 0.5 * (g_prev + g_now) * u_app;
+    if (s[S_VG_N] >= 3.0) {
+        double d3q = q - 3.0 * s[S_VG_Q1] + 3.0 * s[S_VG_Q2] - s[S_VG_Q3];
+        double d3p = p - 3.0 * s[S_VG_P1] + 3.0 * s[S_VG_P2] - s[S_VG_P3];
+        s[S_VG_SXX] += d3p * d3p;
+        s[S_VG_SXY] += d3p * d3q;
+    } else {
+        s[S_VG_N] += 1.0;
+    }
+    s[S_VG_Q3] = s[S_VG_Q2];
+    s[S_VG_Q2] = s[S_VG_Q1];
+    s[S_VG_Q1] = q;
+    s[S_VG_P3] = s[S_VG_P2];
+    s[S_VG_P2] = s[S_VG_P1];
+    s[S_VG_P1] = p;
+}
+
 double ehss_ctrl_step(const double *c, double *s)
 {
     double y = s[S_IN_Y], vel = s[S_IN_V], p_L = s[S_IN_P], *out = s + S_OUT0;
@@ -321,16 +353,30 @@ double ehss_ctrl_step(const double *c, double *s)
        missed: the barrier's correction */
     double x3_error = s[S_HAS_PREV] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
 
+    double r_hat = valve_gain_ratio(c, s);
+    int estimate = c[C_VG_PRIOR] > 0.0;
+    double g_now = 0.0, g_prev = 0.0, f3_prev = 0.0, u_app = 0.0;
+    if (s[S_HAS_PREV] != 0.0 && (c[C_USE_NDO] != 0.0 || estimate)) {
+        u_app = c[C_SAMPLE_DELAY] != 0.0 ? s[S_U2] : s[S_U1];
+        g_now = g3_of(c, x3, u_app);
+        g_prev = g3_of(c, s[S_PREV3], u_app);
+        f3_prev = f3_of(c, s[S_PREV2], s[S_PREV3]);
+        if (estimate) {
+            valve_gain_update(c, s, x3, f3, f3_prev, g_now, g_prev, u_app);
+            r_hat = valve_gain_ratio(c, s);
+        }
+    }
+    /* the input gain the law divides by, over the nominal: 1.0 exactly inside the band */
+    double r_edge = r_hat > c[C_VG_HI] ? c[C_VG_HI] : (r_hat < c[C_VG_LO] ? c[C_VG_LO] : r_hat);
+    double r = r_hat / r_edge;
+    double ru_app = r * u_app;
     if (c[C_USE_NDO] != 0.0) {
         double mean_1 = 0.0, mean_2 = 0.0, mean_3 = 0.0;
         if (s[S_HAS_PREV] != 0.0) {
             double p0 = s[S_PREV1], p1 = s[S_PREV2], p2 = s[S_PREV3];
-            double u_app = c[C_SAMPLE_DELAY] != 0.0 ? s[S_U2] : s[S_U1];
-            double g_now = g3_of(c, x3, u_app);
-            double g_prev = g3_of(c, p2, u_app);
             mean_1 = 0.5 * (p1 + x2);
             mean_2 = 0.5 * (p2 + f2_of(c, p0, p1) + x3 + f2);
-            mean_3 = 0.5 * (f3_of(c, p1, p2) + g_prev * u_app + f3 + g_now * u_app);
+            mean_3 = 0.5 * (f3_prev + g_prev * ru_app + f3 + g_now * ru_app);
         }
         D[0] = ndo_update(c, s, 0, x1, mean_1);
         D[1] = ndo_update(c, s, 1, x2, mean_2);
@@ -369,7 +415,7 @@ double ehss_ctrl_step(const double *c, double *s)
         x[0] = x1;
         x[1] = x2;
         x[2] = x3;
-        predict(c, x, s[S_U1], D, h);
+        predict(c, x, r * s[S_U1], D, h);
         x1 = x[0];
         x2 = x[1];
         x3 = x[2];
@@ -445,7 +491,7 @@ double ehss_ctrl_step(const double *c, double *s)
             target = beta;
             d_target = q2s[i];
         } else {
-            alpha[i] = a / g3_of(c, x3, a);
+            alpha[i] = a / (r * g3_of(c, x3, a));
         }
     }
     double u;
@@ -453,7 +499,7 @@ double ehss_ctrl_step(const double *c, double *s)
         const double *m3 = maps + MAP_SIZE * 3;
         u = map_saturate(m3, alpha[2], c[C_LAM3], c[C_KNEE]);
         /* g3 for each sign of u: the barrier's gains and the Euler prediction's */
-        double g_pos = g3_of(c, x3, 1.0), g_neg = g3_of(c, x3, -1.0);
+        double g_pos = r * g3_of(c, x3, 1.0), g_neg = r * g3_of(c, x3, -1.0);
         if (c[C_RHO3] != 0.0) {
             /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
             double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
@@ -520,6 +566,7 @@ double ehss_ctrl_step(const double *c, double *s)
     out[15] = s[S_TH1];
     out[16] = s[S_TH2];
     out[17] = s[S_TH3];
+    out[18] = r_hat;
     s[S_OUT_U] = u;
     return u;
 }
