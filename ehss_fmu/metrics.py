@@ -63,9 +63,9 @@ def limit_cycle_index(x: np.ndarray) -> float:
     A signal sampled well above its bandwidth scores about 0 (a sine of n samples per
     period: (2 pi / n)^2 / sqrt(2)); a swing of the sampled loop at or near the sample
     rate scores about 1 or more (+1, -1, +1, ...: 4). On the +-10 % plants 0-299 with the
-    paper's disturbances, NDO-ANC's p_L scores <= 0.041 (t >= 0.3 s of 0.6 s, every
-    reference and order) but on the plants whose pressure loop limit-cycles, 0.05-3.5
-    (docs/constraints.md).
+    paper's disturbances, NDO-ANC's p_L scored <= 0.041 (t >= 0.3 s of 0.6 s, every
+    reference and order) except on the plants whose pressure loop limit-cycled before the
+    valve-gain band, 0.05-3.5; with it, <= 0.05 on all 1000 plants (docs/constraints.md).
     """
     x = np.asarray(x, dtype=float)
     if x.size < 3:

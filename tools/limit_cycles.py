@@ -1,5 +1,8 @@
 """How often NDO-ANC's pressure loop limit-cycles at default bounds: docs/constraints.md.
 
+With the valve-gain band (the default) none of 1000 plants does; ``--gains
+'{"valve_gain_prior": 0}'`` shows the design without it (118 of 8000 runs).
+
 Runs NDO-ANC with its default gains and bounds on the +-10 % plants 0..N-1 with the paper's
 disturbances (``paper_plant(seed)``, 0.6 s, 1 ms) for every reference and both master
 orders, and counts the runs whose p_L over t >= 0.3 s has a limit-cycle index
