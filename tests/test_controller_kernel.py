@@ -98,6 +98,7 @@ def test_kernel_agrees_with_python_on_random_inputs(built, algorithm, sample_del
     )
     for bounds in cases:
         fast, slow = _pair(algorithm, bounds=bounds, sample_delay=sample_delay)
+        _agree(fast, slow, (bounds, "before the first step"))
         for k, (meas, jet) in enumerate(_random_inputs(rng, 1500, bounds)):
             if k == 700:
                 other = bounds.replace(c_y=0.8 * bounds.c_y, c_v=1.5 * bounds.c_v)

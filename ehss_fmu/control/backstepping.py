@@ -335,6 +335,7 @@ class Backstepping(Controller):
         self._kview = None
         if self._compiled:
             self._kstate = array("d", bytes(8 * len(KERNEL_STATE)))
+            self._kstate[_OUT0 + self.INTERNALS.index("r_hat")] = 1.0  # as _last's
             self._pack_constants()
 
     def _pack_constants(self) -> None:
@@ -358,6 +359,7 @@ class Backstepping(Controller):
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
+        c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
                 c[f"kappa{i}"], c[f"ndo_decay{i}"], c[f"ndo_h{i}"] = ndo.kappa, ndo._decay, ndo.h

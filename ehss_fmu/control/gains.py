@@ -329,7 +329,8 @@ class NDOANCGains(ANCGains):
         "1",
         "",
         "lower edge of the valve-gain band: below it the law divides by r_hat / r_lo times "
-        "the nominal g_3, so that the loop sees at least r_lo (1 = no correction below 1)",
+        "the nominal g_3, so that the loop sees about r_lo (0.5 = no correction, 1 = the "
+        "full correction below 1)",
         lo=0.5,
         hi=1.0,
     )
@@ -338,7 +339,8 @@ class NDOANCGains(ANCGains):
         "1",
         "",
         "upper edge of the valve-gain band: above it the law divides by r_hat / r_hi times "
-        "the nominal g_3, so that the loop sees at most r_hi (1 = no correction above 1)",
+        "the nominal g_3, so that the loop sees about r_hi (2 = no correction, 1 = the "
+        "full correction above 1)",
         lo=1.0,
         hi=2.0,
     )

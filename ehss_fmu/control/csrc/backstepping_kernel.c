@@ -1,11 +1,11 @@
 /* One sample of the backstepping family (bc, anc, ndo_anc) in C: the same arithmetic as
    Backstepping._step_python in ehss_fmu/control/backstepping.py and the blocks it calls
    (ConstraintMap, IdentityMap, RBFNetwork, MLPAdaptiveLaw, DisturbanceObserver,
-   SecondOrderFilter in blocks.py, NominalModel in nominal.py, ReferenceGovernor in
+   SecondOrderFilter, ValveGainEstimator in blocks.py, NominalModel in nominal.py, ReferenceGovernor in
    governor.py, orifice_root in model/hydraulics.py, shift_jet in signals.py).
 
    ehss_ctrl_step(c, s) takes the measurements (y, v, p_L) and the reference jet
-   (y_d, dy_d, ddy_d, dddy_d) from s, returns u [V] and writes u and the 18 internals
+   (y_d, dy_d, ddy_d, dddy_d) from s, returns u [V] and writes u and the 19 internals
    (in the order of BACKSTEPPING_INTERNALS) to s; inputs and outputs sit in the state
    array because ctypes passes two array arguments for a fraction of what seven doubles
    cost. c holds the constants in the order of KERNEL_CONSTANTS in
@@ -36,7 +36,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG, C_VG_PRIOR, C_VG_LO, C_VG_HI,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG, C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -314,7 +314,7 @@ static double valve_gain_ratio(const double *c, const double *s)
     double prior = c[C_VG_PRIOR];
     if (prior <= 0.0) return 1.0;
     double r = (prior + s[S_VG_SXY]) / (prior + s[S_VG_SXX]);
-    return r > 2.0 ? 2.0 : (r < 0.5 ? 0.5 : r);
+    return r > c[C_VG_MAX] ? c[C_VG_MAX] : (r < c[C_VG_MIN] ? c[C_VG_MIN] : r);
 }
 
 /* One sample into the valve-gain estimate: the increment q = r p + D, third differences */
