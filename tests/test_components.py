@@ -19,6 +19,7 @@ from ehss_fmu.control.blocks import (
     ValveGainEstimator,
     expm,
 )
+from ehss_fmu.scalar import minmod
 
 MAPS = [ConstraintMap(0.1), ConstraintMap(5.0), ConstraintMap(2.0, c_a=0.5)]
 
@@ -226,6 +227,14 @@ def test_valve_gain_estimate_keeps_its_prior_without_sample_rate_content() -> No
     for k in range(10):
         off.update(float(k % 2), 1.0 - k % 2)
     assert off.ratio == 1.0
+
+
+def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:
+    """The NDO-lag term's slope limiter: the smaller magnitude of two same-signed changes,
+    0 when they alternate or one is 0."""
+    assert minmod(3.0, 2.0) == minmod(2.0, 3.0) == 2.0
+    assert minmod(-3.0, -2.0) == minmod(-2.0, -3.0) == -2.0
+    assert minmod(3.0, -2.0) == minmod(-3.0, 2.0) == minmod(0.0, 5.0) == 0.0
 
 
 def test_component_bad_parameters_are_named() -> None:

@@ -54,6 +54,18 @@ def test_tight_velocity_bound_holds_gauss_seidel(fmu_dir: Path) -> None:
     assert np.max(np.abs(result["plant.v"])) < c_v
 
 
+def _fmus_equal_core(fmu_dir: Path, reference: str, start: dict, gains, plant, bounds=None):
+    """The FMU system's run (0.6 s, Jacobi) with ``start``, after checking that its command
+    equals the core loop's with ``gains`` on ``plant`` to 1e-9."""
+    start = {"controller.reference": reference, **start}
+    result = run_ssp(fmu_dir / "ehss.ssp", PLANT, start, stop_time=0.6)
+    assert result.error is None
+    c = make_controller("ndo_anc", gains=gains, bounds=bounds or Bounds(), sample_delay=1)
+    core = simulate(c, reference, 0.6, plant=plant)
+    assert np.max(np.abs(result["plant.u"] - core.u)) <= 1e-9 * np.max(np.abs(core.u))
+    return result
+
+
 def test_the_pressure_barriers_lead_is_an_fmu_parameter(fmu_dir: Path) -> None:
     """``controller.ndo_anc.curvature`` reaches the law: `sine` with c_p 5 % above its
     need, through the FMUs with the default lead and with none, each equal to the core
@@ -62,17 +74,9 @@ def test_the_pressure_barriers_lead_is_an_fmu_parameter(fmu_dir: Path) -> None:
     bounds = tightened(reference_needs("sine", plant, "jacobi", 0.6), "c_p", 1.05)
     commands = []
     for curvature in (NDOANCGains().curvature, 0.0):
-        start = {
-            "controller.reference": "sine",
-            "controller.c_p": bounds.c_p,
-            "controller.ndo_anc.curvature": curvature,
-        }
-        result = run_ssp(fmu_dir / "ehss.ssp", PLANT, start, stop_time=0.6)
-        assert result.error is None
+        start = {"controller.c_p": bounds.c_p, "controller.ndo_anc.curvature": curvature}
         gains = NDOANCGains().replace(curvature=curvature)
-        c = make_controller("ndo_anc", gains=gains, bounds=bounds, sample_delay=1)
-        core = simulate(c, "sine", 0.6, plant=uncertain_plant(ssp.UNCERTAIN_SEED))
-        assert np.max(np.abs(result["plant.u"] - core.u)) <= 1e-9 * np.max(np.abs(core.u))
+        result = _fmus_equal_core(fmu_dir, "sine", start, gains, plant, bounds)
         assert np.max(np.abs(result["plant.p_L"])) < bounds.c_p
         commands.append(result["plant.u"])
     assert np.max(np.abs(commands[0] - commands[1])) > 1e-3
@@ -88,17 +92,9 @@ def test_the_valve_gain_band_is_an_fmu_parameter(fmu_dir: Path) -> None:
     plant = replace(plant, params=replace(plant.params, k_v=1.3 * plant.params.k_v))
     runs = {}
     for prior in (NDOANCGains().valve_gain_prior, 0.0):
-        start = {
-            "controller.reference": "multisine",
-            "controller.ndo_anc.valve_gain_prior": prior,
-            "plant.k_v": plant.params.k_v,
-        }
-        result = run_ssp(fmu_dir / "ehss.ssp", PLANT, start, stop_time=0.6)
-        assert result.error is None
-        c = make_controller("ndo_anc", NDOANCGains(valve_gain_prior=prior), sample_delay=1)
-        core = simulate(c, "multisine", 0.6, plant=plant)
-        assert np.max(np.abs(result["plant.u"] - core.u)) <= 1e-9 * np.max(np.abs(core.u))
-        runs[prior] = result
+        start = {"controller.ndo_anc.valve_gain_prior": prior, "plant.k_v": plant.params.k_v}
+        gains = NDOANCGains(valve_gain_prior=prior)
+        runs[prior] = _fmus_equal_core(fmu_dir, "multisine", start, gains, plant)
     on, off = runs[NDOANCGains().valve_gain_prior], runs[0.0]
     steady = on["time"] >= 0.3
     assert limit_cycle_index(on["plant.p_L"][steady]) < 0.05

@@ -78,7 +78,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..model.params import PlantParams
-from ..scalar import clip
+from ..scalar import clip, minmod
 from ..signals import shift_jet
 from .base import Controller, Jet, Measurements
 from .blocks import (
@@ -328,14 +328,14 @@ class Backstepping(Controller):
         self._d3_step = 0.0
         self.valve_gain = ValveGainEstimator(self.valve_gain_prior)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
-        self._last["r_hat"] = 1.0
+        self._last["r_hat"] = self.valve_gain.ratio  # 1 before any sample
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
         # same law on the constants of the objects above, its state in one array.
         self._compiled = kernel_enabled()
         self._kview = None
         if self._compiled:
             self._kstate = array("d", bytes(8 * len(KERNEL_STATE)))
-            self._kstate[_OUT0 + self.INTERNALS.index("r_hat")] = 1.0  # as _last's
+            self._kstate[_OUT0 + self.INTERNALS.index("r_hat")] = self._last["r_hat"]
             self._pack_constants()
 
     def _pack_constants(self) -> None:
@@ -480,18 +480,11 @@ class Backstepping(Controller):
         r = self.rho[i] * self._trust[i] / self.h
         v_hi = r * (hi - x_i) - drift
         v_lo = r * (lo - x_i) - drift
-        if correction > 0.0:
-            v_hi -= correction / self.h
-        elif correction < 0.0:
-            v_lo -= correction / self.h
-        if lead > 0.0:
-            v_hi -= lead
-        elif lead < 0.0:
-            v_lo -= lead
-        if lag > 0.0:
-            v_hi -= lag
-        elif lag < 0.0:
-            v_lo -= lag
+        for term in (correction / self.h, lead, lag):  # each one-sided
+            if term > 0.0:
+                v_hi -= term
+            elif term < 0.0:
+                v_lo -= term
         v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
         v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
         if value > v_hi:
@@ -569,18 +562,19 @@ class Backstepping(Controller):
         # step) missed: the barrier's correction, the model error the NDO lags behind.
         x3_error = x3 - self._x3_pred if self._prev is not None else 0.0
         estimator = self.valve_gain
-        r_hat = estimator.ratio
+        estimating = estimator.prior > 0.0
         prev = self._prev
         g_now = g_prev = f3_prev = u_app = 0.0
-        if prev is not None and (self.use_ndo or self.valve_gain_prior > 0.0):
+        if prev is not None and (self.use_ndo or estimating):
             u_app = self.u_history[self.sample_delay]
             g_now = model.g3(x3, u_app)
             g_prev = model.g3(prev[2], u_app)
             f3_prev = model.f3(prev[1], prev[2])
-            if estimator.prior > 0.0:
+            if estimating:
                 # What the model leaves over the sample, and the nominal input term in it.
                 q = (x3 - prev[2]) / self.h - 0.5 * (f3_prev + f3)
-                r_hat = estimator.update(q, 0.5 * (g_prev + g_now) * u_app)
+                estimator.update(q, 0.5 * (g_prev + g_now) * u_app)
+        r_hat = estimator.ratio
         # The input gain the law divides by, over the nominal: 1.0 exactly while r_hat lies
         # in the band; outside it the loop's gain ratio (the plant's over r g_3) is about
         # the band's nearer edge.
@@ -664,14 +658,7 @@ class Backstepping(Controller):
                 # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
                 # over the last two samples, limited (minmod) so that an alternating one
                 # gives none.
-                step_now, step_last = D[2] - self._d3_last, self._d3_step
-                if step_now > 0.0 and step_last > 0.0:
-                    slope = step_now if step_now < step_last else step_last
-                elif step_now < 0.0 and step_last < 0.0:
-                    slope = step_now if step_now > step_last else step_last
-                else:
-                    slope = 0.0
-                lag = self.ndo_lag_gain * slope
+                lag = self.ndo_lag_gain * minmod(D[2] - self._d3_last, self._d3_step)
                 u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag)
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)

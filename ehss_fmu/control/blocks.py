@@ -360,8 +360,8 @@ class ValveGainEstimator:
             return 1.0
         return clip((prior + self.sxy) / (prior + self.sxx), *self.RANGE)
 
-    def update(self, q: float, p: float) -> float:
-        """Take one sample's increment ``q`` and input term ``p`` [m/s3]; returns r_hat."""
+    def update(self, q: float, p: float) -> None:
+        """Take one sample's increment ``q`` and input term ``p`` [m/s3]."""
         qs, ps = self.q, self.p
         if self.n >= 3:
             d3q = q - 3.0 * qs[0] + 3.0 * qs[1] - qs[2]
@@ -372,7 +372,6 @@ class ValveGainEstimator:
             self.n += 1
         qs[2], qs[1], qs[0] = qs[1], qs[0], q
         ps[2], ps[1], ps[0] = ps[1], ps[0], p
-        return self.ratio
 
 
 class SecondOrderFilter:

@@ -1,8 +1,9 @@
 /* One sample of the backstepping family (bc, anc, ndo_anc) in C: the same arithmetic as
    Backstepping._step_python in ehss_fmu/control/backstepping.py and the blocks it calls
    (ConstraintMap, IdentityMap, RBFNetwork, MLPAdaptiveLaw, DisturbanceObserver,
-   SecondOrderFilter, ValveGainEstimator in blocks.py, NominalModel in nominal.py, ReferenceGovernor in
-   governor.py, orifice_root in model/hydraulics.py, shift_jet in signals.py).
+   SecondOrderFilter, ValveGainEstimator in blocks.py, NominalModel in nominal.py,
+   ReferenceGovernor in governor.py, orifice_root in model/hydraulics.py, shift_jet in
+   signals.py, minmod in scalar.py).
 
    ehss_ctrl_step(c, s) takes the measurements (y, v, p_L) and the reference jet
    (y_d, dy_d, ddy_d, dddy_d) from s, returns u [V] and writes u and the 19 internals
@@ -36,7 +37,8 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG, C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG,
+    C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -192,6 +194,13 @@ static double map_saturate(const double *mp, double alpha, double lam, double kn
 }
 
 /* ---------------------------------------------------------------- the step's parts */
+static double minmod(double a, double b)
+{
+    if (a > 0.0 && b > 0.0) return a < b ? a : b;
+    if (a < 0.0 && b < 0.0) return a > b ? a : b;
+    return 0.0;
+}
+
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
                       double value, double gain_pos, double gain_neg, double correction,
                       double lead, double lag)
@@ -200,18 +209,13 @@ static double barrier(const double *c, const double *s, int i, double x_i, doubl
     double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
     double v_hi = r * (hi - x_i) - drift;
     double v_lo = r * (lo - x_i) - drift;
-    if (correction > 0.0)
-        v_hi -= correction / c[C_H];
-    else if (correction < 0.0)
-        v_lo -= correction / c[C_H];
-    if (lead > 0.0)
-        v_hi -= lead;
-    else if (lead < 0.0)
-        v_lo -= lead;
-    if (lag > 0.0)
-        v_hi -= lag;
-    else if (lag < 0.0)
-        v_lo -= lag;
+    const double terms[3] = {correction / c[C_H], lead, lag}; /* each one-sided */
+    for (int j = 0; j < 3; j++) {
+        if (terms[j] > 0.0)
+            v_hi -= terms[j];
+        else if (terms[j] < 0.0)
+            v_lo -= terms[j];
+    }
     v_hi /= v_hi >= 0.0 ? gain_pos : gain_neg;
     v_lo /= v_lo >= 0.0 ? gain_pos : gain_neg;
     if (value > v_hi) value = v_hi;
@@ -353,7 +357,6 @@ double ehss_ctrl_step(const double *c, double *s)
        missed: the barrier's correction */
     double x3_error = s[S_HAS_PREV] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
 
-    double r_hat = valve_gain_ratio(c, s);
     int estimate = c[C_VG_PRIOR] > 0.0;
     double g_now = 0.0, g_prev = 0.0, f3_prev = 0.0, u_app = 0.0;
     if (s[S_HAS_PREV] != 0.0 && (c[C_USE_NDO] != 0.0 || estimate)) {
@@ -361,11 +364,9 @@ double ehss_ctrl_step(const double *c, double *s)
         g_now = g3_of(c, x3, u_app);
         g_prev = g3_of(c, s[S_PREV3], u_app);
         f3_prev = f3_of(c, s[S_PREV2], s[S_PREV3]);
-        if (estimate) {
-            valve_gain_update(c, s, x3, f3, f3_prev, g_now, g_prev, u_app);
-            r_hat = valve_gain_ratio(c, s);
-        }
+        if (estimate) valve_gain_update(c, s, x3, f3, f3_prev, g_now, g_prev, u_app);
     }
+    double r_hat = valve_gain_ratio(c, s);
     /* the input gain the law divides by, over the nominal: 1.0 exactly inside the band */
     double r_edge = r_hat > c[C_VG_HI] ? c[C_VG_HI] : (r_hat < c[C_VG_LO] ? c[C_VG_LO] : r_hat);
     double r = r_hat / r_edge;
@@ -505,14 +506,7 @@ double ehss_ctrl_step(const double *c, double *s)
             double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
             /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
                last two samples */
-            double step_now = D[2] - s[S_D3_LAST], step_last = s[S_D3_STEP], slope;
-            if (step_now > 0.0 && step_last > 0.0)
-                slope = step_now < step_last ? step_now : step_last;
-            else if (step_now < 0.0 && step_last < 0.0)
-                slope = step_now > step_last ? step_now : step_last;
-            else
-                slope = 0.0;
-            double lag = c[C_NDO_LAG] * slope;
+            double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
             u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
