@@ -130,6 +130,25 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
+@pytest.mark.parametrize(
+    ("reference", "bound", "seed"), [("arctan_sine", "c_y", 7), ("sine", "all", 25)]
+)
+def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, seed) -> None:
+    """The two worst cases of the 50-plant scan at 1.05x before the NN gain cap was lowered
+    (``tools/constraints.py plants``; docs/constraints.md, "The NN gain cap"), Jacobi: with
+    nn_cap 0.05 the mean error is within twice the slack-bound one (1.03x and 0.83x); with
+    the former 0.1 the step-1 NN term's gain near the position bound rings the loop (2.24x
+    and 11.5x). Both inside every bound either way."""
+    ratio = {}
+    for cap in (NDOANCGains().nn_cap, 0.1):
+        gains = NDOANCGains().replace(nn_cap=cap)
+        r, bounds, mu_slack = tight_run(reference, bound, 1.05, seed, "jacobi", gains=gains)
+        assert r.error is None
+        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
+        ratio[cap] = r.indices(STEADY).mu_e / mu_slack
+    assert ratio[NDOANCGains().nn_cap] <= 2.0 < ratio[0.1], ratio
+
+
 @pytest.mark.parametrize("sample_delay_", [0, 1, 2])
 @pytest.mark.parametrize("kappa", [100.0, 600.0, 3000.0])
 def test_ndo_lag_gain_is_what_the_sampled_observer_misses_on_a_ramp(kappa, sample_delay_):

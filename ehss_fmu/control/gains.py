@@ -253,7 +253,7 @@ class NDOANCGains(ANCGains):
         hi=0.5,
     )
     nn_cap: float = param(
-        0.1,
+        0.05,
         "1",
         "",
         "the NN term's gain in the map's coordinates is capped at nn_cap / h (sampled-loop "
@@ -400,8 +400,16 @@ GAINS: dict[str, type] = {
 #: "The valve in the design"); the others none.
 RIG_DESIGN: dict[str, dict[str, float]] = {
     # No valve-gain estimate: its regression takes the command to reach the flow within the
-    # sample, which the spool's lag and the noisy p_L break (docs/constraints.md).
-    "ndo_anc": {**asdict(RIG_VALVE), "valve_omega_f": 1500.0, "valve_gain_prior": 0.0},
+    # sample, which the spool's lag and the noisy p_L break (docs/constraints.md). The NN
+    # gain cap of the rig's tuning, 0.1: with its k_1 of 66 (a quarter of the ideal plant's)
+    # the step-1 NN term carries a share of the loop that 0.03 cuts (arctan_sine Me median
+    # 9.4 -> 16.2 mm on draws 2000-2019; docs/constraints.md, "The NN gain cap").
+    "ndo_anc": {
+        **asdict(RIG_VALVE),
+        "valve_omega_f": 1500.0,
+        "valve_gain_prior": 0.0,
+        "nn_cap": 0.1,
+    },
 }
 #: How the rig gains below were found (quoted by every rig study's report).
 RIG_TUNING = (

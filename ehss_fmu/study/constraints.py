@@ -17,6 +17,8 @@ import csv
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..control.gains import ALGORITHMS, BOUND_NAMES
 from ..loop import constraint_sweep
 from ..markdown import markdown_table
@@ -57,6 +59,38 @@ def ndo_table(rows: list[dict]) -> str:
     out.sort(key=lambda t: (BOUNDS.index(t[0]), t[1], t[2], t[3]))
     header = ["bound", "factor", "reference", "order", "max x/c", "mu_e [mm]", "mu_e / slack",
               "inside"]  # fmt: skip
+    return markdown_table(header, out, 3)
+
+
+def plants_table(rows: list[dict], bar: float = 2.0) -> str:
+    """One factor on many plants (:func:`ehss_fmu.loop.constraint_sweep` over a range of
+    seeds), per reference and bound: the mean error over the slack-bound one (median, 95th
+    percentile by the inverted CDF, largest and its plant and order), how many runs exceed
+    ``bar`` times the slack error, how many reach a bound (max x/c >= 1), the largest x/c."""
+    groups = collections.defaultdict(list)
+    for r in rows:
+        groups[r["reference"], r["bound"]].append(r)
+    out = []
+    for (ref, bound), rs in sorted(
+        groups.items(), key=lambda kv: (kv[0][0], BOUNDS.index(kv[0][1]))
+    ):
+        ratios = np.array([r["ratio"] for r in rs])
+        top = max(rs, key=lambda r: r["ratio"])
+        out.append(
+            (
+                ref,
+                bound,
+                len(rs),
+                float(np.median(ratios)),
+                float(np.percentile(ratios, 95, method="inverted_cdf")),
+                f"{top['ratio']:.3g} ({top['seed']} {_order_label(top['order'])})",
+                int(np.sum(ratios > bar)),
+                sum(r["worst"] >= 1.0 for r in rs),
+                max(r["worst"] for r in rs),
+            )
+        )
+    header = ["reference", "bound", "runs", "ratio median", "ratio p95", "ratio max (plant)",
+              f"ratio > {bar:g}", "reached", "max x/c"]  # fmt: skip
     return markdown_table(header, out, 3)
 
 
