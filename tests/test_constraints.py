@@ -130,6 +130,24 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
+@pytest.mark.parametrize("order", ORDERS)
+def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
+    """`arctan_sine`, c_p 1.05x, plant 49 (the worst c_p run of the 50-plant scan): while
+    the piston accelerates, the Euler prediction over-predicts x3 by th1 h^2/2 dv/dt and the
+    upper barrier held p_L at 0.77-0.81 c_p. With the lead's one-sample share signed
+    (docs/constraints.md, "The lead's signed share") the mean error is within 1.2x of the
+    slack-bound one; one-sided only (lead_trust = 0) it is above 1.5x (2.34x J, 1.90x GS)."""
+    ratio = {}
+    for trust in (NDOANCGains().lead_trust, 0.0):
+        gains = NDOANCGains().replace(lead_trust=trust)
+        r, bounds, mu_slack = tight_run("arctan_sine", "c_p", 1.05, 49, order, gains=gains)
+        assert r.error is None
+        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
+        ratio[trust] = r.indices(STEADY).mu_e / mu_slack
+    assert ratio[NDOANCGains().lead_trust] <= 1.2, ratio
+    assert ratio[0.0] > 1.5, ratio
+
+
 @pytest.mark.parametrize(
     ("reference", "bound", "seed"), [("arctan_sine", "c_y", 7), ("sine", "all", 25)]
 )

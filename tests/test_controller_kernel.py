@@ -237,7 +237,9 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
         kernel.set_enabled(previous)
     a, b, off = runs[True, 4e-3], runs[False, 4e-3], runs[True, -1.0]
     margin = bound_margins(off.y, off.v, off.p_L, off.u, bounds)["y"]
-    assert margin > 1.1  # without the envelope y leaves c_y: it binds in this case
+    # Without the envelope y leaves c_y (1.079 c_y; 1.1 and more before the lead's signed
+    # share, docs/constraints.md): the envelope binds in this case.
+    assert margin > 1.05
     assert max(bound_margins(a.y, a.v, a.p_L, a.u, bounds).values()) < 1.0
     for name in b.data.dtype.names:
         x, y = a[name], b[name]

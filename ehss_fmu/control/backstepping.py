@@ -37,7 +37,12 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   (the velocity's change over the sample, which the Euler step leaves out), and by h times
   ndo_lag_gain (:func:`ndo_lag_gain`) times Dhat_3's slope per sample (the minmod of its
   last two changes: what the NDO's lag behind a ramping disturbance adds beyond e), each
-  towards the edge it points to only (one-sided);
+  towards the edge it points to only (one-sided); the lead's one-sample share
+  s = -curvature (h/2) th1 dx_2/dt (a rate: h s per sample), the nominal model's own
+  second-order term, also moves x_3+ the other way, weighted 1 / (1 + (G / lead_trust)^2),
+  G = g_3 h / b [1/V] the share of the band b it loosens that one volt moves x_3 in a
+  sample (where the band is narrow against the command, the Euler step's bias stays as the
+  margin the model error needs);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -240,6 +245,11 @@ class Backstepping(Controller):
             # the NDO's estimate from one sample earlier.
             horizon = 1 + self.sample_delay
             self.lead_gain = gains.curvature * horizon * 0.5 * self.h * self.model.th1
+            # Its one-sample share (without the delay's), signed on both sides where the band
+            # is wide against what one volt does in a sample (docs/constraints.md, "The
+            # lead's signed share").
+            self.lead_share = self.lead_gain / horizon
+            self.lead_trust = gains.lead_trust
             self.ndo_lag_gain = ndo_lag_gain(gains.kappa_3, self.h, self.sample_delay)
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
@@ -253,6 +263,8 @@ class Backstepping(Controller):
             self.rho = (0.0, 0.0, 0.0)
             self.tau_b = -1.0
             self.lead_gain = 0.0
+            self.lead_share = 0.0
+            self.lead_trust = 0.0
             self.ndo_lag_gain = 0.0
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
@@ -357,6 +369,7 @@ class Backstepping(Controller):
                 c[f"band{i + 1}_lo"], c[f"band{i + 1}_hi"] = self._band[i]
         c["u_lo"], c["u_hi"] = self.u_range
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
+        c["lead_share"], c["lead_trust"] = self.lead_share, self.lead_trust
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
@@ -471,7 +484,9 @@ class Backstepping(Controller):
         never loosens the barrier). ``lead`` [unit of x_i / s] is a second-order term of
         the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times
         curvature (1 + sample_delay): docs/constraints.md); it too tightens only the side
-        it points to (one-sided, as the Euler step errs on the safe side on the other).
+        it points to (one-sided). The pressure step passes its weighted signed share (the
+        lead's one-sample part, ``lead_trust``) in ``drift`` instead, and only the rest as
+        ``lead``.
         ``lag`` [unit of x_i / s] is what a ramping disturbance adds to the prediction
         beyond the correction while the NDO's estimate lags it (:func:`ndo_lag_gain`);
         one-sided like the others.
@@ -654,12 +669,26 @@ class Backstepping(Controller):
             if self.rho[2]:
                 # While v changes, -th1 v moves x3's drift within the sample: Euler then
                 # under-predicts x3+ on the side the change points to (braking: upwards).
-                lead = -self.lead_gain * (x3 + f2 + D[1])
+                accel = x3 + f2 + D[1]
+                lead = -self.lead_gain * accel
+                # The lead's one-sample share is the nominal model's own second-order term:
+                # it also loosens the other side (a drift on both), trusted as far as the band
+                # is wide against G, the band's share one volt moves x3 in a sample (where
+                # it is narrow, the model error the Euler step's bias covers dominates).
+                signed = 0.0
+                if self.lead_trust > 0.0:
+                    signed = -self.lead_share * accel
+                    b_lo, b_hi = self._band[2]
+                    G = (g_neg / -b_lo if signed > 0.0 else g_pos / b_hi) * self.h
+                    q = G / self.lead_trust
+                    signed /= 1.0 + q * q
+                    lead -= signed
                 # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
                 # over the last two samples, limited (minmod) so that an alternating one
                 # gives none.
                 lag = self.ndo_lag_gain * minmod(D[2] - self._d3_last, self._d3_step)
-                u = self._barrier(2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag)
+                drift = f3 + D[2] + signed
+                u = self._barrier(2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag)
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction

@@ -309,9 +309,19 @@ class NDOANCGains(ANCGains):
         "",
         "the pressure barrier's prediction adds curvature * (1 + sample_delay) * h^2/2 * "
         "(-th1 dv/dt), the velocity's change over the sample and, under a delay, the NDO's "
-        "estimate one sample older, on the side it tightens only (0 = Euler prediction)",
+        "estimate one sample older, on the side it tightens (its one-sample share also on the "
+        "other, see lead_trust; 0 = Euler prediction)",
         lo=0.0,
         hi=10.0,
+    )
+    lead_trust: float = param(
+        0.7,
+        "1/V",
+        "",
+        "the lead's one-sample share, curvature * h^2/2 * (-th1 dv/dt) per sample, also counts "
+        "on the side it loosens, weighted 1 / (1 + (G / lead_trust)^2) with G [1/V] the share "
+        "of the pressure band one volt moves x3 in a sample (0 = one-sided only)",
+        lo=0.0,
     )
     valve_gain_prior: float = param(
         0.01,
@@ -403,12 +413,14 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
     # sample, which the spool's lag and the noisy p_L break (docs/constraints.md). The NN
     # gain cap of the rig's tuning, 0.1: with its k_1 of 66 (a quarter of the ideal plant's)
     # the step-1 NN term carries a share of the loop that 0.03 cuts (arctan_sine Me median
-    # 9.4 -> 16.2 mm on draws 2000-2019; docs/constraints.md, "The NN gain cap").
+    # 9.4 -> 16.2 mm on draws 2000-2019; docs/constraints.md, "The NN gain cap"). The lead's
+    # signed share off, as in the rig's tuning (measured on: Me median 9.399 -> 9.395 mm).
     "ndo_anc": {
         **asdict(RIG_VALVE),
         "valve_omega_f": 1500.0,
         "valve_gain_prior": 0.0,
         "nn_cap": 0.1,
+        "lead_trust": 0.0,
     },
 }
 #: How the rig gains below were found (quoted by every rig study's report).

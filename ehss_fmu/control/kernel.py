@@ -45,7 +45,7 @@ KERNEL_CONSTANTS = (
     "f2_p0", "f2_p1", "f2_p2", "f2_p3", "f2_g0", "f2_g1", "f2_ramp",
     "gov_k1", "gov_k2", "gov_k3", "gov_h", "spring",
     "gy_lo", "gy_hi", "gv_lo", "gv_hi", "gp_lo", "gp_hi",
-    "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "ndo_lag",
+    "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "ndo_lag",
     "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max",
     *(f"map{i}_{f}" for i in range(4) for f in MAP_FIELDS),
     *(f"centre{j}" for j in range(MAX_CENTRES)),

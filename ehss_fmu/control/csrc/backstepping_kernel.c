@@ -37,7 +37,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_NDO_LAG,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
@@ -503,11 +503,24 @@ double ehss_ctrl_step(const double *c, double *s)
         double g_pos = r * g3_of(c, x3, 1.0), g_neg = r * g3_of(c, x3, -1.0);
         if (c[C_RHO3] != 0.0) {
             /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
-            double lead = -c[C_LEAD] * (x3 + f2 + D[1]);
+            double accel = x3 + f2 + D[1];
+            double lead = -c[C_LEAD] * accel;
+            /* its one-sample share, signed on both sides, trusted as far as the band is
+               wide against G, the band's share one volt moves x3 in a sample */
+            double signed_share = 0.0;
+            if (c[C_LEAD_TRUST] > 0.0) {
+                signed_share = -c[C_LEAD_SHARE] * accel;
+                double G = (signed_share > 0.0 ? g_neg / -c[C_BAND3_LO] : g_pos / c[C_BAND3_HI])
+                           * h;
+                double q = G / c[C_LEAD_TRUST];
+                signed_share /= 1.0 + q * q;
+                lead -= signed_share;
+            }
             /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
                last two samples */
             double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
-            u = barrier(c, s, 2, x3, f3 + D[2], u, g_pos, g_neg, x3_error, lead, lag);
+            double drift = f3 + D[2] + signed_share;
+            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
