@@ -130,6 +130,23 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
+def test_the_leads_delay_share_follows_the_pressures_move() -> None:
+    """`multisine`, c_p 1.05x, plant 42, Jacobi (the worst single-bound run of the 50-plant
+    scan before): a quasi-static hold at the need, 0.952 c_p for about 40 ms. With the
+    lead's delay share in full the barrier held p_L at 0.934 c_p and the error grew to
+    0.17 mm against 2 micrometres (5.5x); weighted by x3's move over the last sample
+    (docs/constraints.md, "The lead's delay share") the hold keeps its band."""
+    ratio = {}
+    for move in (NDOANCGains().lead_move, 0.0):
+        gains = NDOANCGains().replace(lead_move=move)
+        r, bounds, mu_slack = tight_run("multisine", "c_p", 1.05, 42, "jacobi", gains=gains)
+        assert r.error is None
+        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
+        ratio[move] = r.indices(STEADY).mu_e / mu_slack
+    assert ratio[NDOANCGains().lead_move] <= 1.5, ratio
+    assert ratio[0.0] > 2.0, ratio
+
+
 @pytest.mark.parametrize("order", ORDERS)
 def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     """`arctan_sine`, c_p 1.05x, plant 49 (the worst c_p run of the 50-plant scan): while

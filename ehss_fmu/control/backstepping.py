@@ -42,7 +42,9 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   second-order term, also moves x_3+ the other way, weighted 1 / (1 + (G / lead_trust)^2),
   G = g_3 h / b [1/V] the share of the band b it loosens that one volt moves x_3 in a
   sample (where the band is narrow against the command, the Euler step's bias stays as the
-  margin the model error needs);
+  margin the model error needs); under a delay the lead's delay share counts in proportion
+  to x_3's move over the last sample, in full from ``lead_move`` x half the band (a hold
+  keeps its band);
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -250,6 +252,7 @@ class Backstepping(Controller):
             # lead's signed share").
             self.lead_share = self.lead_gain / horizon
             self.lead_trust = gains.lead_trust
+            self.lead_move = gains.lead_move
             self.ndo_lag_gain = ndo_lag_gain(gains.kappa_3, self.h, self.sample_delay)
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
@@ -265,6 +268,7 @@ class Backstepping(Controller):
             self.lead_gain = 0.0
             self.lead_share = 0.0
             self.lead_trust = 0.0
+            self.lead_move = 0.0
             self.ndo_lag_gain = 0.0
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
@@ -338,6 +342,7 @@ class Backstepping(Controller):
         # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
         self._d3_last = 0.0
         self._d3_step = 0.0
+        self._x3_blast: float | None = None  # the pressure barrier's x3 at the last sample
         self.valve_gain = ValveGainEstimator(self.valve_gain_prior)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         self._last["r_hat"] = self.valve_gain.ratio  # 1 before any sample
@@ -370,6 +375,7 @@ class Backstepping(Controller):
         c["u_lo"], c["u_hi"] = self.u_range
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
         c["lead_share"], c["lead_trust"] = self.lead_share, self.lead_trust
+        c["lead_move"] = self.lead_move
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
@@ -683,6 +689,19 @@ class Backstepping(Controller):
                     q = G / self.lead_trust
                     signed /= 1.0 + q * q
                     lead -= signed
+                # Under a delay the lead's delay share (insurance for the delay predictor's
+                # error in a swing) in proportion to x3's move over the last sample, in
+                # lead_move x half the band, in full from there: a hold keeps its band.
+                if self.lead_move > 0.0 and self.sample_delay:
+                    delay_share = -self.lead_gain * accel - (-self.lead_share * accel)
+                    w = 0.0
+                    if self._x3_blast is not None:
+                        half = 0.5 * (self._band[2][1] - self._band[2][0])
+                        w = abs(x3 - self._x3_blast) / (self.lead_move * half)
+                        if w > 1.0:
+                            w = 1.0
+                    lead -= delay_share * (1.0 - w)
+                self._x3_blast = x3
                 # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
                 # over the last two samples, limited (minmod) so that an alternating one
                 # gives none.

@@ -323,6 +323,15 @@ class NDOANCGains(ANCGains):
         "of the pressure band one volt moves x3 in a sample (0 = one-sided only)",
         lo=0.0,
     )
+    lead_move: float = param(
+        0.1,
+        "1",
+        "",
+        "under a delay the lead's delay share counts in full once x3 (the barrier's, predicted) "
+        "moved by lead_move x half the pressure band over the last sample, in proportion below "
+        "(a hold keeps its band; 0 = always in full)",
+        lo=0.0,
+    )
     valve_gain_prior: float = param(
         0.01,
         "1",
@@ -421,6 +430,7 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
         "valve_gain_prior": 0.0,
         "nn_cap": 0.1,
         "lead_trust": 0.0,
+        "lead_move": 0.0,
     },
 }
 #: How the rig gains below were found (quoted by every rig study's report).

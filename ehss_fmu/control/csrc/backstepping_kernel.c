@@ -37,7 +37,8 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_NDO_LAG,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_LEAD_MOVE,
+    C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
@@ -53,6 +54,7 @@ enum {
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
     S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP,
+    S_X3_BLAST, S_X3_BSTARTED,
     S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
@@ -516,6 +518,20 @@ double ehss_ctrl_step(const double *c, double *s)
                 signed_share /= 1.0 + q * q;
                 lead -= signed_share;
             }
+            /* the delay's share of the lead in proportion to x3's move over the last sample
+               (in lead_move x half the band), in full from there: a hold keeps its band */
+            if (c[C_LEAD_MOVE] > 0.0 && c[C_SAMPLE_DELAY] != 0.0) {
+                double delay_share = -c[C_LEAD] * accel - (-c[C_LEAD_SHARE] * accel);
+                double w = 0.0;
+                if (s[S_X3_BSTARTED] != 0.0) {
+                    double half = 0.5 * (c[C_BAND3_HI] - c[C_BAND3_LO]);
+                    w = fabs(x3 - s[S_X3_BLAST]) / (c[C_LEAD_MOVE] * half);
+                    if (w > 1.0) w = 1.0;
+                }
+                lead -= delay_share * (1.0 - w);
+            }
+            s[S_X3_BLAST] = x3;
+            s[S_X3_BSTARTED] = 1.0;
             /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
                last two samples */
             double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
