@@ -252,12 +252,14 @@ class Backstepping(Controller):
             # lead's signed share").
             self.lead_share = self.lead_gain / horizon
             self.lead_trust = gains.lead_trust
-            self.lead_move = gains.lead_move
             self.ndo_lag_gain = ndo_lag_gain(gains.kappa_3, self.h, self.sample_delay)
             # The barriers keep each state inside its bounds less the mapping margin.
             self._band = tuple(
                 (-(1.0 - gains.margin) * m.c_a, (1.0 - gains.margin) * m.c_b) for m in self.maps[:3]
             )
+            # The pressure move over a sample [unit of x3] from which the delay's share of
+            # the lead counts in full: lead_move times half the pressure band.
+            self.move_scale = gains.lead_move * (0.5 * (self._band[2][1] - self._band[2][0]))
         else:
             self.maps = tuple(IdentityMap(c) for c in uppers)
             self.lams = (1.0, 1.0, 1.0)
@@ -268,7 +270,7 @@ class Backstepping(Controller):
             self.lead_gain = 0.0
             self.lead_share = 0.0
             self.lead_trust = 0.0
-            self.lead_move = 0.0
+            self.move_scale = 0.0
             self.ndo_lag_gain = 0.0
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
@@ -342,7 +344,6 @@ class Backstepping(Controller):
         # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
         self._d3_last = 0.0
         self._d3_step = 0.0
-        self._x3_blast: float | None = None  # the pressure barrier's x3 at the last sample
         self.valve_gain = ValveGainEstimator(self.valve_gain_prior)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         self._last["r_hat"] = self.valve_gain.ratio  # 1 before any sample
@@ -375,7 +376,7 @@ class Backstepping(Controller):
         c["u_lo"], c["u_hi"] = self.u_range
         c["tau_b"], c["spring"], c["lead"] = self.tau_b, self.spring, self.lead_gain
         c["lead_share"], c["lead_trust"] = self.lead_share, self.lead_trust
-        c["lead_move"] = self.lead_move
+        c["move_scale"] = self.move_scale
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
@@ -581,10 +582,11 @@ class Backstepping(Controller):
         f3 = model.f3(x2, x3)
         # How far the pressure's last one-sample prediction (made at every constrained
         # step) missed: the barrier's correction, the model error the NDO lags behind.
-        x3_error = x3 - self._x3_pred if self._prev is not None else 0.0
+        prev = self._prev
+        x3_pred_last = self._x3_pred
+        x3_error = x3 - x3_pred_last if prev is not None else 0.0
         estimator = self.valve_gain
         estimating = estimator.prior > 0.0
-        prev = self._prev
         g_now = g_prev = f3_prev = u_app = 0.0
         if prev is not None and (self.use_ndo or estimating):
             u_app = self.u_history[self.sample_delay]
@@ -676,32 +678,32 @@ class Backstepping(Controller):
                 # While v changes, -th1 v moves x3's drift within the sample: Euler then
                 # under-predicts x3+ on the side the change points to (braking: upwards).
                 accel = x3 + f2 + D[1]
-                lead = -self.lead_gain * accel
+                lead_full = -self.lead_gain * accel
+                lead = lead_full
+                one_sample = -self.lead_share * accel  # the lead's share without the delay's
                 # The lead's one-sample share is the nominal model's own second-order term:
                 # it also loosens the other side (a drift on both), trusted as far as the band
                 # is wide against G, the band's share one volt moves x3 in a sample (where
                 # it is narrow, the model error the Euler step's bias covers dominates).
                 signed = 0.0
                 if self.lead_trust > 0.0:
-                    signed = -self.lead_share * accel
+                    signed = one_sample
                     b_lo, b_hi = self._band[2]
                     G = (g_neg / -b_lo if signed > 0.0 else g_pos / b_hi) * self.h
                     q = G / self.lead_trust
                     signed /= 1.0 + q * q
                     lead -= signed
                 # Under a delay the lead's delay share (insurance for the delay predictor's
-                # error in a swing) in proportion to x3's move over the last sample, in
-                # lead_move x half the band, in full from there: a hold keeps its band.
-                if self.lead_move > 0.0 and self.sample_delay:
-                    delay_share = -self.lead_gain * accel - (-self.lead_share * accel)
+                # error in a swing) in proportion to x3's move over the last sample (x3 is
+                # this sample's prediction, x3_pred_last the last one's), in full from
+                # move_scale: a hold keeps its band.
+                if self.move_scale > 0.0 and self.sample_delay:
                     w = 0.0
-                    if self._x3_blast is not None:
-                        half = 0.5 * (self._band[2][1] - self._band[2][0])
-                        w = abs(x3 - self._x3_blast) / (self.lead_move * half)
+                    if prev is not None:
+                        w = abs(x3 - x3_pred_last) / self.move_scale
                         if w > 1.0:
                             w = 1.0
-                    lead -= delay_share * (1.0 - w)
-                self._x3_blast = x3
+                    lead -= (lead_full - one_sample) * (1.0 - w)
                 # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
                 # over the last two samples, limited (minmod) so that an alternating one
                 # gives none.

@@ -37,7 +37,7 @@ enum {
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
     C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
-    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_LEAD_MOVE,
+    C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
@@ -54,7 +54,6 @@ enum {
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
     S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP,
-    S_X3_BLAST, S_X3_BSTARTED,
     S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
@@ -357,11 +356,13 @@ double ehss_ctrl_step(const double *c, double *s)
     double f3 = f3_of(c, x2, x3);
     /* how far the pressure's last one-sample prediction (made at every constrained step)
        missed: the barrier's correction */
-    double x3_error = s[S_HAS_PREV] != 0.0 ? x3 - s[S_X3_PRED] : 0.0;
+    const int had_prev = s[S_HAS_PREV] != 0.0;
+    const double x3_pred_last = s[S_X3_PRED];
+    double x3_error = had_prev ? x3 - x3_pred_last : 0.0;
 
     int estimate = c[C_VG_PRIOR] > 0.0;
     double g_now = 0.0, g_prev = 0.0, f3_prev = 0.0, u_app = 0.0;
-    if (s[S_HAS_PREV] != 0.0 && (c[C_USE_NDO] != 0.0 || estimate)) {
+    if (had_prev && (c[C_USE_NDO] != 0.0 || estimate)) {
         u_app = c[C_SAMPLE_DELAY] != 0.0 ? s[S_U2] : s[S_U1];
         g_now = g3_of(c, x3, u_app);
         g_prev = g3_of(c, s[S_PREV3], u_app);
@@ -375,7 +376,7 @@ double ehss_ctrl_step(const double *c, double *s)
     double ru_app = r * u_app;
     if (c[C_USE_NDO] != 0.0) {
         double mean_1 = 0.0, mean_2 = 0.0, mean_3 = 0.0;
-        if (s[S_HAS_PREV] != 0.0) {
+        if (had_prev) {
             double p0 = s[S_PREV1], p1 = s[S_PREV2], p2 = s[S_PREV3];
             mean_1 = 0.5 * (p1 + x2);
             mean_2 = 0.5 * (p2 + f2_of(c, p0, p1) + x3 + f2);
@@ -506,12 +507,14 @@ double ehss_ctrl_step(const double *c, double *s)
         if (c[C_RHO3] != 0.0) {
             /* the one-sided second-order term: -th1 v moves x3's drift within the sample */
             double accel = x3 + f2 + D[1];
-            double lead = -c[C_LEAD] * accel;
+            double lead_full = -c[C_LEAD] * accel;
+            double lead = lead_full;
+            double one_sample = -c[C_LEAD_SHARE] * accel; /* without the delay's share */
             /* its one-sample share, signed on both sides, trusted as far as the band is
                wide against G, the band's share one volt moves x3 in a sample */
             double signed_share = 0.0;
             if (c[C_LEAD_TRUST] > 0.0) {
-                signed_share = -c[C_LEAD_SHARE] * accel;
+                signed_share = one_sample;
                 double G = (signed_share > 0.0 ? g_neg / -c[C_BAND3_LO] : g_pos / c[C_BAND3_HI])
                            * h;
                 double q = G / c[C_LEAD_TRUST];
@@ -519,19 +522,16 @@ double ehss_ctrl_step(const double *c, double *s)
                 lead -= signed_share;
             }
             /* the delay's share of the lead in proportion to x3's move over the last sample
-               (in lead_move x half the band), in full from there: a hold keeps its band */
-            if (c[C_LEAD_MOVE] > 0.0 && c[C_SAMPLE_DELAY] != 0.0) {
-                double delay_share = -c[C_LEAD] * accel - (-c[C_LEAD_SHARE] * accel);
+               (this sample's prediction against the last one's), in full from move_scale:
+               a hold keeps its band */
+            if (c[C_MOVE_SCALE] > 0.0 && c[C_SAMPLE_DELAY] != 0.0) {
                 double w = 0.0;
-                if (s[S_X3_BSTARTED] != 0.0) {
-                    double half = 0.5 * (c[C_BAND3_HI] - c[C_BAND3_LO]);
-                    w = fabs(x3 - s[S_X3_BLAST]) / (c[C_LEAD_MOVE] * half);
+                if (had_prev) {
+                    w = fabs(x3 - x3_pred_last) / c[C_MOVE_SCALE];
                     if (w > 1.0) w = 1.0;
                 }
-                lead -= delay_share * (1.0 - w);
+                lead -= (lead_full - one_sample) * (1.0 - w);
             }
-            s[S_X3_BLAST] = x3;
-            s[S_X3_BSTARTED] = 1.0;
             /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
                last two samples */
             double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
