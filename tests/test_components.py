@@ -1,5 +1,5 @@
 """The reusable pieces alone: constraint map, RBF network, adaptive law, NDO, filter,
-valve-gain estimate."""
+valve-gain estimate, the governor's soft clip."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from ehss_fmu.control.blocks import (
@@ -19,6 +21,7 @@ from ehss_fmu.control.blocks import (
     ValveGainEstimator,
     expm,
 )
+from ehss_fmu.control.governor import ZONE_REACH, soft_clip
 from ehss_fmu.scalar import minmod
 
 MAPS = [ConstraintMap(0.1), ConstraintMap(5.0), ConstraintMap(2.0, c_a=0.5)]
@@ -235,6 +238,62 @@ def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:
     assert minmod(3.0, 2.0) == minmod(2.0, 3.0) == 2.0
     assert minmod(-3.0, -2.0) == minmod(-2.0, -3.0) == -2.0
     assert minmod(3.0, -2.0) == minmod(-3.0, 2.0) == minmod(0.0, 5.0) == 0.0
+
+
+@given(
+    lo=st.floats(-0.2, -1e-3),
+    hi=st.floats(1e-3, 0.2),
+    zone=st.floats(1e-3, 0.5),
+    x=st.floats(-3.0, 3.0),
+    x2=st.floats(-3.0, 3.0),
+)
+def test_soft_clip_is_the_identity_short_of_its_zone_and_stays_inside(lo, hi, zone, x, x2):
+    """sigma is the identity (bit for bit, the feed-forward too) short of the zones,
+    monotone, and short of each edge e by (1 - ZONE_REACH) zone |e| everywhere."""
+    ref = (x, 0.3, -2.0, 40.0)
+    y, v, a, j, identity = soft_clip(ref, lo, hi, zone)
+    if (1.0 - zone) * lo <= x <= (1.0 - zone) * hi:
+        assert identity and (y, v, a, j) == ref
+    else:
+        assert not identity
+    reach = 1.0 - (1.0 - ZONE_REACH) * zone
+    assert reach * lo * (1 + 1e-12) <= y <= reach * hi * (1 + 1e-12)
+    y2 = soft_clip((x2, 0.0, 0.0, 0.0), lo, hi, zone)[0]
+    assert (y2 - y) * (x2 - x) >= 0.0
+
+
+def test_soft_clip_feed_forward_is_the_derivative_of_the_clipped_reference() -> None:
+    """Along y_d(t) = A sin(w t), 1.4x the band: the returned first, second and third
+    derivatives equal the finite differences of y*(t) = sigma(y_d(t)) (an independent
+    differentiation), and the first is continuous where y_d enters and leaves the zones;
+    the hard clip's (zone 0) jumps by y_d' at the band's edge."""
+    lo, hi, zone, amp, w = -0.04, 0.05, 0.05, 0.07, 2 * math.pi
+    dt = 1e-5
+    t = np.arange(0.0, 1.0, dt)
+
+    def jet(tk):
+        s, c = math.sin(w * tk), math.cos(w * tk)
+        return (amp * s, amp * w * c, -amp * w**2 * s, -amp * w**3 * c)
+
+    runs = [soft_clip(jet(tk), lo, hi, zone) for tk in t]
+    out = np.array([r[:4] for r in runs])
+    identity = np.array([r[4] for r in runs])
+    y = out[:, 0]
+    # The n-th difference of y, at the middle of its n + 1 samples; the third derivative
+    # jumps where the zone starts (sigma is C2 there), so windows across it are left out.
+    for n in (1, 2, 3):
+        fd = np.diff(y, n=n) / dt**n
+        at = out[:, n]
+        lo_i, hi_i = n // 2, (n + 1) // 2
+        mid = 0.5 * (at[lo_i : len(at) - n + lo_i] + at[hi_i : len(at) - n + hi_i])
+        same = np.array([identity[i : i + n + 1].all() or not identity[i : i + n + 1].any()
+                         for i in range(len(fd))])  # fmt: skip
+        scale = np.max(np.abs(at))
+        assert np.max(np.abs(fd - mid)[same]) < 2e-3 * scale, n
+    # No jump: y*' moves per step by no more than its derivative allows.
+    assert np.max(np.abs(np.diff(out[:, 1]))) <= 1.01 * dt * np.max(np.abs(out[:, 2]))
+    hard = np.array([soft_clip(jet(tk), lo, hi, 0.0)[1] for tk in t])
+    assert np.max(np.abs(np.diff(hard))) > 0.5 * amp * w * math.sqrt(1 - (hi / amp) ** 2)
 
 
 def test_component_bad_parameters_are_named() -> None:

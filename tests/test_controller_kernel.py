@@ -224,7 +224,7 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
     from ehss_fmu.loop import reference_needs, tightened
     from ehss_fmu.model.plant import paper_plant
 
-    plant = paper_plant(0)
+    plant = paper_plant(3)
     bounds = tightened(reference_needs("arctan_sine", plant), "all", 1.01)
     previous = kernel.enabled()
     runs = {}
@@ -237,9 +237,9 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
         kernel.set_enabled(previous)
     a, b, off = runs[True, 4e-3], runs[False, 4e-3], runs[True, -1.0]
     margin = bound_margins(off.y, off.v, off.p_L, off.u, bounds)["y"]
-    # Without the envelope y leaves c_y (1.079 c_y; 1.1 and more before the lead's signed
-    # share, docs/constraints.md): the envelope binds in this case.
-    assert margin > 1.05
+    # Without the envelope y leaves c_y (1.26 c_y; on plant 0, used before the governor's
+    # soft clip, 1.08 then and 0.995 with it; docs/constraints.md): the envelope binds here.
+    assert margin > 1.1
     assert max(bound_margins(a.y, a.v, a.p_L, a.u, bounds).values()) < 1.0
     for name in b.data.dtype.names:
         x, y = a[name], b[name]

@@ -325,7 +325,7 @@ class Backstepping(Controller):
         if self.constrained and g.omega_g > 0.0:
             # k_3 h < 1: the sampled innermost loop of the governor stays monotone.
             w = min(g.omega_g, 0.9 / (6.0 * h))
-            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h, self.spring)
+            self.governor = ReferenceGovernor((w, 3.0 * w, 6.0 * w), h, self.spring, g.clip_zone)
         self.u_history = [0.0, 0.0]  # u_{k-1}, u_{k-2}
         # The valve's spool inverted on the command (ndo_anc with valve_omega > 0).
         self.valve = None
@@ -402,7 +402,7 @@ class Backstepping(Controller):
         gov = self.governor
         if gov is not None:
             c["gov_k1"], c["gov_k2"], c["gov_k3"] = gov.k
-            c["gov_h"] = gov.h
+            c["gov_h"], c["gov_zone"], c["gov_width"] = gov.h, gov.zone, gov.width
             (c["gy_lo"], c["gy_hi"]), (c["gv_lo"], c["gv_hi"]), (c["gp_lo"], c["gp_hi"]) = (
                 self._gov_bands
             )

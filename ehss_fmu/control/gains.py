@@ -276,6 +276,16 @@ class NDOANCGains(ANCGains):
         hi=1.0,
         lo_open=True,
     )
+    clip_zone: float = param(
+        0.025,
+        "1",
+        "",
+        "the governor clips the position reference smoothly: inside this share of each edge "
+        "of the position band it is compressed (tanh) towards the edge, so that leaving and "
+        "re-entering the band keeps the feed-forward continuous (0 = a hard clip)",
+        lo=0.0,
+        hi=0.5,
+    )
     rho_1: float = param(
         0.5,
         "1",

@@ -4,14 +4,26 @@ The governor is a triple integrator r''' = j started on the plant's state (posit
 velocity, acceleration) that tracks the reference jet (y_d, y_d', y_d'', y_d''') through
 three nested saturated loops, one per bound::
 
-    y*    = clip(y_d, y_lo, y_hi)
-    v_cmd = clip(y_d' [y_d inside] + k_1 (y* - r),             v_lo', v_hi')
+    y*    = sigma(y_d)
+    v_cmd = clip(y*' + k_1 (y* - r),                            v_lo', v_hi')
     a_cmd = clip(dv_cmd/dt [v unsaturated] + k_2 (v_cmd - r'), a_lo, a_hi)
     j     =      da_cmd/dt [a unsaturated] + k_3 (a_cmd - r'')
     v_hi' = min(v_hi, sqrt(2 a_dec d + (K/m) d^2)), d = y_hi - r   (likewise v_lo' towards y_lo)
 
-with the feed-forward derivatives dv_cmd/dt = y_d'' + k_1 (y_d' - r') and
-da_cmd/dt = y_d''' + k_1 (y_d'' - r'') + k_2 (dv_cmd/dt - r'') while nothing saturates.
+with the feed-forward derivatives dv_cmd/dt = y*'' + k_1 (y*' - r') and
+da_cmd/dt = y*''' + k_1 (y*'' - r'') + k_2 (dv_cmd/dt - r'') while nothing saturates.
+sigma is the position clip into [y_lo, y_hi] made smooth (:func:`soft_clip`): the
+identity short of a zone of width zone |e| inside each edge e, and in the zone
+
+    sigma(x) = a + w tanh((x - a) / w),   a = (1 - zone) e,  w = 0.95 zone e
+                                                          (towards y_hi; mirrored at y_lo)
+
+so that y* stays short of the edge by 0.05 zone |e|, and the chain rule's y*' = sigma' y_d',
+y*'' = sigma'' y_d'^2 + sigma' y_d'', y*''' = sigma''' y_d'^3 + 3 sigma'' y_d' y_d'' +
+sigma' y_d''' stay continuous where the reference leaves the band and re-enters it. A
+hard clip (zone = 0) switches the feed-forward from y_d' to 0 and back: the velocity
+command jumps by y_d' at the re-entry, and the pressure pulse that follows overshoots a
+tight c_p (docs/constraints.md, "The governor's soft clip").
 On a feasible reference started on the plant's state the loops are silent and r = y_d
 (to the cubic's truncation error per sample, corrected by the feedback); where a bound
 would be crossed, r follows the feasible part: position clipped into its band, velocity
@@ -47,6 +59,61 @@ def stoppable_speed(a: float, d: float, spring: float, tau: float = 0.0) -> floa
     return math.sqrt(max(b * b + 2.0 * a * d + spring * d * d, 0.0)) - b
 
 
+#: The share of the smooth zone that sigma's tanh reaches: y* < e - (1 - ZONE_REACH) w.
+ZONE_REACH = 0.95
+
+
+def soft_clip(
+    ref: Jet, lo: float, hi: float, zone: float, width: float | None = None
+) -> tuple[float, float, float, float, bool]:
+    """The reference jet's position clipped smoothly into [lo, hi] (module docstring).
+
+    Parameters
+    ----------
+    ref : Jet
+        (y_d [m], y_d' [m/s], y_d'' [m/s2], y_d''' [m/s3]).
+    lo, hi : float
+        The band's edges [m], lo < 0 < hi.
+    zone : float
+        The smooth zone's width as a share of each edge's distance from 0 (0: a hard
+        clip, whose feed-forward is 0 outside the band).
+    width : float, optional
+        The tanh's width as such a share: ``ZONE_REACH * zone`` unless given.
+
+    Returns
+    -------
+    tuple
+        (y* [m], y*' [m/s], y*'' [m/s2], y*''' [m/s3]) and whether sigma is the identity
+        at y_d (inside the band for the hard clip, short of both zones otherwise).
+    """
+    yd, yd1, yd2, yd3 = ref
+    if zone <= 0.0:
+        if lo <= yd <= hi:
+            return yd, yd1, yd2, yd3, True
+        return (hi if yd > hi else lo), 0.0, 0.0, 0.0, False
+    if yd > hi - zone * hi:
+        edge, sign = hi, 1.0
+    elif yd < lo - zone * lo:
+        edge, sign = -lo, -1.0
+    else:
+        return yd, yd1, yd2, yd3, True
+    # In the zone's coordinates: x = sign y_d > a, t = tanh((x - a) / w); w is 0.95 of
+    # the zone, so that y* stays short of the edge by a twentieth of it (the governed r may
+    # overshoot y* by a little, and the braking envelope's speed is 0 at the edge).
+    a = edge - zone * edge
+    w = (ZONE_REACH * zone if width is None else width) * edge
+    t = math.tanh((sign * yd - a) / w)
+    s1 = 1.0 - t * t  # sigma'
+    s2 = -2.0 * t * s1 / w  # sigma''
+    s3 = (4.0 * t * t - 2.0 * s1) * s1 / (w * w)  # sigma'''
+    x1, x2, x3 = sign * yd1, sign * yd2, sign * yd3
+    y_star = a + w * t
+    v = s1 * x1
+    acc = s2 * x1 * x1 + s1 * x2
+    jerk = s3 * x1 * x1 * x1 + 3.0 * s2 * x1 * x2 + s1 * x3
+    return sign * y_star, sign * v, sign * acc, sign * jerk, False
+
+
 #: Names of the limits the governor reports, in the order of the bounds they protect.
 LIMITS = ("c_y", "c_v", "c_p")
 
@@ -64,14 +131,21 @@ class ReferenceGovernor:
     spring : float
         K/m [1/s2] of the nominal model: the spring's share of the braking force grows
         towards a position bound (the viability envelope counts it).
+    zone : float
+        The position clip's smooth zone, a share of each edge (:func:`soft_clip`; 0: a
+        hard clip).
     """
 
-    __slots__ = ("active", "d", "h", "k", "r", "spring", "started")
+    __slots__ = ("active", "d", "h", "k", "r", "spring", "started", "width", "zone")
 
-    def __init__(self, k: tuple[float, float, float], h: float, spring: float = 0.0):
+    def __init__(
+        self, k: tuple[float, float, float], h: float, spring: float = 0.0, zone: float = 0.0
+    ):
         self.k = k
         self.h = h
         self.spring = spring
+        self.zone = zone
+        self.width = ZONE_REACH * zone
         self.reset()
 
     def reset(self) -> None:
@@ -107,17 +181,15 @@ class ReferenceGovernor:
         -------
         Jet
             (r, r', r'', r''') at this sample; ``active`` says which bounds shaped it
-            (c_y: its band; c_v: its band; c_p: the acceleration limit or the braking
-            envelope, both set by the pressure bound).
+            (c_y: its band or the clip's smooth zone; c_v: its band; c_p: the
+            acceleration limit or the braking envelope, both set by the pressure bound).
         """
         k1, k2, k3 = self.k
         d0, d1, d2 = self.d
         r0, r1, r2 = ref[0] + d0, ref[1] + d1, ref[2] + d2
         self.r = (r0, r1, r2)
         y_lo, y_hi = y_band
-        yd, yd1, yd2, yd3 = ref
-        inside = y_lo <= yd <= y_hi
-        y_star = yd if inside else (y_hi if yd > y_hi else y_lo)
+        y_star, v_ff, dv_ff, ddv_ff, inside = soft_clip(ref, y_lo, y_hi, self.zone, self.width)
         a_lo, a_hi = a_band
         # Viability: a velocity the available deceleration can stop before the bound.
         # The spring's force grows towards either bound: over a distance d the braking
@@ -126,7 +198,6 @@ class ReferenceGovernor:
         k_s = self.spring
         v_hi = min(v_band[1], stoppable_speed(-a_lo, d_hi, k_s))
         v_lo = max(v_band[0], -stoppable_speed(a_hi, d_lo, k_s))
-        v_ff, dv_ff, ddv_ff = (yd1, yd2, yd3) if inside else (0.0, 0.0, 0.0)
         v_cmd = v_ff + k1 * (y_star - r0)
         dv_cmd = dv_ff + k1 * (v_ff - r1)
         ddv_cmd = ddv_ff + k1 * (dv_ff - r2)
@@ -145,7 +216,7 @@ class ReferenceGovernor:
         v_band_binds = v_sat and v_cmd in v_band
         self.active = (not inside, v_band_binds, a_sat or (v_sat and not v_band_binds))
         h = self.h
-        dj = j - yd3
+        dj = j - ref[3]
         self.d = (
             d0 + h * (d1 + h * (d2 / 2.0 + h * dj / 6.0)),
             d1 + h * (d2 + h * dj / 2.0),

@@ -43,7 +43,7 @@ KERNEL_CONSTANTS = (
     "law_gain1", "law_gain2", "law_gain3",
     "f1_p0", "f1_p1", "f1_p2", "f1_p3", "f1_g0", "f1_g1", "f1_ramp",
     "f2_p0", "f2_p1", "f2_p2", "f2_p3", "f2_g0", "f2_g1", "f2_ramp",
-    "gov_k1", "gov_k2", "gov_k3", "gov_h", "spring",
+    "gov_k1", "gov_k2", "gov_k3", "gov_h", "gov_zone", "gov_width", "spring",
     "gy_lo", "gy_hi", "gv_lo", "gv_hi", "gp_lo", "gp_hi",
     "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "move_scale",
     "ndo_lag",

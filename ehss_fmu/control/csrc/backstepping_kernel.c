@@ -35,7 +35,7 @@ enum {
     C_LAW_GAIN1, C_LAW_GAIN2, C_LAW_GAIN3,
     C_F1_P0, C_F1_P1, C_F1_P2, C_F1_P3, C_F1_G0, C_F1_G1, C_F1_RAMP,
     C_F2_P0, C_F2_P1, C_F2_P2, C_F2_P3, C_F2_G0, C_F2_G1, C_F2_RAMP,
-    C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_SPRING,
+    C_GOV_K1, C_GOV_K2, C_GOV_K3, C_GOV_H, C_GOV_ZONE, C_GOV_WIDTH, C_SPRING,
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
@@ -250,6 +250,52 @@ static double envelope(const double *c, double x1, double accel, double v_demand
     return v_demand < v_lo ? v_lo : (v_demand > v_hi ? v_hi : v_demand);
 }
 
+/* governor.soft_clip: the reference jet's position clipped smoothly into [lo, hi] (the
+   zone from (1 - zone) e, its tanh's width width e); writes (y*, y*', y*'', y*''') to out
+   and returns whether sigma is the identity at y_d. */
+static int soft_clip(const double *ref, double lo, double hi, double zone, double width,
+                     double *out)
+{
+    double yd = ref[0], edge, sign;
+    if (zone <= 0.0) {
+        if (lo <= yd && yd <= hi) {
+            out[0] = yd;
+            out[1] = ref[1];
+            out[2] = ref[2];
+            out[3] = ref[3];
+            return 1;
+        }
+        out[0] = yd > hi ? hi : lo;
+        out[1] = out[2] = out[3] = 0.0;
+        return 0;
+    }
+    if (yd > hi - zone * hi) {
+        edge = hi;
+        sign = 1.0;
+    } else if (yd < lo - zone * lo) {
+        edge = -lo;
+        sign = -1.0;
+    } else {
+        out[0] = yd;
+        out[1] = ref[1];
+        out[2] = ref[2];
+        out[3] = ref[3];
+        return 1;
+    }
+    double a = edge - zone * edge;
+    double w = width * edge;
+    double t = tanh((sign * yd - a) / w);
+    double s1 = 1.0 - t * t;
+    double s2 = -2.0 * t * s1 / w;
+    double s3 = (4.0 * t * t - 2.0 * s1) * s1 / (w * w);
+    double x1 = sign * ref[1], x2 = sign * ref[2], x3 = sign * ref[3];
+    out[0] = sign * (a + w * t);
+    out[1] = sign * (s1 * x1);
+    out[2] = sign * (s2 * x1 * x1 + s1 * x2);
+    out[3] = sign * (s3 * x1 * x1 * x1 + 3.0 * s2 * x1 * x2 + s1 * x3);
+    return 0;
+}
+
 static void governor_step(const double *c, double *s, const double *ref, const double *a_band,
                           double *out)
 {
@@ -257,20 +303,15 @@ static void governor_step(const double *c, double *s, const double *ref, const d
     double d0 = s[S_GD0], d1 = s[S_GD1], d2 = s[S_GD2];
     double r0 = ref[0] + d0, r1 = ref[1] + d1, r2 = ref[2] + d2;
     double y_lo = c[C_GY_LO], y_hi = c[C_GY_HI];
-    double yd = ref[0], yd1 = ref[1], yd2 = ref[2], yd3 = ref[3];
-    int inside = y_lo <= yd && yd <= y_hi;
-    double y_star = inside ? yd : (yd > y_hi ? y_hi : y_lo);
+    double yd3 = ref[3];
+    double star[4];
+    int inside = soft_clip(ref, y_lo, y_hi, c[C_GOV_ZONE], c[C_GOV_WIDTH], star);
+    double y_star = star[0], v_ff = star[1], dv_ff = star[2], ddv_ff = star[3];
     double a_lo = a_band[0], a_hi = a_band[1];
     double d_hi = py_max(y_hi - r0, 0.0), d_lo = py_max(r0 - y_lo, 0.0);
     double k_s = c[C_SPRING];
     double v_hi = py_min(c[C_GV_HI], stoppable_speed(-a_lo, d_hi, k_s, 0.0));
     double v_lo = py_max(c[C_GV_LO], -stoppable_speed(a_hi, d_lo, k_s, 0.0));
-    double v_ff = 0.0, dv_ff = 0.0, ddv_ff = 0.0;
-    if (inside) {
-        v_ff = yd1;
-        dv_ff = yd2;
-        ddv_ff = yd3;
-    }
     double v_cmd = v_ff + k1 * (y_star - r0);
     double dv_cmd = dv_ff + k1 * (v_ff - r1);
     double ddv_cmd = ddv_ff + k1 * (dv_ff - r2);
