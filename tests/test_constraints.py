@@ -147,13 +147,14 @@ def test_the_leads_delay_share_follows_the_pressures_move() -> None:
     assert ratio[0.0] > 2.0, ratio
 
 
-@pytest.mark.parametrize(("reference", "seed"), [("sine", 150), ("multisine", 244)])
+@pytest.mark.parametrize(("reference", "seed"), [("sine", 246), ("multisine", 244)])
 def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(reference, seed) -> None:
-    """All four bounds at exactly 1.01x, Jacobi: the two worst runs of plants 0-299 on
-    `sine` and `multisine` (docs/constraints.md, "The governor's soft clip"). The reference
-    leaves the position band at its turn and re-enters it moving; a hard clip switches the
-    governor's velocity feed-forward back on in one sample, the pressure pulse that follows
-    comes back past a tight c_p (1.018 and 1.015 c_p). Clipped smoothly, p_L stays inside."""
+    """All four bounds at exactly 1.01x, Jacobi: the worst runs of plants 0-299 on `sine`
+    and `multisine` with a hard clip (docs/constraints.md, "The governor's soft clip"). The
+    reference leaves the position band at its turn and re-enters it moving; a hard clip
+    switches the governor's velocity feed-forward back on in one sample, and the pressure
+    pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p). Clipped
+    smoothly, p_L stays inside."""
     worst = {}
     for zone in (NDOANCGains().clip_zone, 0.0):
         gains = NDOANCGains().replace(clip_zone=zone)

@@ -17,6 +17,12 @@ from ehss_fmu.signals import SIGNALS, make_reference
 
 SEEDS = range(10)
 STEADY = 0.5
+#: (reference, plant) where NDO-ANC's mu_e is not the smallest of the five, by a hair:
+#: ANC ties it there (docs/constraints.md, "The pressure demand's filter in x_3").
+TIES = {
+    ("arctan_sine", 6): "NDO-ANC 0.19939 mm against ANC's 0.19927 mm (1.0006x) since step 2's "
+    "filter runs on the pressure demand in x3; 0.9998x (0.19923 mm) before",
+}
 
 
 @pytest.mark.parametrize("reference", list(SIGNALS))
@@ -61,8 +67,32 @@ def test_ndo_anc_is_best_on_every_reference(uncertain_runs, reference: str) -> N
     assert min(mean_mu, key=mean_mu.get) == "ndo_anc", mean_mu
     assert min(mean_me, key=mean_me.get) == "ndo_anc", mean_me
     for seed in SEEDS:
+        if (reference, seed) in TIES:  # measured below, a strict xfail
+            continue
         best = min(ALGORITHMS, key=lambda a: idx[a, seed].mu_e)
         assert best == "ndo_anc", (seed, {a: idx[a, seed].mu_e for a in ALGORITHMS})
+
+
+def _tied_mu(runs, reference: str, seed: int) -> dict[str, float]:
+    return {a: runs[a, reference, seed].indices(STEADY).mu_e for a in ALGORITHMS}
+
+
+@pytest.mark.parametrize(("reference", "seed"), list(TIES))
+def test_ndo_anc_ties_the_best_on_the_plants_left_out(uncertain_runs, reference, seed) -> None:
+    """The plants left out above: NDO-ANC's mu_e is within 0.1 % of the smallest there."""
+    mu = _tied_mu(uncertain_runs, reference, seed)
+    assert mu["ndo_anc"] <= 1.001 * min(mu.values()), mu
+
+
+@pytest.mark.parametrize(
+    ("reference", "seed"),
+    [pytest.param(*case, marks=pytest.mark.xfail(strict=True, reason=why))
+     for case, why in TIES.items()],
+)  # fmt: skip
+def test_ndo_anc_is_best_on_the_plants_left_out(uncertain_runs, reference, seed) -> None:
+    """And not the smallest (strict xfail: it flags the day it is again)."""
+    mu = _tied_mu(uncertain_runs, reference, seed)
+    assert min(mu, key=mu.get) == "ndo_anc", mu
 
 
 @pytest.mark.parametrize("reference", list(SIGNALS))

@@ -644,6 +644,7 @@ class Backstepping(Controller):
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]
         betas, q1s, q2s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+        filter_in = [0.0, 0.0]  # the filters' inputs: beta_1, and alpha_2 (saturated) in x3
         for i in range(3):
             M = self.maps[i]
             mu = M.mu(x[i])
@@ -665,9 +666,19 @@ class Backstepping(Controller):
                     a_sat = self._envelope(x1, f2 + D[1], a_sat)
                 beta = nxt.to_s(a_sat)
                 filt = self.filters[i]
-                filt.start(beta)
-                betas[i], q1s[i], q2s[i] = beta, filt.q1, filt.q2
-                target, d_target = beta, filt.q2
+                if i == 0:
+                    filt.start(beta)
+                    q1s[0], q2s[0] = filt.q1, filt.q2
+                else:
+                    # Step 2's filter runs on the pressure demand itself (x3), and the
+                    # derivative fed forward is that of T^-1(q1), mu(q1) q2: filtered in the
+                    # map's coordinates, a demand that the barriers clamp near a tight bound
+                    # moves s by steps that ring the loops (docs/constraints.md, "The
+                    # pressure demand's filter in x_3").
+                    filt.start(a_sat)
+                    q1s[1], q2s[1] = nxt.to_s(filt.q1), filt.q2 * nxt.mu(filt.q1)
+                betas[i], filter_in[i] = beta, a_sat
+                target, d_target = beta, q2s[i]
             else:
                 alpha[i] = a / (r * model.g3(x3, a))
         if self.constrained:
@@ -722,7 +733,7 @@ class Backstepping(Controller):
             for i in range(3):
                 self.laws[i].update(mus[i], z[i], phis[i])
         self.filters[0].update(betas[0])
-        self.filters[1].update(betas[1])
+        self.filters[1].update(filter_in[1])
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u
         if self.constrained:

@@ -497,7 +497,7 @@ double ehss_ctrl_step(const double *c, double *s)
     }
     double target = map_to_s(maps, ref[0]);
     double d_target = map_mu(maps, ref[0]) * ref[1];
-    double z[3], alpha[3], mus[3], betas[2], q1s[2], q2s[2];
+    double z[3], alpha[3], mus[3], betas[2], q1s[2], q2s[2], filter_in[2];
     for (int i = 0; i < 3; i++) {
         const double *mp = maps + MAP_SIZE * i;
         double mu = map_mu(mp, x[i]);
@@ -525,14 +525,22 @@ double ehss_ctrl_step(const double *c, double *s)
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
             double *r2 = s + (i ? S_F2_R2 : S_F1_R2);
             double *started = s + (i ? S_F2_STARTED : S_F1_STARTED);
+            /* step 1's filter runs on beta_1, step 2's on the pressure demand in x3 */
+            double in = i ? a_sat : beta;
             if (*started == 0.0) {
-                *q1 = beta;
+                *q1 = in;
                 *r2 = 0.0;
                 *started = 1.0;
             }
             betas[i] = beta;
-            q1s[i] = *q1;
-            q2s[i] = *r2 / c[i ? C_F2_RAMP : C_F1_RAMP];
+            filter_in[i] = a_sat;
+            if (i == 0) {
+                q1s[0] = *q1;
+                q2s[0] = *r2 / c[C_F1_RAMP];
+            } else {
+                q1s[1] = map_to_s(nxt, *q1);
+                q2s[1] = *r2 / c[C_F2_RAMP] * map_mu(nxt, *q1);
+            }
             target = beta;
             d_target = q2s[i];
         } else {
@@ -599,9 +607,9 @@ double ehss_ctrl_step(const double *c, double *s)
         const double *p = c + (i ? C_F2_P0 : C_F1_P0);
         double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
         double *r2 = s + (i ? S_F2_R2 : S_F1_R2);
-        double old_q1 = *q1, old_r2 = *r2;
-        *q1 = p[0] * old_q1 + p[1] * old_r2 + p[4] * betas[i];
-        *r2 = p[2] * old_q1 + p[3] * old_r2 + p[5] * betas[i];
+        double old_q1 = *q1, old_r2 = *r2, in = i ? filter_in[1] : betas[0];
+        *q1 = p[0] * old_q1 + p[1] * old_r2 + p[4] * in;
+        *r2 = p[2] * old_q1 + p[3] * old_r2 + p[5] * in;
     }
     s[S_U2] = s[S_U1];
     s[S_U1] = u;
