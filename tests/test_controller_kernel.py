@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ehss_fmu.control import kernel, make_controller
-from ehss_fmu.control.gains import Bounds
+from ehss_fmu.control.gains import Bounds, NDOANCGains
 from ehss_fmu.cosim.master import run_ssp
 from ehss_fmu.fmi.build import pack_ssp
 from ehss_fmu.fmi.native import compile_kernel
@@ -38,7 +38,10 @@ def built() -> None:
 
 
 def _pair(algorithm: str, **kwargs):
-    """(compiled, pure-Python) controllers of ``algorithm`` built alike."""
+    """(compiled, pure-Python) controllers of ``algorithm`` built alike (``ndo_anc hard
+    clip``: NDO-ANC with the governor's hard position clip, ``clip_zone`` 0)."""
+    if algorithm == "ndo_anc hard clip":
+        algorithm, kwargs["gains"] = "ndo_anc", NDOANCGains(clip_zone=0.0)
     previous = kernel.enabled()
     out = []
     try:
@@ -85,7 +88,7 @@ def _random_inputs(rng: np.random.Generator, n: int, c: Bounds):
         yield (float(y), float(v), float(p)), tuple(float(j) for j in jet)
 
 
-@pytest.mark.parametrize("algorithm", FAMILY)
+@pytest.mark.parametrize("algorithm", [*FAMILY, "ndo_anc hard clip"])
 @pytest.mark.parametrize("sample_delay", [0, 1])
 def test_kernel_agrees_with_python_on_random_inputs(built, algorithm, sample_delay) -> None:
     """Random walks with jumps through the state space, symmetric, asymmetric and tight
@@ -220,7 +223,7 @@ def test_stale_kernel_is_refused(built, tmp_path: Path, monkeypatch) -> None:
 def test_braking_envelope_same_with_and_without_kernel(built) -> None:
     """All four bounds 1 % above their need on arctan_sine: the braking envelope binds (y
     leaves c_y without it) and the compiled and Python steps still agree."""
-    from ehss_fmu.control.gains import NDOANCGains, bound_margins
+    from ehss_fmu.control.gains import bound_margins
     from ehss_fmu.loop import reference_needs, tightened
     from ehss_fmu.model.plant import paper_plant
 

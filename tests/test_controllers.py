@@ -73,7 +73,9 @@ def test_ndo_anc_is_best_on_every_reference(uncertain_runs, reference: str) -> N
         assert best == "ndo_anc", (seed, {a: idx[a, seed].mu_e for a in ALGORITHMS})
 
 
-def _tied_mu(runs, reference: str, seed: int) -> dict[str, float]:
+def _tied_mu(
+    runs: dict[tuple[str, str, int], object], reference: str, seed: int
+) -> dict[str, float]:
     return {a: runs[a, reference, seed].indices(STEADY).mu_e for a in ALGORITHMS}
 
 

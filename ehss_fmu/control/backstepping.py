@@ -677,7 +677,7 @@ class Backstepping(Controller):
                     # pressure demand's filter in x_3").
                     filt.start(a_sat)
                     q1s[1], q2s[1] = nxt.to_s(filt.q1), filt.q2 * nxt.mu(filt.q1)
-                betas[i], filter_in[i] = beta, a_sat
+                betas[i], filter_in[i] = beta, (beta if i == 0 else a_sat)
                 target, d_target = beta, q2s[i]
             else:
                 alpha[i] = a / (r * model.g3(x3, a))
@@ -732,7 +732,7 @@ class Backstepping(Controller):
         if self.use_nn:
             for i in range(3):
                 self.laws[i].update(mus[i], z[i], phis[i])
-        self.filters[0].update(betas[0])
+        self.filters[0].update(filter_in[0])
         self.filters[1].update(filter_in[1])
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u

@@ -18,9 +18,11 @@ identity short of a zone of width zone |e| inside each edge e, and in the zone
     sigma(x) = a + w tanh((x - a) / w),   a = (1 - zone) e,  w = 0.95 zone e
                                                           (towards y_hi; mirrored at y_lo)
 
-so that y* stays short of the edge by 0.05 zone |e|, and the chain rule's y*' = sigma' y_d',
-y*'' = sigma'' y_d'^2 + sigma' y_d'', y*''' = sigma''' y_d'^3 + 3 sigma'' y_d' y_d'' +
-sigma' y_d''' stay continuous where the reference leaves the band and re-enters it. A
+so that y* stays short of the edge by 0.05 zone |e|. The feed-forward is the chain rule's,
+y*' = sigma' y_d', y*'' = sigma'' y_d'^2 + sigma' y_d'', y*''' = sigma''' y_d'^3 +
+3 sigma'' y_d' y_d'' + sigma' y_d''': y*' and y*'' are continuous where the reference leaves
+the band and re-enters it (sigma is C2 at the zone's start; y*''' steps there by
+-2 y_d'^3 / w^2, a step of the jerk the governor holds over a sample anyway). A
 hard clip (zone = 0) switches the feed-forward from y_d' to 0 and back: the velocity
 command jumps by y_d' at the re-entry, and the pressure pulse that follows overshoots a
 tight c_p (docs/constraints.md, "The governor's soft clip").
@@ -59,12 +61,13 @@ def stoppable_speed(a: float, d: float, spring: float, tau: float = 0.0) -> floa
     return math.sqrt(max(b * b + 2.0 * a * d + spring * d * d, 0.0)) - b
 
 
-#: The share of the smooth zone that sigma's tanh reaches: y* < e - (1 - ZONE_REACH) w.
+#: The share of the smooth zone that sigma's tanh reaches: y* stays short of the edge e by
+#: (1 - ZONE_REACH) zone e.
 ZONE_REACH = 0.95
 
 
 def soft_clip(
-    ref: Jet, lo: float, hi: float, zone: float, width: float | None = None
+    ref: Jet, lo: float, hi: float, zone: float, width: float
 ) -> tuple[float, float, float, float, bool]:
     """The reference jet's position clipped smoothly into [lo, hi] (module docstring).
 
@@ -77,8 +80,8 @@ def soft_clip(
     zone : float
         The smooth zone's width as a share of each edge's distance from 0 (0: a hard
         clip, whose feed-forward is 0 outside the band).
-    width : float, optional
-        The tanh's width as such a share: ``ZONE_REACH * zone`` unless given.
+    width : float
+        The tanh's width as such a share (the governor's: ``ZONE_REACH * zone``).
 
     Returns
     -------
@@ -101,7 +104,7 @@ def soft_clip(
     # the zone, so that y* stays short of the edge by a twentieth of it (the governed r may
     # overshoot y* by a little, and the braking envelope's speed is 0 at the edge).
     a = edge - zone * edge
-    w = (ZONE_REACH * zone if width is None else width) * edge
+    w = width * edge
     t = math.tanh((sign * yd - a) / w)
     s1 = 1.0 - t * t  # sigma'
     s2 = -2.0 * t * s1 / w  # sigma''

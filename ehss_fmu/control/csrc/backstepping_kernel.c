@@ -533,7 +533,7 @@ double ehss_ctrl_step(const double *c, double *s)
                 *started = 1.0;
             }
             betas[i] = beta;
-            filter_in[i] = a_sat;
+            filter_in[i] = in;
             if (i == 0) {
                 q1s[0] = *q1;
                 q2s[0] = *r2 / c[C_F1_RAMP];
@@ -607,7 +607,7 @@ double ehss_ctrl_step(const double *c, double *s)
         const double *p = c + (i ? C_F2_P0 : C_F1_P0);
         double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
         double *r2 = s + (i ? S_F2_R2 : S_F1_R2);
-        double old_q1 = *q1, old_r2 = *r2, in = i ? filter_in[1] : betas[0];
+        double old_q1 = *q1, old_r2 = *r2, in = filter_in[i];
         *q1 = p[0] * old_q1 + p[1] * old_r2 + p[4] * in;
         *r2 = p[2] * old_q1 + p[3] * old_r2 + p[5] * in;
     }
