@@ -251,15 +251,14 @@ def test_soft_clip_is_the_identity_short_of_its_zone_and_stays_inside(lo, hi, zo
     """sigma is the identity (bit for bit, the feed-forward too) short of the zones,
     monotone, and short of each edge e by (1 - ZONE_REACH) zone |e| everywhere."""
     ref = (x, 0.3, -2.0, 40.0)
-    width = ZONE_REACH * zone
-    y, v, a, j, identity = soft_clip(ref, lo, hi, zone, width)
+    y, v, a, j, identity = soft_clip(ref, lo, hi, zone)
     if lo - zone * lo <= x <= hi - zone * hi:
         assert identity and (y, v, a, j) == ref
     else:
         assert not identity
     reach = 1.0 - (1.0 - ZONE_REACH) * zone
     assert reach * lo * (1 + 1e-12) <= y <= reach * hi * (1 + 1e-12)
-    y2 = soft_clip((x2, 0.0, 0.0, 0.0), lo, hi, zone, width)[0]
+    y2 = soft_clip((x2, 0.0, 0.0, 0.0), lo, hi, zone)[0]
     assert (y2 - y) * (x2 - x) >= 0.0
 
 
@@ -276,7 +275,7 @@ def test_soft_clip_feed_forward_is_the_derivative_of_the_clipped_reference() -> 
         s, c = math.sin(w * tk), math.cos(w * tk)
         return (amp * s, amp * w * c, -amp * w**2 * s, -amp * w**3 * c)
 
-    runs = [soft_clip(jet(tk), lo, hi, zone, ZONE_REACH * zone) for tk in t]
+    runs = [soft_clip(jet(tk), lo, hi, zone) for tk in t]
     out = np.array([r[:4] for r in runs])
     identity = np.array([r[4] for r in runs])
     y = out[:, 0]
@@ -293,7 +292,7 @@ def test_soft_clip_feed_forward_is_the_derivative_of_the_clipped_reference() -> 
         assert np.max(np.abs(fd - mid)[same]) < 2e-3 * scale, n
     # No jump: y*' moves per step by no more than its derivative allows.
     assert np.max(np.abs(np.diff(out[:, 1]))) <= 1.01 * dt * np.max(np.abs(out[:, 2]))
-    hard = np.array([soft_clip(jet(tk), lo, hi, 0.0, 0.0)[1] for tk in t])
+    hard = np.array([soft_clip(jet(tk), lo, hi, 0.0)[1] for tk in t])
     assert np.max(np.abs(np.diff(hard))) > 0.5 * amp * w * math.sqrt(1 - (hi / amp) ** 2)
 
 

@@ -48,6 +48,23 @@ def tight_run(
     return r, bounds, mu_slack
 
 
+def with_and_without(
+    field: str, without: float, reference, bound, factor, seed, order, t_end=T_END
+):
+    """A design term on and off: ``{value: (mean error / slack, x / bound per state)}`` for
+    NDO-ANC's default ``field`` and for ``without``; every run ends without error."""
+    out = {}
+    for value in (getattr(NDOANCGains(), field), without):
+        gains = NDOANCGains().replace(**{field: value})
+        r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order, t_end, gains)
+        assert r.error is None
+        out[value] = (
+            r.indices(STEADY).mu_e / mu_slack,
+            bound_margins(r.y, r.v, r.p_L, r.u, bounds),
+        )
+    return out
+
+
 @pytest.mark.parametrize("order", ORDERS)
 @pytest.mark.parametrize("bound", BOUND_NAMES)
 @pytest.mark.parametrize("reference", list(SIGNALS))
@@ -121,12 +138,8 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
     v falls. With the one-sided second-order term p_L stays inside; without it
     (curvature = 0) it reaches 1.035 c_p at t = 81 ms."""
-    worst = {}
-    for curvature in (NDOANCGains().curvature, 0.0):
-        gains = NDOANCGains().replace(curvature=curvature)
-        r, bounds, _ = tight_run("sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6, gains=gains)
-        assert r.error is None
-        worst[curvature] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
+    runs = with_and_without("curvature", 0.0, "sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6)
+    worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
@@ -136,13 +149,9 @@ def test_the_leads_delay_share_follows_the_pressures_move() -> None:
     lead's delay share in full the barrier held p_L at 0.934 c_p and the error grew to
     0.17 mm against 2 micrometres (5.5x); weighted by x3's move over the last sample
     (docs/constraints.md, "The lead's delay share") the hold keeps its band."""
-    ratio = {}
-    for move in (NDOANCGains().lead_move, 0.0):
-        gains = NDOANCGains().replace(lead_move=move)
-        r, bounds, mu_slack = tight_run("multisine", "c_p", 1.05, 42, "jacobi", gains=gains)
-        assert r.error is None
-        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
-        ratio[move] = r.indices(STEADY).mu_e / mu_slack
+    runs = with_and_without("lead_move", 0.0, "multisine", "c_p", 1.05, 42, "jacobi")
+    assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
+    ratio = {value: rm[0] for value, rm in runs.items()}
     assert ratio[NDOANCGains().lead_move] <= 1.5, ratio
     assert ratio[0.0] > 2.0, ratio
 
@@ -155,12 +164,8 @@ def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(refer
     switches the governor's velocity feed-forward back on in one sample, and the pressure
     pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p). Clipped
     smoothly, p_L stays inside."""
-    worst = {}
-    for zone in (NDOANCGains().clip_zone, 0.0):
-        gains = NDOANCGains().replace(clip_zone=zone)
-        r, bounds, _ = tight_run(reference, "all", 1.01, seed, "jacobi", gains=gains)
-        assert r.error is None
-        worst[zone] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
+    runs = with_and_without("clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi")
+    worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().clip_zone] < 1.0 < worst[0.0], worst
 
 
@@ -171,13 +176,9 @@ def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     upper barrier held p_L at 0.77-0.81 c_p. With the lead's one-sample share signed
     (docs/constraints.md, "The lead's signed share") the mean error is within 1.2x of the
     slack-bound one; one-sided only (lead_trust = 0) it is above 1.5x (2.34x J, 1.90x GS)."""
-    ratio = {}
-    for trust in (NDOANCGains().lead_trust, 0.0):
-        gains = NDOANCGains().replace(lead_trust=trust)
-        r, bounds, mu_slack = tight_run("arctan_sine", "c_p", 1.05, 49, order, gains=gains)
-        assert r.error is None
-        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
-        ratio[trust] = r.indices(STEADY).mu_e / mu_slack
+    runs = with_and_without("lead_trust", 0.0, "arctan_sine", "c_p", 1.05, 49, order)
+    assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
+    ratio = {value: rm[0] for value, rm in runs.items()}
     assert ratio[NDOANCGains().lead_trust] <= 1.2, ratio
     assert ratio[0.0] > 1.5, ratio
 
@@ -191,13 +192,9 @@ def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, 
     nn_cap 0.05 the mean error is within twice the slack-bound one (1.03x and 0.83x); with
     the former 0.1 the step-1 NN term's gain near the position bound rings the loop (2.24x
     and 11.5x). Both inside every bound either way."""
-    ratio = {}
-    for cap in (NDOANCGains().nn_cap, 0.1):
-        gains = NDOANCGains().replace(nn_cap=cap)
-        r, bounds, mu_slack = tight_run(reference, bound, 1.05, seed, "jacobi", gains=gains)
-        assert r.error is None
-        assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
-        ratio[cap] = r.indices(STEADY).mu_e / mu_slack
+    runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi")
+    assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
+    ratio = {value: rm[0] for value, rm in runs.items()}
     assert ratio[NDOANCGains().nn_cap] <= 2.0 < ratio[0.1], ratio
 
 

@@ -99,7 +99,7 @@ from .blocks import (
     ValveGainEstimator,
 )
 from .gains import BOUND_NAMES, ANCGains, BCGains, Bounds, NDOANCGains
-from .governor import ReferenceGovernor, stoppable_speed
+from .governor import ZONE_REACH, ReferenceGovernor, stoppable_speed
 from .kernel import (
     IN_Y,
     KERNEL_CONSTANTS,
@@ -402,7 +402,8 @@ class Backstepping(Controller):
         gov = self.governor
         if gov is not None:
             c["gov_k1"], c["gov_k2"], c["gov_k3"] = gov.k
-            c["gov_h"], c["gov_zone"], c["gov_width"] = gov.h, gov.zone, gov.width
+            # The zone's tanh width, as governor.soft_clip computes it.
+            c["gov_h"], c["gov_zone"], c["gov_width"] = gov.h, gov.zone, ZONE_REACH * gov.zone
             (c["gy_lo"], c["gy_hi"]), (c["gv_lo"], c["gv_hi"]), (c["gp_lo"], c["gp_hi"]) = (
                 self._gov_bands
             )
@@ -668,7 +669,7 @@ class Backstepping(Controller):
                 filt = self.filters[i]
                 if i == 0:
                     filt.start(beta)
-                    q1s[0], q2s[0] = filt.q1, filt.q2
+                    q1s[0], q2s[0], filter_in[0] = filt.q1, filt.q2, beta
                 else:
                     # Step 2's filter runs on the pressure demand itself (x3), and the
                     # derivative fed forward is that of T^-1(q1), mu(q1) q2: filtered in the
@@ -676,8 +677,12 @@ class Backstepping(Controller):
                     # moves s by steps that ring the loops (docs/constraints.md, "The
                     # pressure demand's filter in x_3").
                     filt.start(a_sat)
-                    q1s[1], q2s[1] = nxt.to_s(filt.q1), filt.q2 * nxt.mu(filt.q1)
-                betas[i], filter_in[i] = beta, (beta if i == 0 else a_sat)
+                    q1s[1], q2s[1], filter_in[1] = (
+                        nxt.to_s(filt.q1),
+                        filt.q2 * nxt.mu(filt.q1),
+                        a_sat,
+                    )
+                betas[i] = beta
                 target, d_target = beta, q2s[i]
             else:
                 alpha[i] = a / (r * model.g3(x3, a))

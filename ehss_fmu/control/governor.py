@@ -67,7 +67,7 @@ ZONE_REACH = 0.95
 
 
 def soft_clip(
-    ref: Jet, lo: float, hi: float, zone: float, width: float
+    ref: Jet, lo: float, hi: float, zone: float
 ) -> tuple[float, float, float, float, bool]:
     """The reference jet's position clipped smoothly into [lo, hi] (module docstring).
 
@@ -80,8 +80,6 @@ def soft_clip(
     zone : float
         The smooth zone's width as a share of each edge's distance from 0 (0: a hard
         clip, whose feed-forward is 0 outside the band).
-    width : float
-        The tanh's width as such a share (the governor's: ``ZONE_REACH * zone``).
 
     Returns
     -------
@@ -104,7 +102,7 @@ def soft_clip(
     # the zone, so that y* stays short of the edge by a twentieth of it (the governed r may
     # overshoot y* by a little, and the braking envelope's speed is 0 at the edge).
     a = edge - zone * edge
-    w = width * edge
+    w = ZONE_REACH * zone * edge
     t = math.tanh((sign * yd - a) / w)
     s1 = 1.0 - t * t  # sigma'
     s2 = -2.0 * t * s1 / w  # sigma''
@@ -139,7 +137,7 @@ class ReferenceGovernor:
         hard clip).
     """
 
-    __slots__ = ("active", "d", "h", "k", "r", "spring", "started", "width", "zone")
+    __slots__ = ("active", "d", "h", "k", "r", "spring", "started", "zone")
 
     def __init__(
         self, k: tuple[float, float, float], h: float, spring: float = 0.0, zone: float = 0.0
@@ -148,7 +146,6 @@ class ReferenceGovernor:
         self.h = h
         self.spring = spring
         self.zone = zone
-        self.width = ZONE_REACH * zone
         self.reset()
 
     def reset(self) -> None:
@@ -192,7 +189,7 @@ class ReferenceGovernor:
         r0, r1, r2 = ref[0] + d0, ref[1] + d1, ref[2] + d2
         self.r = (r0, r1, r2)
         y_lo, y_hi = y_band
-        y_star, v_ff, dv_ff, ddv_ff, inside = soft_clip(ref, y_lo, y_hi, self.zone, self.width)
+        y_star, v_ff, dv_ff, ddv_ff, inside = soft_clip(ref, y_lo, y_hi, self.zone)
         a_lo, a_hi = a_band
         # Viability: a velocity the available deceleration can stop before the bound.
         # The spring's force grows towards either bound: over a distance d the braking

@@ -36,13 +36,20 @@ def _order_label(order: str) -> str:
     return "GS" if order == "gauss_seidel" else "J"
 
 
-def ndo_table(rows: list[dict]) -> str:
-    """Per bound, factor, reference, order: worst over the plants."""
+def _grouped(rows: list[dict], *keys: str) -> dict[tuple, list[dict]]:
+    """The rows by the values of ``keys``, in the order each group first appears."""
     groups = collections.defaultdict(list)
     for r in rows:
-        groups[r["bound"], r["factor"], r["reference"], r["order"]].append(r)
+        groups[tuple(r[k] for k in keys)].append(r)
+    return groups
+
+
+def ndo_table(rows: list[dict]) -> str:
+    """Per bound, factor, reference, order: worst over the plants."""
     out = []
-    for (bound, factor, ref, order), rs in groups.items():
+    for (bound, factor, ref, order), rs in _grouped(
+        rows, "bound", "factor", "reference", "order"
+    ).items():
         worst = max(r["worst"] for r in rs)
         out.append(
             (
@@ -67,9 +74,7 @@ def plants_table(rows: list[dict], bar: float = 2.0) -> str:
     seeds), per reference and bound: the mean error over the slack-bound one (median, 95th
     percentile by the inverted CDF, largest and its plant and order), how many runs exceed
     ``bar`` times the slack error, how many reach a bound (max x/c >= 1), the largest x/c."""
-    groups = collections.defaultdict(list)
-    for r in rows:
-        groups[r["reference"], r["bound"]].append(r)
+    groups = _grouped(rows, "reference", "bound")
     out = []
     for (ref, bound), rs in sorted(
         groups.items(), key=lambda kv: (kv[0][0], BOUNDS.index(kv[0][1]))
@@ -97,9 +102,7 @@ def plants_table(rows: list[dict], bar: float = 2.0) -> str:
 def draws_table(rows: list[dict]) -> str:
     """Random draws (:func:`ehss_fmu.loop.constraint_draws`) per reference and order: how
     many, how many reached a bound (``worst`` >= 1), and the largest x / bound."""
-    groups = collections.defaultdict(list)
-    for r in rows:
-        groups[r["reference"], r["order"]].append(r["worst"])
+    groups = {k: [r["worst"] for r in rs] for k, rs in _grouped(rows, "reference", "order").items()}
     out = [
         (ref, _order_label(order), len(ws), sum(w >= 1.0 for w in ws), max(ws))
         for (ref, order), ws in sorted(groups.items())
