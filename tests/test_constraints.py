@@ -49,13 +49,15 @@ def tight_run(
 
 
 def with_and_without(
-    field: str, without: float, reference, bound, factor, seed, order, t_end=T_END
+    field: str, without: float, reference, bound, factor, seed, order, t_end=T_END, base=None
 ):
     """A design term on and off: ``{value: (mean error / slack, x / bound per state)}`` for
-    NDO-ANC's default ``field`` and for ``without``; every run ends without error."""
+    NDO-ANC's default ``field`` and for ``without`` (on the gains ``base``, default
+    NDO-ANC's); every run ends without error."""
+    base = base or NDOANCGains()
     out = {}
     for value in (getattr(NDOANCGains(), field), without):
-        gains = NDOANCGains().replace(**{field: value})
+        gains = base.replace(**{field: value})
         r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order, t_end, gains)
         assert r.error is None
         out[value] = (
@@ -169,6 +171,38 @@ def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(refer
     assert worst[NDOANCGains().clip_zone] < 1.0 < worst[0.0], worst
 
 
+def test_the_delay_predictor_damps_the_start_on_a_soft_plant() -> None:
+    """`sine` with slack bounds, Jacobi, plant 255: 4 beta_e / V_t is 0.83 of the model's
+    and r_hat reads 0.78, below the valve-gain band, so the law divides by r g_3 with
+    r = 0.86 while Dhat_3 holds the rest of the gain's error at the last command. The
+    start rings at the sample rate (docs/constraints.md, "The delay predictor's gain on the
+    command's change"). With the command's change predicted at r_hat g_3 the ring decays
+    several times faster: RMS change of p_L per sample over 0.1-0.15 s 0.07 MPa, against 0.36 MPa
+    without."""
+    rms = {}
+    for value in (1, 0):
+        c = make_controller(
+            "ndo_anc", gains=NDOANCGains(predict_change=value), sample_delay=sample_delay("jacobi")
+        )
+        r = simulate(c, "sine", T_END, plant=uncertain_plant(255), order="jacobi")
+        assert r.error is None
+        window = (r.t >= 0.1) & (r.t < 0.15)
+        rms[value] = float(np.sqrt(np.mean(np.diff(r.p_L[window]) ** 2)))
+    assert rms[1] < 0.15e6 < 0.25e6 < rms[0], rms
+
+
+@pytest.mark.parametrize(("reference", "seed"), [("multisine", 123), ("sine", 255)])
+def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) -> None:
+    """c_y alone at 1.05x, Jacobi, on two plants of that corner of the family: without
+    the command's change at r_hat g_3 the mean error is 49x and 14x the slack-bound one
+    (the map's slope near c_y raises the loop gain on a loop with little margin left);
+    with it, within 2x. Inside every bound either way."""
+    runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi")
+    assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
+    ratio = {value: rm[0] for value, rm in runs.items()}
+    assert ratio[1] <= 2.0 < ratio[0], ratio
+
+
 @pytest.mark.parametrize("order", ORDERS)
 def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     """`arctan_sine`, c_p 1.05x, plant 49 (the worst c_p run of the 50-plant scan): while
@@ -191,8 +225,12 @@ def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, 
     (``tools/constraints.py plants``; docs/constraints.md, "The NN gain cap"), Jacobi: with
     nn_cap 0.05 the mean error is within twice the slack-bound one (1.03x and 0.83x); with
     the former 0.1 the step-1 NN term's gain near the position bound rings the loop (2.24x
-    and 11.5x). Both inside every bound either way."""
-    runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi")
+    and 11.5x). Both inside every bound either way. Plant 7's r_hat lies below the band, and
+    since session 14 the delay predictor's gain on the command's change damps that ring
+    too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): the cap is
+    checked on the predictor before it (``predict_change`` = 0), where it was chosen."""
+    base = NDOANCGains(predict_change=0)
+    runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
     assert ratio[NDOANCGains().nn_cap] <= 2.0 < ratio[0.1], ratio

@@ -58,6 +58,12 @@ law, the NDO, the delay predictor and the barrier use g_3 they use r g_3 with
 r = r_hat / clip(r_hat, r_lo, r_hi): 1.0 exactly while r_hat is inside [r_lo, r_hi], so
 that the sampled pressure loop (k_3 h = 1.5) sees a gain ratio inside the band it is
 stable in (it limit-cycles at r <= 0.84 under Jacobi and r >= 1.22 under Gauss-Seidel).
+Below the band (r_hat < r_lo, so r_hat < r < 1), the delay predictor
+(``predict_change``) adds (r_hat - r) g_3 (u_k-1 - u_app): Dhat_3 holds the gain's error
+at u_app, the command of the NDO's last sample, so only the change since then is missing
+from it; the pressure barrier keeps the prediction without it as a one-sided margin.
+(Above 1 the same term cost the slack-bound `arctan_sine` run up to 13 %, and inside the
+band it let the start from rest overshoot c_p by 4.8 %: measured, docs/constraints.md.)
 
 The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
@@ -214,6 +220,7 @@ class Backstepping(Controller):
         weight = getattr(gains, "valve_gain_prior", 0.0)
         self.valve_gain_prior = weight * self.model.g3(0.0, 1.0) ** 2
         self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
+        self.predict_change = bool(getattr(gains, "predict_change", 0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -379,6 +386,7 @@ class Backstepping(Controller):
         c["move_scale"] = self.move_scale
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
+        c["predict_change"] = float(self.predict_change)
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -476,6 +484,7 @@ class Backstepping(Controller):
         correction: float = 0.0,
         lead: float = 0.0,
         lag: float = 0.0,
+        spread: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -498,12 +507,14 @@ class Backstepping(Controller):
         ``lag`` [unit of x_i / s] is what a ramping disturbance adds to the prediction
         beyond the correction while the NDO's estimate lags it (:func:`ndo_lag_gain`);
         one-sided like the others.
+        ``spread`` [unit of x_i / s] is how far the delay predictor's other estimate of
+        x_i+ lies (with r g_3 for the command's change, not r_hat g_3; over h); one-sided.
         """
         lo, hi = self._band[i]
         r = self.rho[i] * self._trust[i] / self.h
         v_hi = r * (hi - x_i) - drift
         v_lo = r * (lo - x_i) - drift
-        for term in (correction / self.h, lead, lag):  # each one-sided
+        for term in (correction / self.h, lead, lag, spread):  # each one-sided
             if term > 0.0:
                 v_hi -= term
             elif term < 0.0:
@@ -620,10 +631,23 @@ class Backstepping(Controller):
             )
         if self.governor is not None:
             reference = self._govern(reference, x1, x2, x3, f2, D)
+        spread = 0.0
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
-            x1, x2, x3 = model.predict((x1, x2, x3), r * self.u_history[0], D, self.h)
+            # Dhat_3 holds the input gain's error, (r_hat - r) g_3 u_app, at the command of
+            # the NDO's last sample; below the valve-gain band the change since then acts
+            # with r_hat g_3 (docs/constraints.md, "The delay predictor's gain on the
+            # command's change"). The pressure barrier keeps the prediction with r g_3
+            # throughout as a one-sided margin (``spread``): r_hat lags a large swing.
+            u_next = self.u_history[0]
+            if self.predict_change and u_app != u_next and r_hat < r < 1.0:
+                state = (x1, x2, x3)
+                u_pred = r * u_next + (r_hat - r) * (u_next - u_app)
+                x1, x2, x3 = model.predict(state, u_pred, D, self.h)
+                spread = model.predict(state, r * u_next, D, self.h)[2] - x3
+            else:
+                x1, x2, x3 = model.predict((x1, x2, x3), r * u_next, D, self.h)
             if self.constrained:
                 self._x3_pred = x3
             reference = shift_jet(reference, self.h)
@@ -725,7 +749,9 @@ class Backstepping(Controller):
                 # gives none.
                 lag = self.ndo_lag_gain * minmod(D[2] - self._d3_last, self._d3_step)
                 drift = f3 + D[2] + signed
-                u = self._barrier(2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag)
+                u = self._barrier(
+                    2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / self.h
+                )
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if not self.sample_delay:  # u acts now: the barrier's own (Euler) prediction

@@ -373,6 +373,17 @@ class NDOANCGains(ANCGains):
         lo=1.0,
         hi=2.0,
     )
+    predict_change: int = param(
+        1,
+        "",
+        "",
+        "1: where r_hat lies below the valve-gain band (r_hat < r_lo), the delay predictor "
+        "applies the command's change since the NDO's last sample with r_hat g_3, not the "
+        "r g_3 the law divides by (Dhat_3 holds the gain's error at the old command); 0: "
+        "r g_3 throughout",
+        lo=0,
+        hi=1,
+    )
     tau_b: float = param(
         4.0e-3,
         "s",

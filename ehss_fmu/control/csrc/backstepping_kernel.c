@@ -39,7 +39,7 @@ enum {
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
-    C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX,
+    C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -204,14 +204,14 @@ static double minmod(double a, double b)
 
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
                       double value, double gain_pos, double gain_neg, double correction,
-                      double lead, double lag)
+                      double lead, double lag, double spread)
 {
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
     double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
     double v_hi = r * (hi - x_i) - drift;
     double v_lo = r * (lo - x_i) - drift;
-    const double terms[3] = {correction / c[C_H], lead, lag}; /* each one-sided */
-    for (int j = 0; j < 3; j++) {
+    const double terms[4] = {correction / c[C_H], lead, lag, spread}; /* each one-sided */
+    for (int j = 0; j < 4; j++) {
         if (terms[j] > 0.0)
             v_hi -= terms[j];
         else if (terms[j] < 0.0)
@@ -456,11 +456,22 @@ double ehss_ctrl_step(const double *c, double *s)
         governor_step(c, s, ref, a_band, governed);
         for (int i = 0; i < 4; i++) ref[i] = governed[i];
     }
+    double spread = 0.0; /* the pressure barrier's margin for the delay predictor */
     if (c[C_SAMPLE_DELAY] != 0.0) {
         x[0] = x1;
         x[1] = x2;
         x[2] = x3;
-        predict(c, x, r * s[S_U1], D, h);
+        /* Dhat_3 holds the gain's error at u_app: the change since then acts with r_hat;
+           the prediction with r g_3 throughout stays as the pressure barrier's spread */
+        double u_next = s[S_U1];
+        if (c[C_PREDICT_CHANGE] != 0.0 && u_app != u_next && r_hat < r && r < 1.0) {
+            double other[3] = {x1, x2, x3};
+            predict(c, x, r * u_next + (r_hat - r) * (u_next - u_app), D, h);
+            predict(c, other, r * u_next, D, h);
+            spread = other[2] - x[2];
+        } else {
+            predict(c, x, r * u_next, D, h);
+        }
         x1 = x[0];
         x2 = x[1];
         x3 = x[2];
@@ -519,7 +530,7 @@ double ehss_ctrl_step(const double *c, double *s)
             const double *nxt = maps + MAP_SIZE * (i + 1);
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
             if (c[C_RHO1 + i] != 0.0)
-                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0);
+                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -585,7 +596,7 @@ double ehss_ctrl_step(const double *c, double *s)
                last two samples */
             double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
             double drift = f3 + D[2] + signed_share;
-            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag);
+            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / h);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
