@@ -29,17 +29,26 @@ ORDERS = ("jacobi", "gauss_seidel")
 
 
 @functools.cache
-def slack(reference: str, seed: int, order: str, t_end: float = T_END):
-    """(needs, steady mean error [m]) of the slack-bound run on plant ``seed``."""
+def slack(reference: str, seed: int, order: str, t_end: float = T_END, gains=None):
+    """(needs, steady mean error [m]) of the slack-bound run on plant ``seed``: the needs
+    from NDO-ANC's default run, the error from the run with ``gains`` (default NDO-ANC's)."""
     needs = reference_needs(reference, uncertain_plant(seed), order, t_end)
-    r = simulate("ndo_anc", reference, t_end, plant=uncertain_plant(seed), order=order)
+    controller = make_controller("ndo_anc", gains=gains, sample_delay=sample_delay(order))
+    r = simulate(controller, reference, t_end, plant=uncertain_plant(seed), order=order)
     return needs, r.indices(min(STEADY, t_end / 2)).mu_e
 
 
 def tight_run(
-    reference: str, bound: str, factor: float, seed: int, order: str, t_end=T_END, gains=None
+    reference: str,
+    bound: str,
+    factor: float,
+    seed: int,
+    order: str,
+    t_end=T_END,
+    gains=None,
+    slack_gains=None,
 ):
-    needs, mu_slack = slack(reference, seed, order, t_end)
+    needs, mu_slack = slack(reference, seed, order, t_end, slack_gains)
     bounds = tightened(needs, bound, factor)
     controller = make_controller(
         "ndo_anc", gains=gains, bounds=bounds, sample_delay=sample_delay(order)
@@ -52,13 +61,17 @@ def with_and_without(
     field: str, without: float, reference, bound, factor, seed, order, t_end=T_END, base=None
 ):
     """A design term on and off: ``{value: (mean error / slack, x / bound per state)}`` for
-    NDO-ANC's default ``field`` and for ``without`` (on the gains ``base``, default
-    NDO-ANC's); every run ends without error."""
+    NDO-ANC's default ``field`` and for ``without``, on the gains ``base`` (default
+    NDO-ANC's; the slack-bound run that the error is divided by uses ``base`` too); every
+    run ends without error."""
+    slack_gains = base
     base = base or NDOANCGains()
     out = {}
     for value in (getattr(NDOANCGains(), field), without):
         gains = base.replace(**{field: value})
-        r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order, t_end, gains)
+        r, bounds, mu_slack = tight_run(
+            reference, bound, factor, seed, order, t_end, gains, slack_gains
+        )
         assert r.error is None
         out[value] = (
             r.indices(STEADY).mu_e / mu_slack,
@@ -194,7 +207,7 @@ def test_the_delay_predictor_damps_the_start_on_a_soft_plant() -> None:
 @pytest.mark.parametrize(("reference", "seed"), [("multisine", 123), ("sine", 255)])
 def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) -> None:
     """c_y alone at 1.05x, Jacobi, on two plants of that corner of the family: without
-    the command's change at r_hat g_3 the mean error is 49x and 14x the slack-bound one
+    the command's change at r_hat g_3 the mean error is 54x and 14x the slack-bound one
     (the map's slope near c_y raises the loop gain on a loop with little margin left);
     with it, within 2x. Inside every bound either way."""
     runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi")
@@ -225,10 +238,12 @@ def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, 
     (``tools/constraints.py plants``; docs/constraints.md, "The NN gain cap"), Jacobi: with
     nn_cap 0.05 the mean error is within twice the slack-bound one (1.03x and 0.83x); with
     the former 0.1 the step-1 NN term's gain near the position bound rings the loop (2.24x
-    and 11.5x). Both inside every bound either way. Plant 7's r_hat lies below the band, and
-    since session 14 the delay predictor's gain on the command's change damps that ring
-    too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): the cap is
-    checked on the predictor before it (``predict_change`` = 0), where it was chosen."""
+    and 11.5x when the cap was chosen; 2.07x and 6.9x on this code with the predictor
+    before session 14). Both inside every bound either way. Plant 7's r_hat lies below the
+    band, and the delay predictor's gain on the command's change (session 14) damps that
+    ring too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): so the
+    cap is checked with ``predict_change`` = 0, the predictor it was chosen on, for the
+    tight and the slack-bound runs alike."""
     base = NDOANCGains(predict_change=0)
     runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs

@@ -635,11 +635,12 @@ class Backstepping(Controller):
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
-            # Dhat_3 holds the input gain's error, (r_hat - r) g_3 u_app, at the command of
-            # the NDO's last sample; below the valve-gain band the change since then acts
-            # with r_hat g_3 (docs/constraints.md, "The delay predictor's gain on the
-            # command's change"). The pressure barrier keeps the prediction with r g_3
-            # throughout as a one-sided margin (``spread``): r_hat lags a large swing.
+            # Dhat_3 holds the input gain's error (the plant's, estimated by (r_hat - r)
+            # g_3 u_app) at the command of the NDO's last sample; below the valve-gain band
+            # the change since then acts with r_hat g_3 (docs/constraints.md, "The delay
+            # predictor's gain on the command's change"). The pressure barrier keeps the
+            # prediction with r g_3 throughout as a one-sided margin (``spread``): r_hat
+            # lags a large swing.
             u_next = self.u_history[0]
             if self.predict_change and u_app != u_next and r_hat < r < 1.0:
                 state = (x1, x2, x3)
