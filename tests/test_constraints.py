@@ -48,6 +48,8 @@ def tight_run(
     gains=None,
     slack_gains=None,
 ):
+    """A run with ``bound`` at ``factor`` x the reference's needs: (run, bounds, slack-bound
+    mean error [m] with ``slack_gains``, default NDO-ANC's)."""
     needs, mu_slack = slack(reference, seed, order, t_end, slack_gains)
     bounds = tightened(needs, bound, factor)
     controller = make_controller(
@@ -61,17 +63,14 @@ def with_and_without(
     field: str, without: float, reference, bound, factor, seed, order, t_end=T_END, base=None
 ):
     """A design term on and off: ``{value: (mean error / slack, x / bound per state)}`` for
-    NDO-ANC's default ``field`` and for ``without``, on the gains ``base`` (default
-    NDO-ANC's; the slack-bound run that the error is divided by uses ``base`` too); every
-    run ends without error."""
-    slack_gains = base
-    base = base or NDOANCGains()
+    ``field`` as the gains ``base`` have it (default NDO-ANC's) and for ``without``; the
+    slack-bound run that the error is divided by uses ``base`` too. Every run ends without
+    error."""
+    gains_on = base or NDOANCGains()
     out = {}
-    for value in (getattr(NDOANCGains(), field), without):
-        gains = base.replace(**{field: value})
-        r, bounds, mu_slack = tight_run(
-            reference, bound, factor, seed, order, t_end, gains, slack_gains
-        )
+    for value in (getattr(gains_on, field), without):
+        gains = gains_on.replace(**{field: value})
+        r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order, t_end, gains, base)
         assert r.error is None
         out[value] = (
             r.indices(STEADY).mu_e / mu_slack,
