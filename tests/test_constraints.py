@@ -208,11 +208,30 @@ def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) 
     """c_y alone at 1.05x, Jacobi, on two plants of that corner of the family: without
     the command's change at r_hat g_3 the mean error is 54x and 14x the slack-bound one
     (the map's slope near c_y raises the loop gain on a loop with little margin left);
-    with it, within 2x. Inside every bound either way."""
-    runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi")
+    with it, within 2x. Inside every bound either way. Step 1's feed-forward of r'
+    (``ff_reference``, session 15) removes most of that gain by itself (1.18x and
+    0.90x without the change), so the change is checked on the feed-forward it
+    was chosen on, ``ff_reference`` = 0, for the tight and the slack-bound runs alike."""
+    base = NDOANCGains(ff_reference=0)
+    runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
     assert ratio[1] <= 2.0 < ratio[0], ratio
+
+
+@pytest.mark.parametrize("seed", [7, 254])
+def test_step_1s_feed_forward_keeps_all_four_tight_bounds_within_2x(seed) -> None:
+    """`arctan_sine`, all four bounds at 1.05x, Jacobi: two of the runs above 2x on plants
+    0-299 before session 15 (3.04x and 2.84x). Over the last tenth of each 10 Hz swing y
+    runs from 0.86 to 0.94 c_y, where the continuous design's feed-forward r' mu(r)/mu(y)
+    adds the position gain (mu'/mu) r', 116-156 1/s against k_1 = 264 1/s: added on the
+    way in, taken off on the way out (docs/constraints.md, "Step 1's feed-forward near
+    c_y"). With r' fed forward (``ff_reference``) the error decays at k_1 in y: within
+    1.5x. Inside every bound either way."""
+    runs = with_and_without("ff_reference", 0, "arctan_sine", "all", 1.05, seed, "jacobi")
+    assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
+    ratio = {value: rm[0] for value, rm in runs.items()}
+    assert ratio[1] <= 1.5 < 2.0 < ratio[0], ratio
 
 
 @pytest.mark.parametrize("order", ORDERS)

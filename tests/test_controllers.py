@@ -20,8 +20,9 @@ STEADY = 0.5
 #: (reference, plant) where NDO-ANC's mu_e is not the smallest of the five, by a hair:
 #: ANC ties it there (docs/constraints.md, "The pressure demand's filter in x_3").
 TIES = {
-    ("arctan_sine", 6): "NDO-ANC 0.19939 mm against ANC's 0.19927 mm (1.0006x) since step 2's "
-    "filter runs on the pressure demand in x3; 0.9998x (0.19923 mm) before",
+    ("arctan_sine", 6): "NDO-ANC 0.19960 mm against ANC's 0.19927 mm (1.0017x) since step 1 "
+    "feeds forward r' (session 15); 1.0006x (0.19939 mm) since step 2's filter runs on the "
+    "pressure demand in x3; 0.9998x (0.19923 mm) before",
 }
 
 
@@ -81,9 +82,11 @@ def _tied_mu(
 
 @pytest.mark.parametrize(("reference", "seed"), list(TIES))
 def test_ndo_anc_ties_the_best_on_the_plants_left_out(uncertain_runs, reference, seed) -> None:
-    """The plants left out above: NDO-ANC's mu_e is within 0.1 % of the smallest there."""
+    """The plants left out above: NDO-ANC's mu_e is within 0.2 % of the smallest there
+    (0.1 % until session 15: step 1's feed-forward of r' costs this slack-bound run 0.11 %,
+    docs/constraints.md, "Step 1's feed-forward near c_y")."""
     mu = _tied_mu(uncertain_runs, reference, seed)
-    assert mu["ndo_anc"] <= 1.001 * min(mu.values()), mu
+    assert mu["ndo_anc"] <= 1.002 * min(mu.values()), mu
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,13 @@ step i = 1..3 of the recursion is::
     abar_i  = smooth saturation of alpha_i inside lam c_{i+1}
 
 (q2_0 = ds_d/dt, g1 = g2 = 1, f1 = 0, g3 the valve gain, c the ``coupling`` weight).
+With ``ff_reference`` (``ndo_anc``'s default) step 1 feeds forward r' itself in place of
+q2_0/mu_1 = r' mu_1(r)/mu_1(y): with the secant feedback, alpha_1 = r' - Dhat_1 - k_1 (y - r)
+- (NN term), and the position error decays at k_1 in y. The continuous design's ratio of
+slopes adds the position gain (mu_1'/mu_1) r', which near c_y is of the order of k_1: on
+`arctan_sine` with c_y at 1.05x, 116-156 1/s over the last tenth of each swing against
+k_1 = 264 1/s, added on the way towards the bound and taken off on the way back
+(docs/constraints.md, "Step 1's feed-forward near c_y").
 The feedback is the secant form k_i h_i z_i (k_i z_i / mu_i in continuous time; the
 secant keeps the sampled loop's gain bounded where the map is steep). Step 4 is
 *collapsed*: u = abar_3 inside lam c_4, so |u| < c_4 by construction; the literal step 4
@@ -221,6 +228,7 @@ class Backstepping(Controller):
         self.valve_gain_prior = weight * self.model.g3(0.0, 1.0) ** 2
         self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
         self.predict_change = bool(getattr(gains, "predict_change", 0))
+        self.ff_reference = bool(getattr(gains, "ff_reference", 0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -387,6 +395,7 @@ class Backstepping(Controller):
         c["ndo_lag"], c["vg_prior"] = self.ndo_lag_gain, self.valve_gain_prior
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         c["predict_change"] = float(self.predict_change)
+        c["ff_reference"] = float(self.ff_reference)
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -676,7 +685,10 @@ class Backstepping(Controller):
             mu = M.mu(x[i])
             z_i = M.to_s(x[i]) - target
             h_i = M.divided_difference(target, z_i)
-            a = -f[i] - D[i] + d_target / mu - k[i] * h_i * z_i
+            # Step 1's feed-forward: r' itself (ff_reference), or ds_d/dt / mu(y), which is
+            # r' mu(r) / mu(y) (docs/constraints.md, "Step 1's feed-forward near c_y").
+            ff = reference[1] if i == 0 and self.ff_reference else d_target / mu
+            a = -f[i] - D[i] + ff - k[i] * h_i * z_i
             if i:  # cancel the coupling from step i - 1
                 a -= g.coupling * mus[i - 1] * h_i * z[i - 1] / mu
             if self.use_nn:

@@ -384,6 +384,17 @@ class NDOANCGains(ANCGains):
         lo=0,
         hi=1,
     )
+    ff_reference: int = param(
+        1,
+        "",
+        "",
+        "1: step 1 feeds forward the governed reference's velocity r', so that the position "
+        "error decays at k_1 in y itself; 0: the continuous design's ds_d/dt / mu(y), whose "
+        "ratio of the map's slopes mu(r) / mu(y) adds the position gain (mu'/mu) r' near c_y "
+        "(raised where r moves towards the bound, lowered where it moves away)",
+        lo=0,
+        hi=1,
+    )
     tau_b: float = param(
         4.0e-3,
         "s",

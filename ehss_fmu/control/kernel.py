@@ -47,7 +47,7 @@ KERNEL_CONSTANTS = (
     "gy_lo", "gy_hi", "gv_lo", "gv_hi", "gp_lo", "gp_hi",
     "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "move_scale",
     "ndo_lag",
-    "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max", "predict_change",
+    "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max", "predict_change", "ff_reference",
     *(f"map{i}_{f}" for i in range(4) for f in MAP_FIELDS),
     *(f"centre{j}" for j in range(MAX_CENTRES)),
 )  # fmt: skip

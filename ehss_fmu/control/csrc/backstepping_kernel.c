@@ -39,7 +39,7 @@ enum {
     C_GY_LO, C_GY_HI, C_GV_LO, C_GV_HI, C_GP_LO, C_GP_HI,
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
-    C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE,
+    C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -514,7 +514,9 @@ double ehss_ctrl_step(const double *c, double *s)
         double mu = map_mu(mp, x[i]);
         double z_i = map_to_s(mp, x[i]) - target;
         double h_i = map_divided_difference(mp, target, z_i);
-        double a = -f[i] - D[i] + d_target / mu - k[i] * h_i * z_i;
+        /* step 1's feed-forward: r' itself (ff_reference), or ds_d/dt / mu(y) */
+        double ff = (i == 0 && c[C_FF_REFERENCE] != 0.0) ? ref[1] : d_target / mu;
+        double a = -f[i] - D[i] + ff - k[i] * h_i * z_i;
         if (i) a -= c[C_COUPLING] * mus[i - 1] * h_i * z[i - 1] / mu;
         if (use_nn) {
             /* MLPAdaptiveLaw.term */
