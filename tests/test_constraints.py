@@ -135,7 +135,7 @@ def test_pressure_bound_is_reached_rarely_on_random_draws(rng_seed) -> None:
     property tests draw them (``loop.constraint_draws``). Seed 7's draws are those the
     pressure barrier's lead and the NDO-lag term were designed on, seed 8's played no part
     in them. Measured: none reaches c_p (largest 0.9788 and 0.9772 c_p; of 1000 draws of
-    each of seeds 7-10 none, none, none and 1, by 0.09 %). Before the valve-gain estimate
+    each of seeds 7-10 none, none, none and 1, by 0.11 %). Before the valve-gain estimate
     1, 1, 2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled;
     without the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and
     before the one-sided correction 9 of seed 7's, by up to 6.4 %."""
@@ -261,7 +261,8 @@ def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, 
     band, and the delay predictor's gain on the command's change (session 14) damps that
     ring too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): so the
     cap is checked with ``predict_change`` = 0, the predictor it was chosen on, for the
-    tight and the slack-bound runs alike."""
+    tight and the slack-bound runs alike. With step 1's feed-forward of r' (session 15)
+    the cap still decides: 0.86x against 2.32x and 0.83x against 6.81x."""
     base = NDOANCGains(predict_change=0)
     runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs

@@ -14,12 +14,13 @@ step i = 1..3 of the recursion is::
 
 (q2_0 = ds_d/dt, g1 = g2 = 1, f1 = 0, g3 the valve gain, c the ``coupling`` weight).
 With ``ff_reference`` (``ndo_anc``'s default) step 1 feeds forward r' itself in place of
-q2_0/mu_1 = r' mu_1(r)/mu_1(y): with the secant feedback, alpha_1 = r' - Dhat_1 - k_1 (y - r)
-- (NN term), and the position error decays at k_1 in y. The continuous design's ratio of
-slopes adds the position gain (mu_1'/mu_1) r', which near c_y is of the order of k_1: on
-`arctan_sine` with c_y at 1.05x, 116-156 1/s over the last tenth of each swing against
-k_1 = 264 1/s, added on the way towards the bound and taken off on the way back
-(docs/constraints.md, "Step 1's feed-forward near c_y").
+q2_0/mu_1 = r' mu_1(r)/mu_1(y). With the secant feedback that is
+alpha_1 = r' - Dhat_1 - k_1 (y - r) minus the NN term, and the position error decays at
+k_1 in y. The continuous design's ratio of slopes adds the position gain
+(mu_1'/mu_1) r', which near c_y is of the order of k_1: on ``arctan_sine`` with c_y at
+1.05x, 116-156 1/s over the last tenth of each swing against k_1 = 264 1/s, added on the
+way towards the bound and taken off on the way back (docs/constraints.md, "Step 1's
+feed-forward near c_y").
 The feedback is the secant form k_i h_i z_i (k_i z_i / mu_i in continuous time; the
 secant keeps the sampled loop's gain bounded where the map is steep). Step 4 is
 *collapsed*: u = abar_3 inside lam c_4, so |u| < c_4 by construction; the literal step 4
