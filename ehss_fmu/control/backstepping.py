@@ -675,7 +675,8 @@ class Backstepping(Controller):
             phis = [0.0, 0.0, 0.0]
         M1 = self.maps[0]
         target = M1.to_s(reference[0])  # s_d, then beta_1, beta_2
-        d_target = M1.mu(reference[0]) * reference[1]  # ds_d/dt, then q2_1, q2_2
+        # ds_d/dt, then q2_1, q2_2 (with ff_reference step 1 feeds forward r' itself)
+        d_target = 0.0 if self.ff_reference else M1.mu(reference[0]) * reference[1]
         z = [0.0, 0.0, 0.0]
         alpha = [0.0, 0.0, 0.0]
         mus = [0.0, 0.0, 0.0]

@@ -507,7 +507,8 @@ double ehss_ctrl_step(const double *c, double *s)
         }
     }
     double target = map_to_s(maps, ref[0]);
-    double d_target = map_mu(maps, ref[0]) * ref[1];
+    /* ds_d/dt, then q2_1, q2_2 (with ff_reference step 1 feeds forward r' itself) */
+    double d_target = c[C_FF_REFERENCE] != 0.0 ? 0.0 : map_mu(maps, ref[0]) * ref[1];
     double z[3], alpha[3], mus[3], betas[2], q1s[2], q2s[2], filter_in[2];
     for (int i = 0; i < 3; i++) {
         const double *mp = maps + MAP_SIZE * i;
