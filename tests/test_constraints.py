@@ -59,6 +59,11 @@ def tight_run(
     return r, bounds, mu_slack
 
 
+#: The design before the input gain's spread (docs/constraints.md, "The input gain's
+#: spread"), on which the earlier pressure-barrier terms were chosen and are checked.
+WITHOUT_SPREAD = NDOANCGains(valve_gain_spread=0.0)
+
+
 def with_and_without(
     field: str, without: float, reference, bound, factor, seed, order, t_end=T_END, base=None
 ):
@@ -129,21 +134,20 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
 
 
 @pytest.mark.parametrize("rng_seed", [7, 8])
-def test_pressure_bound_is_reached_rarely_on_random_draws(rng_seed) -> None:
-    """The c_p property is known not to hold on every +-10 % plant (docs/constraints.md,
-    "Where the guarantee ends"), so its measured rate is what is tested: 200 draws as the
-    property tests draw them (``loop.constraint_draws``). Seed 7's draws are those the
-    pressure barrier's lead and the NDO-lag term were designed on, seed 8's played no part
-    in them. Measured: none reaches c_p (largest 0.9788 and 0.9772 c_p; of 1000 draws of
-    each of seeds 7-10 none, none, none and 1, by 0.11 %). Before the valve-gain estimate
-    1, 1, 2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled;
-    without the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and
-    before the one-sided correction 9 of seed 7's, by up to 6.4 %."""
+def test_pressure_bound_holds_on_random_draws(rng_seed) -> None:
+    """200 c_p draws as the property tests draw them (``loop.constraint_draws``): none
+    reaches c_p. Seed 7's draws are those the pressure barrier's lead and the NDO-lag term
+    were designed on, seed 8's played no part in them. Measured: largest 0.9772 and
+    0.9761 c_p; of 1000 draws of each of seeds 7-10 none reaches c_p (largest 0.9808)
+    since the input gain's spread (session 16), 1 of seed 10's, by 0.11 %, before it. c_p
+    is not in the hypothesis property test because its guarantee is measured, not proven
+    (docs/constraints.md, "Where the guarantee ends"): before the valve-gain estimate 1, 1,
+    2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled; without
+    the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and before the
+    one-sided correction 9 of seed 7's, by up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
-    reached = [r for r in rows if r["m_p_L"] >= 1.0]
-    assert len(reached) <= 1, reached
-    assert max(r["m_p_L"] for r in rows) < 1.01
     assert all(r["error"] is None for r in rows)
+    assert max(r["m_p_L"] for r in rows) < 1.0, max(rows, key=lambda r: r["m_p_L"])
 
 
 def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
@@ -151,8 +155,12 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     40, Jacobi): the catch-up after the start from rest brakes, p_L swings from 0.97 to
     0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
     v falls. With the one-sided second-order term p_L stays inside; without it
-    (curvature = 0) it reaches 1.035 c_p at t = 81 ms."""
-    runs = with_and_without("curvature", 0.0, "sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6)
+    (curvature = 0) it reaches 1.035 c_p at t = 81 ms. Checked on the design it was chosen
+    on, without the input gain's spread: the spread, added later, covers this swing too
+    (0.963 c_p with the term, 0.970 c_p without)."""
+    runs = with_and_without(
+        "curvature", 0.0, "sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6, base=WITHOUT_SPREAD
+    )
     worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
@@ -177,8 +185,12 @@ def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(refer
     reference leaves the position band at its turn and re-enters it moving; a hard clip
     switches the governor's velocity feed-forward back on in one sample, and the pressure
     pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p). Clipped
-    smoothly, p_L stays inside."""
-    runs = with_and_without("clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi")
+    smoothly, p_L stays inside. Checked on the design it was chosen on, without the input
+    gain's spread: the spread, added later, covers these too (hard clip: 0.993 and
+    0.993 c_p)."""
+    runs = with_and_without(
+        "clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi", base=WITHOUT_SPREAD
+    )
     worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().clip_zone] < 1.0 < worst[0.0], worst
 
@@ -211,8 +223,10 @@ def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) 
     with it, within 2x. Inside every bound either way. Step 1's feed-forward of r'
     (``ff_reference``, session 15) removes most of that gain by itself (1.18x and
     0.90x without the change), so the change is checked on the feed-forward it
-    was chosen on, ``ff_reference`` = 0, for the tight and the slack-bound runs alike."""
-    base = NDOANCGains(ff_reference=0)
+    was chosen on, ``ff_reference`` = 0, for the tight and the slack-bound runs alike, and
+    with step 1's NN (``gamma_1`` = 1, dropped in session 16), with which the gain rang:
+    without the NN of step 1 neither run is above 2x without the change (1.12x, 0.95x)."""
+    base = NDOANCGains(ff_reference=0, gamma_1=1.0)
     runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -262,8 +276,10 @@ def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, 
     ring too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): so the
     cap is checked with ``predict_change`` = 0, the predictor it was chosen on, for the
     tight and the slack-bound runs alike. With step 1's feed-forward of r' (session 15)
-    the cap still decides: 0.86x against 2.32x and 0.83x against 6.81x."""
-    base = NDOANCGains(predict_change=0)
+    the cap still decides: 0.86x against 2.32x and 0.83x against 6.81x. The cap acts on
+    step 1's NN, which NDO-ANC dropped in session 16 (``gamma_1`` = 0; docs/constraints.md,
+    "Step 1's NN"), so it is checked with that NN on (``gamma_1`` = 1)."""
+    base = NDOANCGains(predict_change=0, gamma_1=1.0)
     runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -303,12 +319,18 @@ def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
     """The worst of seed 7's 1000 c_p draws before the NDO-lag term (multisine, c_p 1.085x,
     plant 348, Jacobi): p_L's first rise at t = 9 ms, while the disturbance the NDO tracks
     ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
-    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md)."""
+    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md). Checked on the
+    design it was chosen on, without the input gain's spread (``valve_gain_spread`` = 0):
+    the spread, added later, covers this start too (0.966 c_p with the term, 0.974 c_p
+    without)."""
+    base = WITHOUT_SPREAD
     worst = {}
     for on in (True, False):
         if not on:
             monkeypatch.setattr(backstepping, "ndo_lag_gain", lambda *args: 0.0)
-        r, bounds, _ = tight_run("multisine", "c_p", 1.0845, 348, "jacobi", t_end=0.6)
+        r, bounds, _ = tight_run(
+            "multisine", "c_p", 1.0845, 348, "jacobi", t_end=0.6, gains=base, slack_gains=base
+        )
         assert r.error is None
         worst[on] = bound_margins(r.y, r.v, r.p_L, r.u, bounds)["p_L"]
     assert worst[True] < 1.0 < worst[False], worst
@@ -320,17 +342,16 @@ def test_pressure_bound_on_a_plant_whose_pressure_loop_limit_cycled() -> None:
     _inside("multisine", "c_p", 1.2318, 829, "jacobi")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="known (docs/constraints.md, 'Where the guarantee ends'): the first pressure "
-    "rise from rest, t = 8 ms, while the NDOs are not yet trusted (multisine, c_p 1.15x, "
-    "plant 628, Jacobi: 1.0009 c_p, with and without the valve-gain estimate)",
-)
-def test_pressure_bound_at_the_first_rise_from_rest() -> None:
-    """The one c_p draw of 4000 (seeds 7-10) that reaches its bound with the valve-gain
-    estimate."""
-    _inside("multisine", "c_p", 1.1518, 628, "jacobi")
+def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
+    """The one c_p draw of 4000 (seeds 7-10) that reached its bound with the valve-gain
+    estimate (multisine, c_p 1.15x, plant 628, Jacobi): the first pressure rise from rest,
+    t = 8 ms, before the estimate has seen the command move, while the plant's input gain
+    is 0.87 of the nominal. With the pressure barrier held for every gain within
+    ``valve_gain_spread`` p_L stays inside (0.971 c_p); without it (0) p_L reaches
+    1.0011 c_p (docs/constraints.md, "The input gain's spread")."""
+    out = with_and_without("valve_gain_spread", 0.0, "multisine", "c_p", 1.1518, 628, "jacobi", 0.6)
+    worst = {value: margins["p_L"] for value, (_, margins) in out.items()}
+    assert worst[NDOANCGains().valve_gain_spread] < 1.0 < worst[0.0], worst
 
 
 def test_limit_cycle_index_against_closed_forms() -> None:

@@ -240,9 +240,10 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
         kernel.set_enabled(previous)
     a, b, off = runs[True, 4e-3], runs[False, 4e-3], runs[True, -1.0]
     margin = bound_margins(off.y, off.v, off.p_L, off.u, bounds)["y"]
-    # Without the envelope y leaves c_y (1.26 c_y; on plant 0, used before the governor's
-    # soft clip, 1.08 then and 0.995 with it; docs/constraints.md): the envelope binds here.
-    assert margin > 1.1
+    # Without the envelope y leaves c_y (1.0018 c_y since step 1 lost its NN, session 16;
+    # 1.26 c_y before; on plant 0, used before the governor's soft clip, 1.08 then and 0.995
+    # with it; docs/constraints.md): the envelope binds here.
+    assert margin > 1.0
     assert max(bound_margins(a.y, a.v, a.p_L, a.u, bounds).values()) < 1.0
     for name in b.data.dtype.names:
         x, y = a[name], b[name]

@@ -37,6 +37,8 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
 
 * the NN term's gain on z_i, G_i = mu_i^2 thhat_i Phi'Phi/(2 a_i^2), is capped at
   nn_cap / h (it grows without limit near a bound; a sampled loop with G h > 2 diverges);
+  ``ndo_anc`` has no NN in step 1 (gamma_1 = 0): y' = v is exact, and there the term only
+  added that gain near c_y (docs/constraints.md, "Step 1's NN");
 * one-sample barriers: alpha_1, alpha_2 and u are clamped so that the Euler step of the
   nominal model plus the NDO estimate, x_i+ = x_i + h (f_i + D_i + g_i w), satisfies
   H(x_i+) >= (1 - rho_i) H(x_i) for H = b_hi - x_i and H = x_i - b_lo, b = (1 - margin) c;
@@ -52,7 +54,12 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   sample (where the band is narrow against the command, the Euler step's bias stays as the
   margin the model error needs); under a delay the lead's delay share counts in proportion
   to x_3's move over the last sample, in full from ``lead_move`` x half the band (a hold
-  keeps its band);
+  keeps its band); with the valve-gain estimate a second pressure clamp, at rho_3 without
+  the NDO's start-up trust, holds for every input gain within (1 +- e) r g_3,
+  e = valve_gain_spread sqrt(P / (P + S)) (the estimate's prior weight P against its
+  information S), on the command's changes since u_app, the command at which Dhat_3 holds
+  the gain's error: |u - u_app| for the command it clamps, and, under a delay,
+  e r g_3 |u_k-1 - u_app| on both sides for the one on its way;
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -230,6 +237,7 @@ class Backstepping(Controller):
         self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
         self.predict_change = bool(getattr(gains, "predict_change", 0))
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))
+        self.valve_gain_spread = float(getattr(gains, "valve_gain_spread", 0.0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -397,6 +405,7 @@ class Backstepping(Controller):
         c["vg_lo"], c["vg_hi"] = self.valve_gain_band
         c["predict_change"] = float(self.predict_change)
         c["ff_reference"] = float(self.ff_reference)
+        c["vg_spread"] = self.valve_gain_spread
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -495,6 +504,9 @@ class Backstepping(Controller):
         lead: float = 0.0,
         lag: float = 0.0,
         spread: float = 0.0,
+        u_ref: float = 0.0,
+        gain_error: float = 0.0,
+        uncertainty: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -519,23 +531,58 @@ class Backstepping(Controller):
         one-sided like the others.
         ``spread`` [unit of x_i / s] is how far the delay predictor's other estimate of
         x_i+ lies (with r g_3 for the command's change, not r_hat g_3; over h); one-sided.
+        ``gain_error`` [1] > 0 adds a second clamp: the same condition at rho_i itself (not
+        scaled by the NDO's start-up trust, so that it binds only near the band), tightened
+        on both sides by ``uncertainty`` [unit of x_i / s], held for every input gain
+        within (1 +- gain_error) times the nominal one on the value's change from ``u_ref``
+        (the value the drift already holds the gain's error at):
+        g value + gain_error g |value - u_ref| within the limit, solved on each side of
+        u_ref as u_ref + (v - u_ref) / (1 +- gain_error).
         """
+        terms = (correction / self.h, lead, lag, spread)  # each one-sided
+        rate = self.rho[i] * self._trust[i] / self.h
+        v_lo, v_hi = self._limits(i, rate, x_i, drift, terms, gain_pos, gain_neg, 0.0)
+        if gain_error > 0.0:
+            # At the barrier's own rate, not the NDO's start-up trust.
+            rate = self.rho[i] / self.h
+            w_lo, w_hi = self._limits(i, rate, x_i, drift, terms, gain_pos, gain_neg, uncertainty)
+            w_hi = u_ref + (w_hi - u_ref) / (1.0 + (gain_error if w_hi > u_ref else -gain_error))
+            w_lo = u_ref + (w_lo - u_ref) / (1.0 + (gain_error if w_lo < u_ref else -gain_error))
+            if w_hi < v_hi:
+                v_hi = w_hi
+            if w_lo > v_lo:
+                v_lo = w_lo
+        if value > v_hi:
+            value = v_hi
+        if value < v_lo:
+            value = v_lo
+        return value
+
+    def _limits(
+        self,
+        i: int,
+        rate: float,
+        x_i: float,
+        drift: float,
+        terms: tuple[float, ...],
+        gain_pos: float,
+        gain_neg: float,
+        uncertainty: float,
+    ) -> tuple[float, float]:
+        """The barrier's (lower, upper) limits on the value: the rate [1/s] towards each edge
+        of band i the Euler step may close, less ``drift``, each one-sided term on the side
+        it points to and ``uncertainty`` on both, over the value's gain."""
         lo, hi = self._band[i]
-        r = self.rho[i] * self._trust[i] / self.h
-        v_hi = r * (hi - x_i) - drift
-        v_lo = r * (lo - x_i) - drift
-        for term in (correction / self.h, lead, lag, spread):  # each one-sided
+        v_hi = rate * (hi - x_i) - drift - uncertainty
+        v_lo = rate * (lo - x_i) - drift + uncertainty
+        for term in terms:
             if term > 0.0:
                 v_hi -= term
             elif term < 0.0:
                 v_lo -= term
         v_hi /= gain_pos if v_hi >= 0.0 else gain_neg
         v_lo /= gain_pos if v_lo >= 0.0 else gain_neg
-        if value > v_hi:
-            value = v_hi
-        if value < v_lo:
-            value = v_lo
-        return value
+        return v_lo, v_hi
 
     def _govern(
         self,
@@ -764,8 +811,30 @@ class Backstepping(Controller):
                 # gives none.
                 lag = self.ndo_lag_gain * minmod(D[2] - self._d3_last, self._d3_step)
                 drift = f3 + D[2] + signed
+                # The input gain's error the NDO has not yet seen (docs/constraints.md, "The
+                # input gain's spread"): Dhat_3 holds it at u_app, so each change of the
+                # command since then moves x3 by up to gain_error of its nominal effect.
+                gain_error = uncertainty = 0.0
+                if estimating and self.valve_gain_spread > 0.0 and prev is not None:
+                    prior = estimator.prior
+                    gain_error = self.valve_gain_spread * math.sqrt(prior / (prior + estimator.sxx))
+                    if self.sample_delay:  # u_next's change, on its way: over this sample
+                        g_next = g_pos if u_next >= 0.0 else g_neg
+                        uncertainty = gain_error * abs(g_next * (u_next - u_app))
                 u = self._barrier(
-                    2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / self.h
+                    2,
+                    x3,
+                    drift,
+                    u,
+                    g_pos,
+                    g_neg,
+                    x3_error,
+                    lead,
+                    lag,
+                    spread / self.h,
+                    u_app,
+                    gain_error,
+                    uncertainty,
                 )
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)

@@ -207,7 +207,13 @@ class NDOANCGains(ANCGains):
     a_1: float = positive(0.5, "1/s", "a_1", "NN design constant of step 1")
     a_2: float = positive(0.5, "1/s", "a_2", "NN design constant of step 2")
     a_3: float = positive(0.5, "1/s", "a_3", "NN design constant of step 3")
-    gamma_1: float = redefault(ANCGains, "gamma_1", 1.0)
+    gamma_1: float = nonnegative(
+        0.0,
+        "1",
+        "gamma_1",
+        "adaptation rate of step 1 (0: no NN in step 1, whose y' = v is exact; there the NN "
+        "only added a gain growing as mu_1^2 near c_y)",
+    )
     gamma_2: float = redefault(ANCGains, "gamma_2", 1.0)
     gamma_3: float = redefault(ANCGains, "gamma_3", 1.0)
     coupling: float = redefault(BCGains, "coupling", 0.0)  # 1 is unstable when sampled
@@ -395,6 +401,17 @@ class NDOANCGains(ANCGains):
         lo=0,
         hi=1,
     )
+    valve_gain_spread: float = param(
+        0.3,
+        "1",
+        "",
+        "relative spread of the plant's input gain r about r_hat that the pressure barrier "
+        "covers on the command's change since the NDO's last sample, shrunk by the valve-gain "
+        "estimate's information to spread sqrt(P / (P + S)) (0 = none; only with the estimate; "
+        "the +-10 % family's r lies within 0.78-1.30 on 98 % of its plants)",
+        lo=0.0,
+        hi=0.9,
+    )
     tau_b: float = param(
         4.0e-3,
         "s",
@@ -456,10 +473,14 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
     # the step-1 NN term carries a share of the loop that 0.03 cuts (arctan_sine Me median
     # 9.4 -> 16.2 mm on draws 2000-2019; docs/constraints.md, "The NN gain cap"). The lead's
     # signed share off, as in the rig's tuning (measured on: Me median 9.399 -> 9.395 mm).
+    # Step 1's NN kept (gamma_1 1, the rig's tuning's): on the ideal plant NDO-ANC drops it
+    # (session 16, docs/constraints.md, "Step 1's NN"), but here its term is a share of the
+    # low-k_1 position loop, as the cap's figures above show.
     "ndo_anc": {
         **asdict(RIG_VALVE),
         "valve_omega_f": 1500.0,
         "valve_gain_prior": 0.0,
+        "gamma_1": 1.0,
         "nn_cap": 0.1,
         "lead_trust": 0.0,
         "lead_move": 0.0,

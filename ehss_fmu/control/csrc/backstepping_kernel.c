@@ -40,6 +40,7 @@ enum {
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
+    C_VG_SPREAD,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -202,23 +203,45 @@ static double minmod(double a, double b)
     return 0.0;
 }
 
-static double barrier(const double *c, const double *s, int i, double x_i, double drift,
-                      double value, double gain_pos, double gain_neg, double correction,
-                      double lead, double lag, double spread)
+/* The barrier's limits on the value: the rate towards each edge of band i the Euler step
+   may close, less drift, each one-sided term on the side it points to and uncertainty on
+   both, over the value's gain */
+static void barrier_limits(const double *c, int i, double rate, double x_i, double drift,
+                           const double *terms, double gain_pos, double gain_neg,
+                           double uncertainty, double *v_lo, double *v_hi)
 {
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
-    double r = c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H];
-    double v_hi = r * (hi - x_i) - drift;
-    double v_lo = r * (lo - x_i) - drift;
-    const double terms[4] = {correction / c[C_H], lead, lag, spread}; /* each one-sided */
+    double up = rate * (hi - x_i) - drift - uncertainty;
+    double down = rate * (lo - x_i) - drift + uncertainty;
     for (int j = 0; j < 4; j++) {
         if (terms[j] > 0.0)
-            v_hi -= terms[j];
+            up -= terms[j];
         else if (terms[j] < 0.0)
-            v_lo -= terms[j];
+            down -= terms[j];
     }
-    v_hi /= v_hi >= 0.0 ? gain_pos : gain_neg;
-    v_lo /= v_lo >= 0.0 ? gain_pos : gain_neg;
+    *v_hi = up / (up >= 0.0 ? gain_pos : gain_neg);
+    *v_lo = down / (down >= 0.0 ? gain_pos : gain_neg);
+}
+
+static double barrier(const double *c, const double *s, int i, double x_i, double drift,
+                      double value, double gain_pos, double gain_neg, double correction,
+                      double lead, double lag, double spread, double u_ref,
+                      double gain_error, double uncertainty)
+{
+    const double terms[4] = {correction / c[C_H], lead, lag, spread}; /* each one-sided */
+    double v_lo, v_hi;
+    barrier_limits(c, i, c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H], x_i, drift, terms, gain_pos,
+                   gain_neg, 0.0, &v_lo, &v_hi);
+    if (gain_error > 0.0) {
+        /* the same condition for every input gain within the spread, at rho_i itself */
+        double w_lo, w_hi;
+        barrier_limits(c, i, c[C_RHO1 + i] / c[C_H], x_i, drift, terms, gain_pos, gain_neg,
+                       uncertainty, &w_lo, &w_hi);
+        w_hi = u_ref + (w_hi - u_ref) / (1.0 + (w_hi > u_ref ? gain_error : -gain_error));
+        w_lo = u_ref + (w_lo - u_ref) / (1.0 + (w_lo < u_ref ? gain_error : -gain_error));
+        if (w_hi < v_hi) v_hi = w_hi;
+        if (w_lo > v_lo) v_lo = w_lo;
+    }
     if (value > v_hi) value = v_hi;
     if (value < v_lo) value = v_lo;
     return value;
@@ -533,7 +556,8 @@ double ehss_ctrl_step(const double *c, double *s)
             const double *nxt = maps + MAP_SIZE * (i + 1);
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
             if (c[C_RHO1 + i] != 0.0)
-                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0);
+                a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                0.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -599,7 +623,20 @@ double ehss_ctrl_step(const double *c, double *s)
                last two samples */
             double lag = c[C_NDO_LAG] * minmod(D[2] - s[S_D3_LAST], s[S_D3_STEP]);
             double drift = f3 + D[2] + signed_share;
-            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / h);
+            /* the input gain's error the NDO has not seen: each change of the command
+               since u_app moves x3 by up to gain_error of its nominal effect */
+            double gain_error = 0.0, uncertainty = 0.0;
+            if (estimate && c[C_VG_SPREAD] > 0.0 && had_prev) {
+                double prior = c[C_VG_PRIOR];
+                gain_error = c[C_VG_SPREAD] * sqrt(prior / (prior + s[S_VG_SXX]));
+                if (c[C_SAMPLE_DELAY] != 0.0) { /* u_next's change: over this sample */
+                    double u_next = s[S_U1];
+                    double g_next = u_next >= 0.0 ? g_pos : g_neg;
+                    uncertainty = gain_error * fabs(g_next * (u_next - u_app));
+                }
+            }
+            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / h,
+                        u_app, gain_error, uncertainty);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
