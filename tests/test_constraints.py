@@ -59,8 +59,10 @@ def tight_run(
     return r, bounds, mu_slack
 
 
-#: The design before the input gain's spread (docs/constraints.md, "The input gain's
-#: spread"), on which the earlier pressure-barrier terms were chosen and are checked.
+#: NDO-ANC without the input gain's spread (docs/constraints.md, "The input gain's
+#: spread"): the earlier pressure-barrier terms were chosen before it (with step 1's NN,
+#: which this, as the default, no longer has) and are checked on it, since the spread
+#: covers their cases too.
 WITHOUT_SPREAD = NDOANCGains(valve_gain_spread=0.0)
 
 
@@ -155,9 +157,10 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     40, Jacobi): the catch-up after the start from rest brakes, p_L swings from 0.97 to
     0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
     v falls. With the one-sided second-order term p_L stays inside; without it
-    (curvature = 0) it reaches 1.035 c_p at t = 81 ms. Checked on the design it was chosen
-    on, without the input gain's spread: the spread, added later, covers this swing too
-    (0.963 c_p with the term, 0.970 c_p without)."""
+    (curvature = 0) it reached 1.035 c_p at t = 81 ms when the term was chosen. Checked
+    without the input gain's spread (``WITHOUT_SPREAD``; 0.972 c_p with the term, 1.017
+    without): the spread, added later, covers this swing too (0.963 c_p with the term,
+    0.970 c_p without)."""
     runs = with_and_without(
         "curvature", 0.0, "sine", "c_p", 2.1393, 40, "jacobi", t_end=0.6, base=WITHOUT_SPREAD
     )
@@ -184,10 +187,10 @@ def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(refer
     and `multisine` with a hard clip (docs/constraints.md, "The governor's soft clip"). The
     reference leaves the position band at its turn and re-enters it moving; a hard clip
     switches the governor's velocity feed-forward back on in one sample, and the pressure
-    pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p). Clipped
-    smoothly, p_L stays inside. Checked on the design it was chosen on, without the input
-    gain's spread: the spread, added later, covers these too (hard clip: 0.993 and
-    0.993 c_p)."""
+    pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p when the clip was
+    chosen). Clipped smoothly, p_L stays inside. Checked without the input gain's spread
+    (``WITHOUT_SPREAD``; hard clip 1.0003 and 1.0155 c_p, soft 0.977 and 0.979): the
+    spread, added later, covers these too (hard clip: 0.993 and 0.993 c_p)."""
     runs = with_and_without(
         "clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi", base=WITHOUT_SPREAD
     )
@@ -319,10 +322,9 @@ def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
     """The worst of seed 7's 1000 c_p draws before the NDO-lag term (multisine, c_p 1.085x,
     plant 348, Jacobi): p_L's first rise at t = 9 ms, while the disturbance the NDO tracks
     ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
-    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md). Checked on the
-    design it was chosen on, without the input gain's spread (``valve_gain_spread`` = 0):
-    the spread, added later, covers this start too (0.966 c_p with the term, 0.974 c_p
-    without)."""
+    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md). Checked without the
+    input gain's spread (``WITHOUT_SPREAD``; 0.995 and 1.013 c_p): the spread, added later,
+    covers this start too (0.966 c_p with the term, 0.974 c_p without)."""
     base = WITHOUT_SPREAD
     worst = {}
     for on in (True, False):

@@ -234,16 +234,18 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
     try:
         for on, tau_b in ((True, 4e-3), (False, 4e-3), (True, -1.0)):
             kernel.set_enabled(on)
-            ctrl = make_controller("ndo_anc", NDOANCGains(tau_b=tau_b), bounds=bounds)
+            gains = NDOANCGains(tau_b=tau_b, gamma_1=1.0)  # step 1's NN on, as on the rig
+            ctrl = make_controller("ndo_anc", gains, bounds=bounds)
             runs[on, tau_b] = simulate(ctrl, "arctan_sine", 1.0, plant=plant, bounds=bounds)
     finally:
         kernel.set_enabled(previous)
     a, b, off = runs[True, 4e-3], runs[False, 4e-3], runs[True, -1.0]
     margin = bound_margins(off.y, off.v, off.p_L, off.u, bounds)["y"]
-    # Without the envelope y leaves c_y (1.0018 c_y since step 1 lost its NN, session 16;
-    # 1.26 c_y before; on plant 0, used before the governor's soft clip, 1.08 then and 0.995
-    # with it; docs/constraints.md): the envelope binds here.
-    assert margin > 1.0
+    # Without the envelope y leaves c_y (1.12 c_y with step 1's NN, which the default NDO-ANC
+    # dropped in session 16 and the rig keeps; without it only 1.0018 c_y; 1.26 c_y before
+    # the input gain's spread; on plant 0, used before the governor's soft clip, 1.08 then
+    # and 0.995 with it; docs/constraints.md): the envelope binds here.
+    assert margin > 1.1
     assert max(bound_margins(a.y, a.v, a.p_L, a.u, bounds).values()) < 1.0
     for name in b.data.dtype.names:
         x, y = a[name], b[name]

@@ -9,6 +9,7 @@ import pytest
 from ehss_fmu.control.factory import default_gains
 from ehss_fmu.model.plant import paper_plant
 from ehss_fmu.study.tuning import (
+    FACTORS,
     SEARCH,
     SEARCH_EXTRA,
     Run,
@@ -17,6 +18,7 @@ from ehss_fmu.study.tuning import (
     cost_of,
     descend,
     format_seeds,
+    inert,
     parse_seeds,
     run_indices,
     searched,
@@ -150,3 +152,29 @@ def test_descent_scales_the_names_it_is_given() -> None:
     assert moved.gains.valve_omega_f == 6000.0 and moved.cost < moved.start_cost
     plain = descend("ndo_anc", cost, 30, lambda _: None, start)
     assert plain.gains.valve_omega_f == 1500.0 and plain.cost == plain.start_cost
+
+
+def test_descent_skips_the_gains_that_cannot_act() -> None:
+    """NDO-ANC's step 1 has no NN (gamma_1 = 0): scaling gamma_1 leaves it 0 and a_1 scales
+    a term that is not there, so the descent spends no evaluation on either; with step 1's
+    NN on (the rig's design) both are searched. No simulation: the cost records the
+    candidates."""
+    tried: list = []
+
+    def cost(g):
+        tried.append(g)
+        return 0.0, 1.0  # nothing improves: one sweep per factor, every name tried
+
+    start = default_gains("ndo_anc")
+    assert start.gamma_1 == 0.0
+    assert inert(start, "gamma_1") and inert(start, "a_1") and not inert(start, "a_2")
+    out = descend("ndo_anc", cost, 1000, lambda _: None, start)
+    moved = {n for g in tried for n in SEARCH["ndo_anc"] if getattr(g, n) != getattr(start, n)}
+    assert moved == set(SEARCH["ndo_anc"]) - {"a_1", "gamma_1"}
+    # two candidates per factor and searched name, plus the start
+    assert out.evaluations == 1 + 2 * len(FACTORS) * (len(SEARCH["ndo_anc"]) - 2)
+    tried.clear()
+    with_nn = start.replace(gamma_1=1.0)
+    descend("ndo_anc", cost, 1000, lambda _: None, with_nn)
+    moved = {n for g in tried for n in SEARCH["ndo_anc"] if getattr(g, n) != getattr(with_nn, n)}
+    assert moved == set(SEARCH["ndo_anc"])

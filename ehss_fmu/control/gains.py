@@ -405,10 +405,11 @@ class NDOANCGains(ANCGains):
         0.3,
         "1",
         "",
-        "relative spread of the plant's input gain r about r_hat that the pressure barrier "
-        "covers on the command's change since the NDO's last sample, shrunk by the valve-gain "
-        "estimate's information to spread sqrt(P / (P + S)) (0 = none; only with the estimate; "
-        "the +-10 % family's r lies within 0.78-1.30 on 98 % of its plants)",
+        "relative spread of the plant's input gain about the one the pressure barrier uses "
+        "(r g_3) that a second pressure clamp covers on the command's change since the NDO's "
+        "last sample, shrunk by the valve-gain estimate's information to spread "
+        "sqrt(P / (P + S)) (0 = none; only with the estimate; the +-10 % family's gain ratio "
+        "lies within 0.78-1.30 on 98 % of its plants)",
         lo=0.0,
         hi=0.9,
     )

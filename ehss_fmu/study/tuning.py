@@ -273,6 +273,8 @@ class Tuned:
     cost: float
     evaluations: int
     changes: list[str]
+    #: The gains the descent scaled (its names less the :func:`inert` ones).
+    searched: tuple[str, ...] = ()
 
 
 def tune(
@@ -335,6 +337,17 @@ def searched(scenario: str, algorithm: str) -> tuple[str, ...]:
     return tuple(names)
 
 
+def inert(gains: Any, name: str) -> bool:
+    """Whether scaling the gain ``name`` cannot change the controller: it is 0 (the
+    descent scales by factors), or it is a_i, which only scales step i's NN term, and that
+    step has none (gamma_i = 0; NDO-ANC's step 1, docs/constraints.md, "Step 1's NN")."""
+    if getattr(gains, name) == 0:
+        return True
+    if name.startswith("a_") and name[2:].isdigit():
+        return getattr(gains, f"gamma_{name[2:]}", None) == 0
+    return False
+
+
 def descend(
     algorithm: str,
     cost: Callable[[Any], tuple[float, float]],
@@ -345,12 +358,16 @@ def descend(
 ) -> Tuned:
     """Coordinate descent in log space from ``start`` (default: the defaults of ``algorithm``).
 
-    Each gain of ``names`` (default: :data:`SEARCH` of ``algorithm``) is scaled by f and 1/f
+    Each gain of ``names`` (default: :data:`SEARCH` of ``algorithm``) that is not
+    :func:`inert` at the start is scaled by f and 1/f
     for f in :data:`FACTORS` while that :func:`improves` the candidate's
     ``cost(gains) = (excess over the bounds, J)``; after an improvement the sweep starts
     again; it stops after ``budget`` evaluations.
     """
     names = SEARCH[algorithm] if names is None else names
+    best = default_gains(algorithm) if start is None else start
+    skipped = [name for name in names if inert(best, name)]
+    names = [name for name in names if name not in skipped]
     evaluations = 0
 
     def evaluate(gains: Any) -> tuple[float, float]:
@@ -358,10 +375,11 @@ def descend(
         evaluations += 1
         return cost(gains)
 
-    best = default_gains(algorithm) if start is None else start
     best_key = start_key = evaluate(best)
     changes: list[str] = []
     log(f"{algorithm}: start excess {best_key[0]:.4g}, cost {best_key[1]:.5g}")
+    if skipped:
+        log(f"  {algorithm}: not searched (no effect at the start): {', '.join(skipped)}")
     for factor in FACTORS:
         improved = True
         while improved and evaluations < budget:
@@ -384,7 +402,7 @@ def descend(
                     break
     start_cost, best_cost = start_key[1], best_key[1]
     log(f"{algorithm}: cost {start_cost:.5g} -> {best_cost:.5g} in {evaluations} evaluations")
-    return Tuned(algorithm, best, start_cost, best_cost, evaluations, changes)
+    return Tuned(algorithm, best, start_cost, best_cost, evaluations, changes, tuple(names))
 
 
 def judge(
@@ -568,7 +586,7 @@ def tune_study(
                     "J defaults": t.start_cost,
                     "J tuned": t.cost,
                     "evaluations": t.evaluations,
-                    "searched": ", ".join(searched(sc.name, a)),
+                    "searched": ", ".join(t.searched),
                     "changes": "; ".join(t.changes) or "none",
                 }
                 for a, t in tuned.items()
