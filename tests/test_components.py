@@ -232,6 +232,22 @@ def test_valve_gain_estimate_keeps_its_prior_without_sample_rate_content() -> No
     assert off.ratio == 1.0
 
 
+def test_valve_gain_spread_factor_is_the_posterior_over_the_prior_deviation() -> None:
+    """The pressure barrier's gain spread shrinks as sqrt(P / (P + S)): 1 before any
+    sample and while the command is smooth (S stays near 0), below 0.1 once the command has
+    moved at the sample rate (S = sum of (d3 p)^2, which for +-0.05 V steps of G u is
+    thousands of P), 0 without the estimate (measured 0.999999 and 0.026)."""
+    fresh = ValveGainEstimator(0.01 * 2.0e3**2)
+    assert fresh.spread_factor == 1.0
+    smooth, moving = _valve_gain_run(1.3, 0.0), _valve_gain_run(1.3, 0.05)
+    assert smooth.spread_factor > 0.99
+    assert moving.spread_factor == pytest.approx(
+        math.sqrt(moving.prior / (moving.prior + moving.sxx)), rel=1e-15
+    )
+    assert moving.spread_factor < 0.1
+    assert ValveGainEstimator(0.0).spread_factor == 0.0
+
+
 def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:
     """The NDO-lag term's slope limiter: the smaller magnitude of two same-signed changes,
     0 when they alternate or one is 0."""

@@ -503,7 +503,7 @@ class Backstepping(Controller):
         correction: float = 0.0,
         lead: float = 0.0,
         lag: float = 0.0,
-        spread: float = 0.0,
+        predictor_gap: float = 0.0,
         u_ref: float = 0.0,
         gain_error: float = 0.0,
         uncertainty: float = 0.0,
@@ -529,8 +529,8 @@ class Backstepping(Controller):
         ``lag`` [unit of x_i / s] is what a ramping disturbance adds to the prediction
         beyond the correction while the NDO's estimate lags it (:func:`ndo_lag_gain`);
         one-sided like the others.
-        ``spread`` [unit of x_i / s] is how far the delay predictor's other estimate of
-        x_i+ lies (with r g_3 for the command's change, not r_hat g_3; over h); one-sided.
+        ``predictor_gap`` [unit of x_i / s] is how far the delay predictor's other estimate
+        of x_i+ lies (with r g_3 for the command's change, not r_hat g_3; over h); one-sided.
         ``gain_error`` [1] > 0 adds a second clamp: the same condition at rho_i itself (not
         scaled by the NDO's start-up trust, so that it binds only near the band), tightened
         on both sides by ``uncertainty`` [unit of x_i / s], held for every input gain
@@ -539,7 +539,7 @@ class Backstepping(Controller):
         g value + gain_error g |value - u_ref| within the limit, solved on each side of
         u_ref as u_ref + (v - u_ref) / (1 +- gain_error).
         """
-        terms = (correction / self.h, lead, lag, spread)  # each one-sided
+        terms = (correction / self.h, lead, lag, predictor_gap)  # each one-sided
         rate = self.rho[i] * self._trust[i] / self.h
         v_lo, v_hi = self._limits(i, rate, x_i, drift, terms, gain_pos, gain_neg, 0.0)
         if gain_error > 0.0:
@@ -688,7 +688,7 @@ class Backstepping(Controller):
             )
         if self.governor is not None:
             reference = self._govern(reference, x1, x2, x3, f2, D)
-        spread = 0.0
+        predictor_gap = 0.0
         if self.sample_delay:
             # u reaches the plant one sample late: act on the state and reference at t + h,
             # predicted with the nominal model, the estimates and the u already on its way.
@@ -696,14 +696,14 @@ class Backstepping(Controller):
             # g_3 u_app) at the command of the NDO's last sample; below the valve-gain band
             # the change since then acts with r_hat g_3 (docs/constraints.md, "The delay
             # predictor's gain on the command's change"). The pressure barrier keeps the
-            # prediction with r g_3 throughout as a one-sided margin (``spread``): r_hat
+            # prediction with r g_3 throughout as a one-sided margin (``predictor_gap``): r_hat
             # lags a large swing.
             u_next = self.u_history[0]
             if self.predict_change and u_app != u_next and r_hat < r < 1.0:
                 state = (x1, x2, x3)
                 u_pred = r * u_next + (r_hat - r) * (u_next - u_app)
                 x1, x2, x3 = model.predict(state, u_pred, D, self.h)
-                spread = model.predict(state, r * u_next, D, self.h)[2] - x3
+                predictor_gap = model.predict(state, r * u_next, D, self.h)[2] - x3
             else:
                 x1, x2, x3 = model.predict((x1, x2, x3), r * u_next, D, self.h)
             if self.constrained:
@@ -816,8 +816,7 @@ class Backstepping(Controller):
                 # command since then moves x3 by up to gain_error of its nominal effect.
                 gain_error = uncertainty = 0.0
                 if estimating and self.valve_gain_spread > 0.0 and prev is not None:
-                    prior = estimator.prior
-                    gain_error = self.valve_gain_spread * math.sqrt(prior / (prior + estimator.sxx))
+                    gain_error = self.valve_gain_spread * estimator.spread_factor
                     if self.sample_delay:  # u_next's change, on its way: over this sample
                         g_next = g_pos if u_next >= 0.0 else g_neg
                         uncertainty = gain_error * abs(g_next * (u_next - u_app))
@@ -831,7 +830,7 @@ class Backstepping(Controller):
                     x3_error,
                     lead,
                     lag,
-                    spread / self.h,
+                    predictor_gap / self.h,
                     u_app,
                     gain_error,
                     uncertainty,

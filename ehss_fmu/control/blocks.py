@@ -360,6 +360,16 @@ class ValveGainEstimator:
             return 1.0
         return clip((prior + self.sxy) / (prior + self.sxx), *self.RANGE)
 
+    @property
+    def spread_factor(self) -> float:
+        """sqrt(P / (P + S)) [1], S the information gathered: the estimate's posterior
+        standard deviation over its prior one (1 before any sample; 0 without the estimate).
+        """
+        prior = self.prior
+        if prior <= 0.0:
+            return 0.0
+        return math.sqrt(prior / (prior + self.sxx))
+
     def update(self, q: float, p: float) -> None:
         """Take one sample's increment ``q`` and input term ``p`` [m/s3]."""
         qs, ps = self.q, self.p

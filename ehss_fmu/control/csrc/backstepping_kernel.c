@@ -225,10 +225,10 @@ static void barrier_limits(const double *c, int i, double rate, double x_i, doub
 
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
                       double value, double gain_pos, double gain_neg, double correction,
-                      double lead, double lag, double spread, double u_ref,
+                      double lead, double lag, double predictor_gap, double u_ref,
                       double gain_error, double uncertainty)
 {
-    const double terms[4] = {correction / c[C_H], lead, lag, spread}; /* each one-sided */
+    const double terms[4] = {correction / c[C_H], lead, lag, predictor_gap}; /* one-sided */
     double v_lo, v_hi;
     barrier_limits(c, i, c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H], x_i, drift, terms, gain_pos,
                    gain_neg, 0.0, &v_lo, &v_hi);
@@ -386,6 +386,14 @@ static double valve_gain_ratio(const double *c, const double *s)
     return r > c[C_VG_MAX] ? c[C_VG_MAX] : (r < c[C_VG_MIN] ? c[C_VG_MIN] : r);
 }
 
+/* ValveGainEstimator.spread_factor: sqrt(P / (P + S)), 0 without the estimate */
+static double valve_gain_spread_factor(const double *c, const double *s)
+{
+    double prior = c[C_VG_PRIOR];
+    if (prior <= 0.0) return 0.0;
+    return sqrt(prior / (prior + s[S_VG_SXX]));
+}
+
 /* One sample into the valve-gain estimate: the increment q = r p + D, third differences */
 static void valve_gain_update(const double *c, double *s, double x3, double f3, double f3_prev,
                               double g_now, double g_prev, double u_app)
@@ -479,19 +487,19 @@ double ehss_ctrl_step(const double *c, double *s)
         governor_step(c, s, ref, a_band, governed);
         for (int i = 0; i < 4; i++) ref[i] = governed[i];
     }
-    double spread = 0.0; /* the pressure barrier's margin for the delay predictor */
+    double predictor_gap = 0.0; /* the pressure barrier's margin for the delay predictor */
     if (c[C_SAMPLE_DELAY] != 0.0) {
         x[0] = x1;
         x[1] = x2;
         x[2] = x3;
         /* Dhat_3 holds the gain's error at u_app: the change since then acts with r_hat;
-           the prediction with r g_3 throughout stays as the pressure barrier's spread */
+           the prediction with r g_3 throughout stays as the pressure barrier's margin */
         double u_next = s[S_U1];
         if (c[C_PREDICT_CHANGE] != 0.0 && u_app != u_next && r_hat < r && r < 1.0) {
             double other[3] = {x1, x2, x3};
             predict(c, x, r * u_next + (r_hat - r) * (u_next - u_app), D, h);
             predict(c, other, r * u_next, D, h);
-            spread = other[2] - x[2];
+            predictor_gap = other[2] - x[2];
         } else {
             predict(c, x, r * u_next, D, h);
         }
@@ -627,15 +635,14 @@ double ehss_ctrl_step(const double *c, double *s)
                since u_app moves x3 by up to gain_error of its nominal effect */
             double gain_error = 0.0, uncertainty = 0.0;
             if (estimate && c[C_VG_SPREAD] > 0.0 && had_prev) {
-                double prior = c[C_VG_PRIOR];
-                gain_error = c[C_VG_SPREAD] * sqrt(prior / (prior + s[S_VG_SXX]));
+                gain_error = c[C_VG_SPREAD] * valve_gain_spread_factor(c, s);
                 if (c[C_SAMPLE_DELAY] != 0.0) { /* u_next's change: over this sample */
                     double u_next = s[S_U1];
                     double g_next = u_next >= 0.0 ? g_pos : g_neg;
                     uncertainty = gain_error * fabs(g_next * (u_next - u_app));
                 }
             }
-            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, spread / h,
+            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, predictor_gap / h,
                         u_app, gain_error, uncertainty);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
