@@ -189,13 +189,21 @@ def test_second_order_filter_is_unbiased_on_a_ramp() -> None:
         assert filt.ramp_gain < 1.0  # the raw sampled state reads low
 
 
-def _valve_gain_run(r: float, alternating: float, t_end: float = 0.3) -> ValveGainEstimator:
+def _valve_gain_run(
+    r: float,
+    alternating: float,
+    t_end: float = 0.3,
+    prior: float = 0.01,
+    spread_weight: float | None = None,
+) -> ValveGainEstimator:
     """x' = r G u + D(t) with u held over each 1 ms sample (a 5 Hz sine plus +-alternating
-    from sample to sample, random sign flips), integrated by DOP853; the estimate sees the
-    samples of x and the nominal input term G u."""
+    from sample to sample, random sign flips), integrated by DOP853; the estimate (prior
+    and spread weight in samples of a 1 V third difference) sees the samples of x and the
+    nominal input term G u."""
     h, G = 1e-3, 2.0e3
     rng = np.random.default_rng(5)
-    est = ValveGainEstimator(0.01 * G**2)
+    weight = None if spread_weight is None else spread_weight * G**2
+    est = ValveGainEstimator(prior * G**2, weight)
     x = 0.0
     for k in range(round(t_end / h)):
         t = k * h
@@ -246,6 +254,23 @@ def test_valve_gain_spread_factor_is_the_posterior_over_the_prior_deviation() ->
     )
     assert moving.spread_factor < 0.1
     assert ValveGainEstimator(0.0).spread_factor == 0.0
+
+
+def test_the_spread_weight_sets_the_trust_and_the_prior_only_the_mean() -> None:
+    """With little information (an alternation of +-2 mV for 0.3 s: S about 0.024 samples
+    of a 1 V third difference, as on plant 40 in docs/constraints.md) a prior of 0.01
+    holds r_hat at 0.858 on a plant of gain 0.8, a prior of 0.001 lets it read 0.808. The
+    spread's weight changes the factor, sqrt(W / (W + S)), and nothing of r_hat."""
+    strong = _valve_gain_run(0.8, 2e-3, prior=0.01)
+    weak = _valve_gain_run(0.8, 2e-3, prior=0.001, spread_weight=0.02)
+    assert abs(weak.ratio - 0.8) < 0.02 < 0.05 < abs(strong.ratio - 0.8)
+    same = _valve_gain_run(0.8, 2e-3, prior=0.001)
+    assert same.ratio == weak.ratio
+    assert weak.spread_factor == pytest.approx(
+        math.sqrt(weak.spread_weight / (weak.spread_weight + weak.sxx)), rel=1e-15
+    )
+    assert same.spread_factor < weak.spread_factor
+    assert ValveGainEstimator(0.0, 1.0).spread_factor == 0.0
 
 
 def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:

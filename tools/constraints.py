@@ -11,6 +11,8 @@ recorded (``ehss_fmu.loop.constraint_sweep``). Reproduce::
         # NDO-ANC on random draws as the property tests draw them (loop.constraint_draws)
     PYTHONPATH=. python3 tools/constraints.py plants --factor 1.05 --plants 50
         # NDO-ANC, every bound at one factor on plants 0-49, J and GS: the 2x bar's spread
+    PYTHONPATH=. python3 tools/constraints.py plants --factor 1.5 --first 300 --plants 700 \
+        --bounds c_p,all    # plants 300-999 (held out from the design), two bounds only
 
 (``--out DIR`` goes before the subcommand; default ``results/constraints``, a build output.)
 
@@ -18,7 +20,8 @@ Each writes ``constraints_<which>.json`` and ``constraints_<which>.md`` in ``--o
 ``five`` also writes ``constraints.png`` (per bound: worst max|x|/c over the references,
 and the median mean error over the slack-bound one, against the factor); ``random``
 writes ``constraints_random_<bound>.json``/``.md`` and prints the draws that reached a bound;
-``plants`` writes ``constraints_plants_<factor>.json``/``.md``.
+``plants`` writes ``constraints_plants_<factor>.json``/``.md`` (with ``--first F``:
+``constraints_plants_<factor>_from_<F>``).
 """
 
 from __future__ import annotations
@@ -29,7 +32,14 @@ from pathlib import Path
 
 from ehss_fmu.control.gains import ALGORITHMS
 from ehss_fmu.loop import constraint_draws, constraint_sweep
-from ehss_fmu.study.constraints import draws_table, figure, five_table, ndo_table, plants_table
+from ehss_fmu.study.constraints import (
+    BOUNDS,
+    draws_table,
+    figure,
+    five_table,
+    ndo_table,
+    plants_table,
+)
 
 
 def main() -> None:
@@ -43,9 +53,13 @@ def main() -> None:
     draws.add_argument("--bound", default="c_p", help="c_y, c_v, c_p, c_u or all")
     draws.add_argument("--draws", type=int, default=200, help="number of draws")
     draws.add_argument("--rng-seed", type=int, default=7, help="seed of the draws")
-    plants = sub.add_parser("plants", help="NDO-ANC, one factor, plants 0..N-1, J and GS")
+    plants = sub.add_parser("plants", help="NDO-ANC, one factor, plants F..F+N-1, J and GS")
     plants.add_argument("--factor", type=float, default=1.05, help="bound factor x need")
-    plants.add_argument("--plants", type=int, default=50, help="number of plants (seeds 0..N-1)")
+    plants.add_argument("--plants", type=int, default=50, help="number of plants N")
+    plants.add_argument("--first", type=int, default=0, help="first plant seed F")
+    plants.add_argument(
+        "--bounds", default=",".join(BOUNDS), help=f"comma-separated, of {', '.join(BOUNDS)}"
+    )
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.which == "random":
@@ -58,12 +72,20 @@ def main() -> None:
                 print(f"reached: {case}: {r['worst']:.4f} (max |p_L| at {r['t_p_L']:.3f} s)")
         name = f"random_{args.bound}"
     elif args.which == "plants":
-        if not args.factor >= 1.0 or args.plants < 1:
-            ap.error(f"--factor {args.factor} must be >= 1 and --plants {args.plants} >= 1")
-        rows = constraint_sweep(factors=(args.factor,), seeds=tuple(range(args.plants)))
+        if not args.factor >= 1.0 or args.plants < 1 or args.first < 0:
+            ap.error(
+                f"--factor {args.factor} must be >= 1, --plants {args.plants} >= 1 and "
+                f"--first {args.first} >= 0"
+            )
+        bounds = tuple(args.bounds.split(","))
+        unknown = [b for b in bounds if b not in BOUNDS]
+        if unknown:
+            ap.error(f"--bounds {args.bounds!r}: {', '.join(unknown)} not in {', '.join(BOUNDS)}")
+        seeds = tuple(range(args.first, args.first + args.plants))
+        rows = constraint_sweep(bounds=bounds, factors=(args.factor,), seeds=seeds)
         table = plants_table(rows)
         print(table)
-        name = f"plants_{args.factor:g}"
+        name = f"plants_{args.factor:g}" + (f"_from_{args.first}" if args.first else "")
     elif args.which == "ndo":
         rows = constraint_sweep()
         table = ndo_table(rows)

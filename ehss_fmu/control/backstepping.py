@@ -56,10 +56,10 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   to x_3's move over the last sample, in full from ``lead_move`` x half the band (a hold
   keeps its band); with the valve-gain estimate a second pressure clamp, at rho_3 without
   the NDO's start-up trust, holds for every input gain within (1 +- e) r g_3,
-  e = valve_gain_spread sqrt(P / (P + S)) (the estimate's prior weight P against its
-  information S), on the command's changes since u_app, the command at which Dhat_3 holds
-  the gain's error: |u - u_app| for the command it clamps, and, under a delay,
-  e r g_3 |u_k-1 - u_app| on both sides for the one on its way;
+  e = valve_gain_spread sqrt(W / (W + S)) (the weight W, ``valve_gain_spread_weight``,
+  against the estimate's information S), on the command's changes since u_app, the
+  command at which Dhat_3 holds the gain's error: |u - u_app| for the command it clamps,
+  and, under a delay, e r g_3 |u_k-1 - u_app| on both sides for the one on its way;
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -234,6 +234,8 @@ class Backstepping(Controller):
         # (samples of a 1 V third difference of u) times (g_3 at p_L = 0 for 1 V)^2.
         weight = getattr(gains, "valve_gain_prior", 0.0)
         self.valve_gain_prior = weight * self.model.g3(0.0, 1.0) ** 2
+        spread_weight = getattr(gains, "valve_gain_spread_weight", 0.0)
+        self.valve_gain_spread_weight = spread_weight * self.model.g3(0.0, 1.0) ** 2
         self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
         self.predict_change = bool(getattr(gains, "predict_change", 0))
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))
@@ -368,7 +370,7 @@ class Backstepping(Controller):
         # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
         self._d3_last = 0.0
         self._d3_step = 0.0
-        self.valve_gain = ValveGainEstimator(self.valve_gain_prior)
+        self.valve_gain = ValveGainEstimator(self.valve_gain_prior, self.valve_gain_spread_weight)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         self._last["r_hat"] = self.valve_gain.ratio  # 1 before any sample
         # The compiled step (ehss_fmu.control.kernel) where built and switched on: the
@@ -406,6 +408,7 @@ class Backstepping(Controller):
         c["predict_change"] = float(self.predict_change)
         c["ff_reference"] = float(self.ff_reference)
         c["vg_spread"] = self.valve_gain_spread
+        c["vg_spread_weight"] = self.valve_gain_spread_weight
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):

@@ -328,20 +328,26 @@ class ValveGainEstimator:
     P [m2/s6] is the prior's weight (r_hat = 1 until the command moves at the sample
     rate); nothing is forgotten, as r is a constant of the plant. It reads the gain at the
     sample rate: a valve whose spool lags within the sample reads low (docs/constraints.md).
+    How far r_hat is trusted, sqrt(W / (W + S)) with S = sum d3p^2, has its own weight W:
+    the prior only regularises the mean, and a small P must not make the trust grow as
+    fast (docs/constraints.md, "The valve-gain estimate's prior").
 
     Parameters
     ----------
     prior : float
         P [m2/s6]; 0 switches the estimate off (``ratio`` stays 1).
+    spread_weight : float, optional
+        W [m2/s6] (default: P, the Bayesian posterior's own ratio).
     """
 
-    __slots__ = ("n", "p", "prior", "q", "sxx", "sxy")
+    __slots__ = ("n", "p", "prior", "q", "spread_weight", "sxx", "sxy")
 
     #: The range r_hat is clipped to [1].
     RANGE = (0.5, 2.0)
 
-    def __init__(self, prior: float):
+    def __init__(self, prior: float, spread_weight: float | None = None):
         self.prior = prior
+        self.spread_weight = prior if spread_weight is None else spread_weight
         self.reset()
 
     def reset(self) -> None:
@@ -362,13 +368,14 @@ class ValveGainEstimator:
 
     @property
     def spread_factor(self) -> float:
-        """sqrt(P / (P + S)) [1], S the information gathered: the estimate's posterior
-        standard deviation over its prior one (1 before any sample; 0 without the estimate).
+        """sqrt(W / (W + S)) [1], S the information gathered: with W = P the estimate's
+        posterior standard deviation over its prior one (1 before any sample; 0 without
+        the estimate or with W = 0).
         """
-        prior = self.prior
-        if prior <= 0.0:
+        weight = self.spread_weight
+        if self.prior <= 0.0 or weight <= 0.0:
             return 0.0
-        return math.sqrt(prior / (prior + self.sxx))
+        return math.sqrt(weight / (weight + self.sxx))
 
     def update(self, q: float, p: float) -> None:
         """Take one sample's increment ``q`` and input term ``p`` [m/s3]."""

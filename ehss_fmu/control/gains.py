@@ -349,7 +349,7 @@ class NDOANCGains(ANCGains):
         lo=0.0,
     )
     valve_gain_prior: float = param(
-        0.01,
+        0.001,
         "1",
         "",
         "weight of r_hat = 1 in the valve-gain estimate r_hat (the plant's input gain over "
@@ -407,11 +407,22 @@ class NDOANCGains(ANCGains):
         "",
         "relative spread of the plant's input gain about the one the pressure barrier uses "
         "(r g_3) that a second pressure clamp covers on the command's change since the NDO's "
-        "last sample, shrunk by the valve-gain estimate's information to spread "
-        "sqrt(P / (P + S)) (0 = none; only with the estimate; the +-10 % family's gain ratio "
-        "lies within 0.78-1.30 on 98 % of its plants)",
+        "last sample, shrunk by the valve-gain estimate's information S to spread "
+        "sqrt(W / (W + S)), W = valve_gain_spread_weight (0 = none; only with the estimate; "
+        "the +-10 % family's gain ratio lies within 0.78-1.30 on 98 % of its plants)",
         lo=0.0,
         hi=0.9,
+    )
+    valve_gain_spread_weight: float = param(
+        0.02,
+        "1",
+        "",
+        "information at which the input gain's spread has shrunk to 1/sqrt(2) of "
+        "valve_gain_spread, in samples of a 1 V third difference of the applied command "
+        "(valve_gain_prior's units): e = valve_gain_spread sqrt(W / (W + S)) (0 = no spread); "
+        "kept apart from the estimate's prior, which only regularises r_hat",
+        lo=0.0,
+        hi=1.0e6,
     )
     tau_b: float = param(
         4.0e-3,

@@ -48,7 +48,7 @@ KERNEL_CONSTANTS = (
     "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "move_scale",
     "ndo_lag",
     "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max", "predict_change", "ff_reference",
-    "vg_spread",
+    "vg_spread", "vg_spread_weight",
     *(f"map{i}_{f}" for i in range(4) for f in MAP_FIELDS),
     *(f"centre{j}" for j in range(MAX_CENTRES)),
 )  # fmt: skip

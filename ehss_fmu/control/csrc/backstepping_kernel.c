@@ -40,7 +40,7 @@ enum {
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
-    C_VG_SPREAD,
+    C_VG_SPREAD, C_VG_SPREAD_WEIGHT,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -386,12 +386,12 @@ static double valve_gain_ratio(const double *c, const double *s)
     return r > c[C_VG_MAX] ? c[C_VG_MAX] : (r < c[C_VG_MIN] ? c[C_VG_MIN] : r);
 }
 
-/* ValveGainEstimator.spread_factor: sqrt(P / (P + S)), 0 without the estimate */
+/* ValveGainEstimator.spread_factor: sqrt(W / (W + S)), 0 without the estimate or W */
 static double valve_gain_spread_factor(const double *c, const double *s)
 {
-    double prior = c[C_VG_PRIOR];
-    if (prior <= 0.0) return 0.0;
-    return sqrt(prior / (prior + s[S_VG_SXX]));
+    double weight = c[C_VG_SPREAD_WEIGHT];
+    if (c[C_VG_PRIOR] <= 0.0 || weight <= 0.0) return 0.0;
+    return sqrt(weight / (weight + s[S_VG_SXX]));
 }
 
 /* One sample into the valve-gain estimate: the increment q = r p + D, third differences */
