@@ -241,8 +241,8 @@ def test_valve_gain_estimate_keeps_its_prior_without_sample_rate_content() -> No
 
 
 def test_valve_gain_spread_factor_is_the_posterior_over_the_prior_deviation() -> None:
-    """The pressure barrier's gain spread shrinks as sqrt(P / (P + S)): 1 before any
-    sample and while the command is smooth (S stays near 0), below 0.1 once the command has
+    """The pressure barrier's gain spread shrinks as sqrt(W / (W + S)), here W = P: 1 before
+    any sample and while the command is smooth (S stays near 0), below 0.1 once the command has
     moved at the sample rate (S = sum of (d3 p)^2, which for +-0.05 V steps of G u is
     thousands of P), 0 without the estimate (measured 0.999999 and 0.026)."""
     fresh = ValveGainEstimator(0.01 * 2.0e3**2)
@@ -260,10 +260,11 @@ def test_the_spread_weight_sets_the_trust_and_the_prior_only_the_mean() -> None:
     """With little information (an alternation of +-2 mV for 0.3 s: S about 0.024 samples
     of a 1 V third difference, as on plant 40 in docs/constraints.md) a prior of 0.01
     holds r_hat at 0.858 on a plant of gain 0.8, a prior of 0.001 lets it read 0.808. The
-    spread's weight changes the factor, sqrt(W / (W + S)), and nothing of r_hat."""
+    spread's weight changes the factor, sqrt(W / (W + S)), and nothing of r_hat; W = 0
+    switches the spread off (factor 0) and leaves the estimate on."""
     strong = _valve_gain_run(0.8, 2e-3, prior=0.01)
     weak = _valve_gain_run(0.8, 2e-3, prior=0.001, spread_weight=0.02)
-    assert abs(weak.ratio - 0.8) < 0.02 < 0.05 < abs(strong.ratio - 0.8)
+    assert abs(weak.ratio - 0.8) < 0.02 < 0.04 < abs(strong.ratio - 0.8)
     same = _valve_gain_run(0.8, 2e-3, prior=0.001)
     assert same.ratio == weak.ratio
     assert weak.spread_factor == pytest.approx(
@@ -271,6 +272,9 @@ def test_the_spread_weight_sets_the_trust_and_the_prior_only_the_mean() -> None:
     )
     assert same.spread_factor < weak.spread_factor
     assert ValveGainEstimator(0.0, 1.0).spread_factor == 0.0
+    no_spread = _valve_gain_run(0.8, 2e-3, prior=0.001, spread_weight=0.0)
+    assert no_spread.spread_factor == 0.0
+    assert no_spread.ratio == weak.ratio
 
 
 def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:

@@ -385,7 +385,7 @@ def test_the_valve_gain_estimate_follows_a_little_information() -> None:
     """`multisine`, c_p 1.5x, plant 40 (gain ratio 0.811), Jacobi: the one case above the 2x
     bar in session 16's scan (2.19x). The spread's clamp keeps the command's sample-rate
     content small, so the estimate gathers little information (S about 3 P), and with the
-    prior 0.01 it sat at 0.866, pulled towards 1; the loop then saw the gain 0.85 below
+    prior 0.01 it sat at 0.866, pulled towards 1; the loop then saw the gain 0.84 below
     the band's edge. With the prior 0.001 (the spread shrinking on its own weight 0.02) it
     reads 0.828 (r_hat reads 1-4 % above r, docs/constraints.md) and the error is 1.44x
     (docs/constraints.md, "The valve-gain estimate's

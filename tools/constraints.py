@@ -20,8 +20,8 @@ Each writes ``constraints_<which>.json`` and ``constraints_<which>.md`` in ``--o
 ``five`` also writes ``constraints.png`` (per bound: worst max|x|/c over the references,
 and the median mean error over the slack-bound one, against the factor); ``random``
 writes ``constraints_random_<bound>.json``/``.md`` and prints the draws that reached a bound;
-``plants`` writes ``constraints_plants_<factor>.json``/``.md`` (with ``--first F``:
-``constraints_plants_<factor>_from_<F>``).
+``plants`` writes ``constraints_plants_<factor>.json``/``.md``, with ``_<first>-<last>``
+after the factor for other plants than 0-49 and ``_<bound>_...`` for a subset of the bounds.
 """
 
 from __future__ import annotations
@@ -72,20 +72,24 @@ def main() -> None:
                 print(f"reached: {case}: {r['worst']:.4f} (max |p_L| at {r['t_p_L']:.3f} s)")
         name = f"random_{args.bound}"
     elif args.which == "plants":
-        if not args.factor >= 1.0 or args.plants < 1 or args.first < 0:
-            ap.error(
-                f"--factor {args.factor} must be >= 1, --plants {args.plants} >= 1 and "
-                f"--first {args.first} >= 0"
-            )
-        bounds = tuple(args.bounds.split(","))
-        unknown = [b for b in bounds if b not in BOUNDS]
+        if not args.factor >= 1.0:
+            ap.error(f"--factor {args.factor} must be >= 1")
+        if args.plants < 1 or args.first < 0:
+            ap.error(f"--plants {args.plants} must be >= 1 and --first {args.first} >= 0")
+        named = [b.strip() for b in args.bounds.split(",")]
+        unknown = [repr(b) for b in named if b not in BOUNDS]
         if unknown:
             ap.error(f"--bounds {args.bounds!r}: {', '.join(unknown)} not in {', '.join(BOUNDS)}")
+        bounds = tuple(b for b in BOUNDS if b in named)  # each once, in the table's order
         seeds = tuple(range(args.first, args.first + args.plants))
         rows = constraint_sweep(bounds=bounds, factors=(args.factor,), seeds=seeds)
         table = plants_table(rows)
         print(table)
-        name = f"plants_{args.factor:g}" + (f"_from_{args.first}" if args.first else "")
+        name = f"plants_{args.factor:g}"
+        if args.first or args.plants != 50:
+            name += f"_{args.first}-{args.first + args.plants - 1}"
+        if bounds != BOUNDS:
+            name += "_" + "_".join(bounds)
     elif args.which == "ndo":
         rows = constraint_sweep()
         table = ndo_table(rows)
