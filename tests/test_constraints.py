@@ -184,6 +184,16 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
+def test_the_pressure_barrier_lead_holds_on_the_design_as_shipped() -> None:
+    """The lead on NDO-ANC's default gains: without it (curvature = 0) 15 of the 1000 c_p
+    draws of seed 7 reach c_p (up to 1.015, all Jacobi, in the start at t = 0.08-0.12 s),
+    with it none. The largest: `multisine`, c_p 1.49x, plant 58, Jacobi, 0.972 c_p with
+    the lead and 1.015 without (docs/constraints.md, "The valve-gain estimate's prior")."""
+    runs = with_and_without("curvature", 0.0, "multisine", "c_p", 1.491, 58, "jacobi", 0.6)
+    worst = {value: m["p_L"] for value, (_, m) in runs.items()}
+    assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
+
+
 def test_the_leads_delay_share_follows_the_pressures_move() -> None:
     """`multisine`, c_p 1.05x, plant 42, Jacobi (the worst single-bound run of the 50-plant
     scan before): a quasi-static hold at the need, 0.952 c_p for about 40 ms. With the
