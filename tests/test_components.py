@@ -22,6 +22,8 @@ from ehss_fmu.control.blocks import (
     expm,
 )
 from ehss_fmu.control.governor import ZONE_REACH, soft_clip
+from ehss_fmu.control.nominal import input_gain_ratio
+from ehss_fmu.model.params import PlantParams
 from ehss_fmu.scalar import minmod
 
 MAPS = [ConstraintMap(0.1), ConstraintMap(5.0), ConstraintMap(2.0, c_a=0.5)]
@@ -275,6 +277,17 @@ def test_the_spread_weight_sets_the_trust_and_the_prior_only_the_mean() -> None:
     no_spread = _valve_gain_run(0.8, 2e-3, prior=0.001, spread_weight=0.0)
     assert no_spread.spread_factor == 0.0
     assert no_spread.ratio == weak.ratio
+
+
+def test_input_gain_ratio_in_the_controllers_units() -> None:
+    """r scales with the valve's k_v and with beta_e / V_t, and not with the mass: x_3 is
+    the measured p_L times the nominal A/m, so the plant's 1/m in dx_3/du cancels."""
+    nominal = PlantParams()
+    assert input_gain_ratio(nominal) == 1.0
+    assert input_gain_ratio(nominal.replace(k_v=0.9 * nominal.k_v)) == pytest.approx(0.9)
+    assert input_gain_ratio(nominal.replace(beta_e=1.1 * nominal.beta_e)) == pytest.approx(1.1)
+    assert input_gain_ratio(nominal.replace(V_t=1.25 * nominal.V_t)) == pytest.approx(0.8)
+    assert input_gain_ratio(nominal.replace(m=1.3 * nominal.m)) == pytest.approx(1.0)
 
 
 def test_minmod_keeps_the_smaller_change_of_one_sign() -> None:

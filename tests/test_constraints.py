@@ -17,11 +17,10 @@ from ehss_fmu.control import backstepping, make_controller
 from ehss_fmu.control.backstepping import ndo_lag_gain
 from ehss_fmu.control.blocks import DisturbanceObserver
 from ehss_fmu.control.gains import BOUND_NAMES, Bounds, NDOANCGains, bound_margins
-from ehss_fmu.control.nominal import NominalModel
+from ehss_fmu.control.nominal import input_gain_ratio
 from ehss_fmu.experiment import sample_delay
 from ehss_fmu.loop import constraint_draws, reference_needs, simulate, tightened
 from ehss_fmu.metrics import limit_cycle_index
-from ehss_fmu.model.params import PlantParams
 from ehss_fmu.signals import SIGNALS
 from ehss_fmu.study.constraints import draws_table
 
@@ -384,13 +383,6 @@ def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
     assert worst[NDOANCGains().valve_gain_spread] < 1.0 < worst[0.0], worst
 
 
-def _gain_ratio(seed: int) -> float:
-    """The plant's input gain dx_3/du over the nominal model's (what r_hat estimates), in
-    the controller's units: x_3 is p_L times the nominal A/m."""
-    plant, nominal = NominalModel(uncertain_plant(seed).params), NominalModel(PlantParams())
-    return plant.g3(0.0, 1.0) / nominal.g3(0.0, 1.0) * nominal.p_to_x3 / plant.p_to_x3
-
-
 def test_the_valve_gain_estimate_follows_a_little_information() -> None:
     """`multisine`, c_p 1.5x, plant 40 (gain ratio 0.811), Jacobi: the one case above the 2x
     bar in session 16's scan (2.19x). The spread's clamp keeps the command's sample-rate
@@ -406,7 +398,7 @@ def test_the_valve_gain_estimate_follows_a_little_information() -> None:
         r, bounds, mu_slack = tight_run("multisine", "c_p", 1.5, 40, "jacobi", T_END, gains, gains)
         assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
         ratio[name] = r.indices(STEADY).mu_e / mu_slack
-        error[name] = abs(r.internals["r_hat"][-1] - _gain_ratio(40))
+        error[name] = abs(r.internals["r_hat"][-1] - input_gain_ratio(uncertain_plant(40).params))
     assert ratio["design"] <= 2.0 < ratio["first"], ratio
     assert error["design"] < 0.035 < error["first"], error
 

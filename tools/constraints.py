@@ -41,6 +41,9 @@ from ehss_fmu.study.constraints import (
     plants_table,
 )
 
+#: ``plants``' default number of plants (its output's name says the range otherwise).
+DEFAULT_PLANTS = 50
+
 
 def main() -> None:
     """Run one sweep (or the random draws) and write its table (and the figure for ``five``)."""
@@ -55,7 +58,7 @@ def main() -> None:
     draws.add_argument("--rng-seed", type=int, default=7, help="seed of the draws")
     plants = sub.add_parser("plants", help="NDO-ANC, one factor, plants F..F+N-1, J and GS")
     plants.add_argument("--factor", type=float, default=1.05, help="bound factor x need")
-    plants.add_argument("--plants", type=int, default=50, help="number of plants N")
+    plants.add_argument("--plants", type=int, default=DEFAULT_PLANTS, help="number of plants N")
     plants.add_argument("--first", type=int, default=0, help="first plant seed F")
     plants.add_argument(
         "--bounds", default=",".join(BOUNDS), help=f"comma-separated, of {', '.join(BOUNDS)}"
@@ -86,7 +89,7 @@ def main() -> None:
         table = plants_table(rows)
         print(table)
         name = f"plants_{args.factor:g}"
-        if args.first or args.plants != 50:
+        if args.first or args.plants != DEFAULT_PLANTS:
             name += f"_{args.first}-{args.first + args.plants - 1}"
         if bounds != BOUNDS:
             name += "_" + "_".join(bounds)

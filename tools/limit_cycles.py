@@ -22,11 +22,10 @@ import json
 
 from ehss_fmu.control import make_controller
 from ehss_fmu.control.factory import default_gains
-from ehss_fmu.control.nominal import NominalModel
+from ehss_fmu.control.nominal import input_gain_ratio
 from ehss_fmu.experiment import ORDERS, sample_delay
 from ehss_fmu.loop import simulate
 from ehss_fmu.metrics import limit_cycle_index
-from ehss_fmu.model.params import PlantParams
 from ehss_fmu.model.plant import paper_plant
 from ehss_fmu.signals import SIGNALS
 
@@ -39,14 +38,6 @@ def main() -> None:
     ap.add_argument("--gains", default="{}", help="NDO-ANC gain overrides (JSON)")
     args = ap.parse_args()
     gains = default_gains("ndo_anc").replace(**json.loads(args.gains))
-    nominal = NominalModel(PlantParams())
-
-    def gain_ratio(seed: int) -> float:
-        # In the controller's units: x_3 is measured as p_L times the nominal A/m.
-        plant = NominalModel(paper_plant(seed).params)
-        g = plant.g3(0.0, 1.0) / nominal.g3(0.0, 1.0)
-        return g / (plant.p_to_x3 / nominal.p_to_x3)
-
     for order in ORDERS:
         for reference in sorted(SIGNALS):
             cycling = []
@@ -57,7 +48,8 @@ def main() -> None:
                 r = simulate(controller, reference, 0.6, plant=paper_plant(seed), order=order)
                 index = limit_cycle_index(r.p_L[r.t >= 0.3])
                 if index > args.threshold:
-                    cycling.append(f"{seed} ({index:.2f}, r {gain_ratio(seed):.2f})")
+                    ratio = input_gain_ratio(paper_plant(seed).params)
+                    cycling.append(f"{seed} ({index:.2f}, r {ratio:.2f})")
             print(f"{order} {reference}: {len(cycling)} of {args.plants}: {', '.join(cycling)}")
 
 

@@ -232,10 +232,10 @@ class Backstepping(Controller):
         self.name = name
         # The valve-gain estimate's prior P [m2/s6], in the units of sum d3p^2: the weight
         # (samples of a 1 V third difference of u) times (g_3 at p_L = 0 for 1 V)^2.
-        weight = getattr(gains, "valve_gain_prior", 0.0)
-        self.valve_gain_prior = weight * self.model.g3(0.0, 1.0) ** 2
-        spread_weight = getattr(gains, "valve_gain_spread_weight", 0.0)
-        self.valve_gain_spread_weight = spread_weight * self.model.g3(0.0, 1.0) ** 2
+        # The spread's weight W in the same units.
+        unit = self.model.g3(0.0, 1.0) ** 2
+        self.valve_gain_prior = getattr(gains, "valve_gain_prior", 0.0) * unit
+        self.valve_gain_spread_weight = getattr(gains, "valve_gain_spread_weight", 0.0) * unit
         self.valve_gain_band = (getattr(gains, "r_lo", 1.0), getattr(gains, "r_hi", 1.0))
         self.predict_change = bool(getattr(gains, "predict_change", 0))
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))

@@ -93,3 +93,19 @@ class NominalModel:
             x2 += half * (a2 + b2)
             x3 += half * (a3 + b3)
         return x1, x2, x3
+
+
+def input_gain_ratio(plant: PlantParams, nominal: PlantParams | None = None) -> float:
+    """r [1]: the plant's dx_3/du at p_L = 0 over the nominal model's, in the controller's
+    units (x_3 is the measured p_L times the nominal A/m): what the valve-gain estimate
+    r_hat of ``ndo_anc`` estimates.
+
+    Parameters
+    ----------
+    plant : PlantParams
+        The true plant's parameters.
+    nominal : PlantParams, optional
+        The controller's nominal copy (default: the nominal parameters).
+    """
+    true, model = NominalModel(plant), NominalModel(nominal or PlantParams())
+    return true.g3(0.0, 1.0) / model.g3(0.0, 1.0) * model.p_to_x3 / true.p_to_x3
