@@ -61,10 +61,10 @@ def tight_run(
 
 
 #: NDO-ANC without the input gain's spread (docs/constraints.md, "The input gain's
-#: spread"): the earlier pressure-barrier terms were chosen before it (with step 1's NN,
-#: which this, as the default, no longer has) and are checked on it, since the spread
-#: covers their cases too.
-WITHOUT_SPREAD = NDOANCGains(valve_gain_spread=0.0)
+#: spread") and without the miss margin that came after it ("The miss margin"): the earlier
+#: pressure-barrier terms were chosen before both (with step 1's NN, which this, as the
+#: default, no longer has) and are checked on that, since the two cover their cases too.
+WITHOUT_SPREAD = NDOANCGains(valve_gain_spread=0.0, miss_margin=0.0)
 #: The same with the valve-gain estimate's prior of sessions 11-16 (0.01): the lead's case
 #: needs the lead only with it (docs/constraints.md, "The valve-gain estimate's prior").
 WITHOUT_SPREAD_FIRST_PRIOR = WITHOUT_SPREAD.replace(valve_gain_prior=0.01)
@@ -143,8 +143,9 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
 def test_pressure_bound_holds_on_random_draws(rng_seed) -> None:
     """200 c_p draws as the property tests draw them (``loop.constraint_draws``): none
     reaches c_p. Seed 7's draws are those the pressure barrier's lead and the NDO-lag term
-    were designed on, seed 8's played no part in them. Measured: largest 0.9772 and
-    0.9761 c_p; of 1000 draws of each of seeds 7-10 none reaches c_p (largest 0.9808)
+    were designed on, seed 8's played no part in them. Measured: largest 0.9782 and
+    0.9789 c_p (0.9772 and 0.9761 before session 18's miss margin); of 1000 draws of each of
+    seeds 7-10 none reaches c_p (largest 0.9789; 0.9808 before the margin)
     since the input gain's spread (session 16), 1 of seed 10's, by 0.11 %, before it. c_p
     is not in the hypothesis property test because its guarantee is measured, not proven
     (docs/constraints.md, "Where the guarantee ends"): before the valve-gain estimate 1, 1,
@@ -163,11 +164,12 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
     v falls. With the one-sided second-order term p_L stays inside; without it
     (curvature = 0) it reached 1.035 c_p at t = 81 ms when the term was chosen. Checked
     without the input gain's spread (``WITHOUT_SPREAD``; 0.972 c_p with the term, 1.017
-    without): the spread, added later, covers this swing too (0.963 c_p with the term,
-    0.970 c_p without). With the estimate's prior lowered to 0.001 (session 17) r_hat
-    leaves 1 sooner and the swing stays inside without the term as well (0.972 / 0.975
-    c_p without the spread, 0.960 / 0.965 with it), so the term is checked on the prior it
-    was needed with (``WITHOUT_SPREAD_FIRST_PRIOR``: 0.972 / 1.017 c_p)."""
+    without): the spread, added later, covers this swing too (on the default gains 0.960
+    c_p with the term, 0.969 c_p without). With the estimate's prior lowered to 0.001
+    (session 17) r_hat leaves 1 sooner and the swing stays inside without the term as well
+    (0.972 / 0.975 c_p without the spread, 0.960 / 0.965 with it, then), so the term is
+    checked on the prior it was needed with (``WITHOUT_SPREAD_FIRST_PRIOR``: 0.972 / 1.017
+    c_p; the miss margin, off there too, came later)."""
     runs = with_and_without(
         "curvature",
         0.0,
@@ -185,9 +187,11 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
 
 def test_the_pressure_barrier_lead_holds_on_the_design_as_shipped() -> None:
     """The lead on NDO-ANC's default gains: without it (curvature = 0) 15 of the 1000 c_p
-    draws of seed 7 reach c_p (up to 1.015, all Jacobi, in the start at t = 0.08-0.12 s),
-    with it none. The largest: `multisine`, c_p 1.49x, plant 58, Jacobi, 0.972 c_p with
-    the lead and 1.015 without (docs/constraints.md, "The valve-gain estimate's prior")."""
+    draws of seed 7 reach c_p (up to 1.019 since session 18's miss margin, 1.015 before;
+    all Jacobi, in the start at t = 0.07-0.12 s), with it none. One of them, the largest in
+    session 17: `multisine`, c_p 1.49x, plant 58, Jacobi, 0.972 c_p with the lead and 1.015
+    without (docs/constraints.md, "The valve-gain estimate's prior"); 0.975 and 1.012 since
+    the miss margin."""
     runs = with_and_without("curvature", 0.0, "multisine", "c_p", 1.491, 58, "jacobi", 0.6)
     worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
@@ -215,7 +219,8 @@ def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(refer
     pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p when the clip was
     chosen). Clipped smoothly, p_L stays inside. Checked without the input gain's spread
     (``WITHOUT_SPREAD``; hard clip 1.0003 and 1.0155 c_p, soft 0.977 and 0.979): the
-    spread, added later, covers these too (hard clip: 0.993 and 0.993 c_p)."""
+    spread and the miss margin, added later, cover these too (hard clip on the default
+    gains: 0.978 and 0.974 c_p)."""
     runs = with_and_without(
         "clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi", base=WITHOUT_SPREAD
     )
@@ -282,9 +287,9 @@ def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     the piston accelerates, the Euler prediction over-predicts x3 by th1 h^2/2 dv/dt and the
     upper barrier held p_L at 0.77-0.81 c_p. With the lead's one-sample share signed
     (docs/constraints.md, "The lead's signed share") the mean error is within 1.25x of the
-    slack-bound one (1.205x J, 1.080x GS; 1.184x and 1.070x before the spread's weight
-    went from 0.01 to 0.02 in session 17); one-sided only (lead_trust = 0) it is above
-    1.5x (2.32x J, 1.87x GS)."""
+    slack-bound one (1.218x J, 1.069x GS since session 18's miss margin and spread weight
+    0.01; 1.205x and 1.080x with session 17's weight 0.02); one-sided only (lead_trust = 0)
+    it is above 1.5x (2.38x J, 1.86x GS)."""
     runs = with_and_without("lead_trust", 0.0, "arctan_sine", "c_p", 1.05, 49, order)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -351,7 +356,7 @@ def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
     ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
     (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md). Checked without the
     input gain's spread (``WITHOUT_SPREAD``; 0.995 and 1.013 c_p): the spread, added later,
-    covers this start too (0.966 c_p with the term, 0.974 c_p without)."""
+    covers this start too (on the default gains 0.967 c_p with the term, 0.974 without)."""
     base = WITHOUT_SPREAD
     worst = {}
     for on in (True, False):
@@ -377,10 +382,40 @@ def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
     t = 8 ms, before the estimate has seen the command move, while the plant's input gain
     is 0.87 of the nominal. With the pressure barrier held for every gain within
     ``valve_gain_spread`` p_L stays inside (0.971 c_p); without it (0) p_L reaches
-    1.0011 c_p (docs/constraints.md, "The input gain's spread")."""
+    1.0011 c_p (docs/constraints.md, "The input gain's spread"); the same with session 18's
+    miss margin, which does not cover this rise."""
     out = with_and_without("valve_gain_spread", 0.0, "multisine", "c_p", 1.1518, 628, "jacobi", 0.6)
     worst = {value: margins["p_L"] for value, (_, margins) in out.items()}
     assert worst[NDOANCGains().valve_gain_spread] < 1.0 < worst[0.0], worst
+
+
+@pytest.mark.parametrize(("seed", "worst_without"), [(630, 1.0211), (295, 1.0009)])
+def test_the_miss_margin_holds_the_swings_of_the_start(seed, worst_without) -> None:
+    """`multisine`, all four bounds at 1.5x, Jacobi: the runs that reached c_p on the design
+    of session 17 (plant 630, held out until then, and plant 295 with the spread's weight
+    at 0.01). In the catch-up from rest p_L swings from +0.9 to -0.5 c_p and back within
+    about 10 ms, and the delay predictor misses by 2-5 % of the band, one way and then the
+    other. With each edge held a further the larger of the last two misses that point away
+    from it, in proportion to x3's move (docs/constraints.md, "The miss margin"): inside
+    (0.985 and 0.969 c_p); without it (0) 1.0211 and 1.0009 c_p."""
+    runs = with_and_without("miss_margin", 0.0, "multisine", "all", 1.5, seed, "jacobi")
+    worst = {value: m["p_L"] for value, (_, m) in runs.items()}
+    assert worst[NDOANCGains().miss_margin] < 1.0 < worst[0.0], worst
+    assert worst[0.0] == pytest.approx(worst_without, abs=1e-4)
+
+
+def test_the_miss_margin_acts_only_under_a_delay() -> None:
+    """Without a delay (Gauss-Seidel) the barrier's own Euler step misses smoothly, which the
+    one-sided correction and the lead cover; there the miss margin acted against the
+    signed share's freed band (`arctan_sine`, c_p 1.05x, plant 49: 2.52x the slack error
+    against 1.07x), so it is off: the run is the same bit for bit with and without it."""
+    runs = {}
+    for value in (NDOANCGains().miss_margin, 0.0):
+        gains = NDOANCGains(miss_margin=value)
+        runs[value], _, _ = tight_run("arctan_sine", "c_p", 1.05, 49, "gauss_seidel", 0.6, gains)
+    on, off = runs.values()
+    assert on.error is None and off.error is None
+    assert np.array_equal(on.u, off.u) and np.array_equal(on.p_L, off.p_L)
 
 
 def test_the_valve_gain_estimate_follows_a_little_information() -> None:
@@ -388,11 +423,13 @@ def test_the_valve_gain_estimate_follows_a_little_information() -> None:
     bar in session 16's scan (2.19x). The spread's clamp keeps the command's sample-rate
     content small, so the estimate gathers little information (S about 3 P), and with the
     prior 0.01 it sat at 0.866, pulled towards 1; the loop then saw the gain 0.84 below
-    the band's edge. With the prior 0.001 (the spread shrinking on its own weight 0.02) it
-    reads 0.828 (r_hat reads 1-4 % above r, docs/constraints.md) and the error is 1.44x
-    (docs/constraints.md, "The valve-gain estimate's
-    prior")."""
-    first = NDOANCGains(valve_gain_prior=0.01, valve_gain_spread_weight=0.01)
+    the band's edge. With the prior 0.001 (the spread shrinking on its own weight, 0.02 in
+    session 17, 0.01 since) it reads 0.828 (r_hat reads 1-4 % above r, docs/constraints.md)
+    and the error is 1.44x (docs/constraints.md, "The valve-gain estimate's prior"); 1.08x
+    with session 18's miss margin, whose clamp in the start raised the slack-bound run
+    (1.57 -> 2.09 micrometres, r_hat 0.788 -> 0.821) while the tight one stayed. Session
+    16's design (prior 0.01, no miss margin): 2.27x."""
+    first = NDOANCGains(valve_gain_prior=0.01, valve_gain_spread_weight=0.01, miss_margin=0.0)
     ratio, error = {}, {}
     for name, gains in (("design", NDOANCGains()), ("first", first)):
         r, bounds, mu_slack = tight_run("multisine", "c_p", 1.5, 40, "jacobi", T_END, gains, gains)

@@ -218,17 +218,16 @@ def test_the_valve_model_restores_a_fast_pressure_loop_on_a_rig_draw() -> None:
 
 
 def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
-    """The rig's NDO-ANC gains (tuned with the valve model) on rig draws 2000-2003,
-    arctan_sine: inside every bound with the model, and a lower mean error than the same
-    gains without it, which reach a bound on most draws (19 of the 20 test draws when
-    measured; on the slow references they track better without it: docs/rig.md). The
-    slack, measured: with the model max|x|/c 0.94-0.99 and mu_e 6.6-7.1 mm; without it
-    max|x|/c 0.998, 1.020, 1.046, 1.027 and mu_e 8.3-10.2 mm, so the last assertion holds
-    by 2-5 % on three draws: a change of that size in the law is worth a look."""
+    """The rig's NDO-ANC gains (tuned with the valve model) on the 20 rig test draws
+    2000-2019, arctan_sine: inside every bound with the model (max|x|/c up to 0.990, mu_e
+    6.4-7.6 mm), and a lower mean error than the same gains without it on every draw;
+    without it they reach a bound on 6 of the 20 (up to 1.196; 18 of 20 before session
+    18's miss margin, which holds the pressure's swings on the others; on the slow
+    references they track better without it: docs/rig.md)."""
     g = rig_gains("ndo_anc")
-    seeds = (2000, 2001, 2002, 2003)
+    seeds = range(2000, 2020)
     with_model = [_rig_draw(g, "arctan_sine", k) for k in seeds]
     without = [_rig_draw(g.replace(valve_omega=0.0), "arctan_sine", k) for k in seeds]
     assert all(m < 1.0 for _, m in with_model)
     assert all(a[0] < b[0] for a, b in zip(with_model, without, strict=True))
-    assert sum(m >= 1.0 for _, m in without) >= 3
+    assert sum(m >= 1.0 for _, m in without) >= 5

@@ -60,6 +60,11 @@ Constraints that hold when they bind (``ndo_anc``; docs/constraints.md):
   against the estimate's information S), on the command's changes since u_app, the
   command at which Dhat_3 holds the gain's error: |u - u_app| for the command it clamps,
   and, under a delay, e r g_3 |u_k-1 - u_app| on both sides for the one on its way;
+  under a delay the miss margin holds the upper edge a further
+  miss_margin w max(0, -e_k, -e_k-1) / h and the lower one
+  miss_margin w max(0, e_k, e_k-1) / h (the misses that point away from each edge: in a
+  swing the predictor's miss reverses, which the one-sided e does not cover), w as for the
+  lead's delay share;
 * the reference passes a governor (:mod:`ehss_fmu.control.governor`) that shapes it into
   the position band, the velocity and pressure limits and the braking envelope;
 * alpha_1 saturates inside lam_v c_v, alpha_2 inside lam c_3, u inside lam_u c_u.
@@ -240,6 +245,7 @@ class Backstepping(Controller):
         self.predict_change = bool(getattr(gains, "predict_change", 0))
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))
         self.valve_gain_spread = float(getattr(gains, "valve_gain_spread", 0.0))
+        self.miss_margin = float(getattr(gains, "miss_margin", 0.0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -370,6 +376,7 @@ class Backstepping(Controller):
         # Dhat_3 of the last sample and its change over it (the NDO-lag term's slope).
         self._d3_last = 0.0
         self._d3_step = 0.0
+        self._x3_error_last = 0.0  # the pressure prediction's miss one sample earlier
         self.valve_gain = ValveGainEstimator(self.valve_gain_prior, self.valve_gain_spread_weight)
         self._last: dict[str, float] = dict.fromkeys(self.INTERNALS, 0.0)
         self._last["r_hat"] = self.valve_gain.ratio  # 1 before any sample
@@ -409,6 +416,7 @@ class Backstepping(Controller):
         c["ff_reference"] = float(self.ff_reference)
         c["vg_spread"] = self.valve_gain_spread
         c["vg_spread_weight"] = self.valve_gain_spread_weight
+        c["miss_margin"] = self.miss_margin
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -510,6 +518,8 @@ class Backstepping(Controller):
         u_ref: float = 0.0,
         gain_error: float = 0.0,
         uncertainty: float = 0.0,
+        margin_hi: float = 0.0,
+        margin_lo: float = 0.0,
     ) -> float:
         """``value`` clamped so that x_i one sample after it acts stays inside its band.
 
@@ -541,8 +551,11 @@ class Backstepping(Controller):
         (the value the drift already holds the gain's error at):
         g value + gain_error g |value - u_ref| within the limit, solved on each side of
         u_ref as u_ref + (v - u_ref) / (1 +- gain_error).
+        ``margin_hi`` and ``margin_lo`` [unit of x_i / s, >= 0] tighten the upper and the
+        lower side alone (the miss margin).
         """
-        terms = (correction / self.h, lead, lag, predictor_gap)  # each one-sided
+        # each one-sided
+        terms = (correction / self.h, lead, lag, predictor_gap, margin_hi, -margin_lo)
         rate = self.rho[i] * self._trust[i] / self.h
         v_lo, v_hi = self._limits(i, rate, x_i, drift, terms, gain_pos, gain_neg, 0.0)
         if gain_error > 0.0:
@@ -823,6 +836,24 @@ class Backstepping(Controller):
                     if self.sample_delay:  # u_next's change, on its way: over this sample
                         g_next = g_pos if u_next >= 0.0 else g_neg
                         uncertainty = gain_error * abs(g_next * (u_next - u_app))
+                # Under a delay, in a swing, the predictor's miss reverses (docs/constraints.md,
+                # "The miss margin"): the correction covers a miss that persists, and each
+                # edge is held a further miss_margin times the larger of the last two misses
+                # that point away from it, in proportion to x3's move over the last sample
+                # (this sample's prediction against the last one's; in full from move_scale,
+                # as the lead's delay share); a hold keeps its band.
+                margin_hi = margin_lo = 0.0
+                if self.miss_margin > 0.0 and self.sample_delay and prev is not None:
+                    w = 1.0
+                    if self.move_scale > 0.0:
+                        w = abs(x3 - x3_pred_last) / self.move_scale
+                        if w > 1.0:
+                            w = 1.0
+                    last = self._x3_error_last
+                    over = max(-last, -x3_error, 0.0)  # measured below predicted: the top
+                    under = max(last, x3_error, 0.0)
+                    margin_hi = self.miss_margin * over / self.h * w
+                    margin_lo = self.miss_margin * under / self.h * w
                 u = self._barrier(
                     2,
                     x3,
@@ -837,6 +868,8 @@ class Backstepping(Controller):
                     u_app,
                     gain_error,
                     uncertainty,
+                    margin_hi,
+                    margin_lo,
                 )
                 lam_u = self.lams[2]
                 u = clip(u, -lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
@@ -856,6 +889,7 @@ class Backstepping(Controller):
         if self.constrained:
             self._d3_step = D[2] - self._d3_last
             self._d3_last = D[2]
+            self._x3_error_last = x3_error
             gov = self.governor.active if self.governor is not None else (False,) * 3
             lo, hi = self.u_range
             lam_u = self.lams[2]

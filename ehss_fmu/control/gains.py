@@ -414,7 +414,7 @@ class NDOANCGains(ANCGains):
         hi=0.9,
     )
     valve_gain_spread_weight: float = param(
-        0.02,
+        0.01,
         "1",
         "",
         "information at which the input gain's spread has shrunk to 1/sqrt(2) of "
@@ -423,6 +423,18 @@ class NDOANCGains(ANCGains):
         "kept apart from the estimate's prior, which only regularises r_hat",
         lo=0.0,
         hi=1.0e6,
+    )
+    miss_margin: float = param(
+        1.0,
+        "1",
+        "",
+        "under a delay, in a swing, the pressure barrier holds each edge a further miss_margin "
+        "times the larger of the delay predictor's last two one-sample misses that point away "
+        "from it (the one-sided correction covers a miss that persists, this one that "
+        "reverses), in proportion to x3's move over the last sample (in full from lead_move x "
+        "half the pressure band, always with lead_move = 0; a hold keeps its band; 0 = off)",
+        lo=0.0,
+        hi=10.0,
     )
     tau_b: float = param(
         4.0e-3,

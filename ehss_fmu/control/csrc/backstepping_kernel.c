@@ -40,7 +40,7 @@ enum {
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
-    C_VG_SPREAD, C_VG_SPREAD_WEIGHT,
+    C_VG_SPREAD, C_VG_SPREAD_WEIGHT, C_MISS_MARGIN,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -54,7 +54,7 @@ enum {
     S_SAMPLES, S_TRUST1, S_TRUST2, S_TRUST3,
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
-    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP,
+    S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP, S_X3_ERROR_LAST,
     S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
@@ -213,7 +213,7 @@ static void barrier_limits(const double *c, int i, double rate, double x_i, doub
     double lo = c[C_BAND1_LO + 2 * i], hi = c[C_BAND1_HI + 2 * i];
     double up = rate * (hi - x_i) - drift - uncertainty;
     double down = rate * (lo - x_i) - drift + uncertainty;
-    for (int j = 0; j < 4; j++) {
+    for (int j = 0; j < 6; j++) {
         if (terms[j] > 0.0)
             up -= terms[j];
         else if (terms[j] < 0.0)
@@ -226,9 +226,11 @@ static void barrier_limits(const double *c, int i, double rate, double x_i, doub
 static double barrier(const double *c, const double *s, int i, double x_i, double drift,
                       double value, double gain_pos, double gain_neg, double correction,
                       double lead, double lag, double predictor_gap, double u_ref,
-                      double gain_error, double uncertainty)
+                      double gain_error, double uncertainty, double margin_hi,
+                      double margin_lo)
 {
-    const double terms[4] = {correction / c[C_H], lead, lag, predictor_gap}; /* one-sided */
+    const double terms[6] = {correction / c[C_H], lead,      lag, predictor_gap,
+                             margin_hi,           -margin_lo}; /* each one-sided */
     double v_lo, v_hi;
     barrier_limits(c, i, c[C_RHO1 + i] * s[S_TRUST1 + i] / c[C_H], x_i, drift, terms, gain_pos,
                    gain_neg, 0.0, &v_lo, &v_hi);
@@ -565,7 +567,7 @@ double ehss_ctrl_step(const double *c, double *s)
             double a_sat = map_saturate(nxt, a, c[C_LAM1 + i], c[C_KNEE]);
             if (c[C_RHO1 + i] != 0.0)
                 a_sat = barrier(c, s, i, x[i], f[i] + D[i], a_sat, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                0.0, 0.0);
+                                0.0, 0.0, 0.0, 0.0);
             if (i == 0 && c[C_TAU_B] >= 0.0) a_sat = envelope(c, x1, f2 + D[1], a_sat);
             double beta = map_to_s(nxt, a_sat);
             double *q1 = s + (i ? S_F2_Q1 : S_F1_Q1);
@@ -642,8 +644,24 @@ double ehss_ctrl_step(const double *c, double *s)
                     uncertainty = gain_error * fabs(g_next * (u_next - u_app));
                 }
             }
+            /* the miss margin: under a delay, in a swing, the predictor's miss reverses; each
+               edge held a further miss_margin times the larger of the last two misses that
+               point away from it, in proportion to x3's move over the last sample */
+            double margin_hi = 0.0, margin_lo = 0.0;
+            if (c[C_MISS_MARGIN] > 0.0 && c[C_SAMPLE_DELAY] != 0.0 && had_prev) {
+                double w = 1.0;
+                if (c[C_MOVE_SCALE] > 0.0) {
+                    w = fabs(x3 - x3_pred_last) / c[C_MOVE_SCALE];
+                    if (w > 1.0) w = 1.0;
+                }
+                double last = s[S_X3_ERROR_LAST];
+                double over = py_max(py_max(-last, -x3_error), 0.0);
+                double under = py_max(py_max(last, x3_error), 0.0);
+                margin_hi = c[C_MISS_MARGIN] * over / h * w;
+                margin_lo = c[C_MISS_MARGIN] * under / h * w;
+            }
             u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, predictor_gap / h,
-                        u_app, gain_error, uncertainty);
+                        u_app, gain_error, uncertainty, margin_hi, margin_lo);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
         }
@@ -674,6 +692,7 @@ double ehss_ctrl_step(const double *c, double *s)
     if (constrained) {
         s[S_D3_STEP] = D[2] - s[S_D3_LAST];
         s[S_D3_LAST] = D[2];
+        s[S_X3_ERROR_LAST] = x3_error;
         double lam_u = c[C_LAM3];
         s[S_NEEDS_U] = !(lam_u * c[C_U_LO] <= alpha[2] && alpha[2] <= lam_u * c[C_U_HI]);
     }
