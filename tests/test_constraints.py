@@ -111,7 +111,7 @@ def test_a_tight_bound_holds_and_tracking_survives(reference, bound, order) -> N
 
 
 PROPERTY = settings(
-    max_examples=25,
+    max_examples=500,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow],
@@ -132,11 +132,22 @@ def _inside(reference, bound, factor, seed, order) -> None:
 
 
 @PROPERTY
-@given(bound=st.sampled_from(("c_y", "c_v", "c_u")), **CASES)
+@given(bound=st.sampled_from((*BOUND_NAMES, "all")), **CASES)
 def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed, order):
-    """Random reference, bound (c_y, c_v or c_u), factor in [1.01, 3] and plant: every
-    sample of y, v, p_L, u inside."""
-    _inside(reference, bound, factor, seed, order)
+    """Random reference, bound (each alone or all four), factor in [1.01, 3], plant and
+    order, 1 s: every sample of y, v, p_L, u inside; at >= 1.05x the mean error within 2x
+    of the slack-bound one, below it bounded. c_p and all four joined c_y, c_v and c_u here
+    in session 18, when the grid of plants 0-999 (280 000 runs at seven factors) and 8000
+    random c_p and all-four draws held (docs/constraints.md, "The miss margin")."""
+    r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order)
+    assert r.error is None
+    margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+    assert max(margins.values()) < 1.0, margins
+    mu = r.indices(STEADY).mu_e
+    if factor >= 1.05:
+        assert mu <= 2.0 * mu_slack, (mu, mu_slack)
+    else:
+        assert mu < 0.1 * np.max(np.abs(r.y_d)), mu
 
 
 @pytest.mark.parametrize("rng_seed", [7, 8])
