@@ -158,9 +158,9 @@ def test_pressure_bound_holds_on_random_draws(rng_seed) -> None:
     0.9789 c_p (0.9772 and 0.9761 before session 18's miss margin); of 1000 draws of each of
     seeds 7-10 none reaches c_p (largest 0.9789; 0.9808 before the margin)
     since the input gain's spread (session 16), 1 of seed 10's, by 0.11 %, before it. c_p
-    is not in the hypothesis property test because its guarantee is measured, not proven
-    (docs/constraints.md, "Where the guarantee ends"): before the valve-gain estimate 1, 1,
-    2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled; without
+    joined the hypothesis property test only in session 18; its guarantee is measured, not
+    proven (docs/constraints.md, "Where the guarantee ends"): before the valve-gain estimate
+    1, 1, 2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled; without
     the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and before the
     one-sided correction 9 of seed 7's, by up to 6.4 %."""
     rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
@@ -404,11 +404,11 @@ def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
 def test_the_miss_margin_holds_the_swings_of_the_start(seed, worst_without) -> None:
     """`multisine`, all four bounds at 1.5x, Jacobi: the runs that reached c_p on the design
     of session 17 (plant 630, held out until then, and plant 295 with the spread's weight
-    at 0.01). In the catch-up from rest p_L swings from +0.9 to -0.5 c_p and back within
-    about 10 ms, and the delay predictor misses by 2-5 % of the band, one way and then the
-    other. With each edge held a further the larger of the last two misses that point away
-    from it, in proportion to x3's move (docs/constraints.md, "The miss margin"): inside
-    (0.985 and 0.969 c_p); without it (0) 1.0211 and 1.0009 c_p."""
+    at 0.01). In the catch-up from rest p_L swings from +0.92 to -0.43 c_p and back within
+    about 10 ms, and over the rise the delay predictor misses by up to 2.6 % of the band,
+    one way and then the other. With each edge held a further the larger of the last two
+    misses that point away from it, in proportion to x3's move (docs/constraints.md, "The
+    miss margin"): inside (0.985 and 0.969 c_p); without it (0) 1.0211 and 1.0009 c_p."""
     runs = with_and_without("miss_margin", 0.0, "multisine", "all", 1.5, seed, "jacobi")
     worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().miss_margin] < 1.0 < worst[0.0], worst
