@@ -99,15 +99,20 @@ def test_a_tight_bound_holds_and_tracking_survives(reference, bound, order) -> N
     is at most twice the slack-bound error; at 1.01x the loop stays bounded."""
     for seed in (0, 1):
         for factor in (1.05, 1.01):
-            r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order)
-            assert r.error is None
-            margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
-            assert max(margins.values()) < 1.0, (seed, factor, margins)
-            mu = r.indices(STEADY).mu_e
-            if factor >= 1.05:
-                assert mu <= 2.0 * mu_slack, (seed, factor, mu, mu_slack)
-            else:
-                assert mu < 0.1 * np.max(np.abs(r.y_d)), (seed, factor, mu)
+            _assert_the_bars(*tight_run(reference, bound, factor, seed, order), factor)
+
+
+def _assert_the_bars(r, bounds, mu_slack, factor) -> None:
+    """Issue 9's bars on one tight run: no sample of y, v, p_L, u reaches its bound; at
+    >= 1.05x the mean error at most twice the slack-bound one, below it bounded."""
+    assert r.error is None
+    margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
+    assert max(margins.values()) < 1.0, (factor, margins)
+    mu = r.indices(STEADY).mu_e
+    if factor >= 1.05:
+        assert mu <= 2.0 * mu_slack, (factor, mu, mu_slack)
+    else:
+        assert mu < 0.1 * np.max(np.abs(r.y_d)), (factor, mu)
 
 
 PROPERTY = settings(
@@ -139,15 +144,7 @@ def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed
     of the slack-bound one, below it bounded. c_p and all four joined c_y, c_v and c_u here
     in session 18, when the grid of plants 0-999 (280 000 runs at seven factors) and 8000
     random c_p and all-four draws held (docs/constraints.md, "The miss margin")."""
-    r, bounds, mu_slack = tight_run(reference, bound, factor, seed, order)
-    assert r.error is None
-    margins = bound_margins(r.y, r.v, r.p_L, r.u, bounds)
-    assert max(margins.values()) < 1.0, margins
-    mu = r.indices(STEADY).mu_e
-    if factor >= 1.05:
-        assert mu <= 2.0 * mu_slack, (mu, mu_slack)
-    else:
-        assert mu < 0.1 * np.max(np.abs(r.y_d)), mu
+    _assert_the_bars(*tight_run(reference, bound, factor, seed, order), factor)
 
 
 @pytest.mark.parametrize("rng_seed", [7, 8])

@@ -811,17 +811,18 @@ class Backstepping(Controller):
                     q = G / self.lead_trust
                     signed /= 1.0 + q * q
                     lead -= signed
-                # Under a delay the lead's delay share (insurance for the delay predictor's
-                # error in a swing) in proportion to x3's move over the last sample (x3 is
-                # this sample's prediction, x3_pred_last the last one's), in full from
-                # move_scale: a hold keeps its band.
+                # Under a delay, x3's move over the last sample (x3 is this sample's
+                # prediction, x3_pred_last the last one's) over move_scale, at most 1 (1 with
+                # move_scale = 0): it weighs the lead's delay share (insurance for the delay
+                # predictor's error in a swing) and the miss margin; a hold keeps its band.
+                move = 1.0
                 if self.move_scale > 0.0 and self.sample_delay:
-                    w = 0.0
+                    move = 0.0
                     if prev is not None:
-                        w = abs(x3 - x3_pred_last) / self.move_scale
-                        if w > 1.0:
-                            w = 1.0
-                    lead -= (lead_full - one_sample) * (1.0 - w)
+                        move = abs(x3 - x3_pred_last) / self.move_scale
+                        if move > 1.0:
+                            move = 1.0
+                    lead -= (lead_full - one_sample) * (1.0 - move)
                 # The NDO's lag behind a ramping disturbance: its slope is Dhat_3's change
                 # over the last two samples, limited (minmod) so that an alternating one
                 # gives none.
@@ -839,21 +840,14 @@ class Backstepping(Controller):
                 # Under a delay, in a swing, the predictor's miss reverses (docs/constraints.md,
                 # "The miss margin"): the correction covers a miss that persists, and each
                 # edge is held a further miss_margin times the larger of the last two misses
-                # that point away from it, in proportion to x3's move over the last sample
-                # (this sample's prediction against the last one's; in full from move_scale,
-                # as the lead's delay share); a hold keeps its band.
+                # that point away from it, weighted by x3's move as the lead's delay share.
                 margin_hi = margin_lo = 0.0
                 if self.miss_margin > 0.0 and self.sample_delay and prev is not None:
-                    w = 1.0
-                    if self.move_scale > 0.0:
-                        w = abs(x3 - x3_pred_last) / self.move_scale
-                        if w > 1.0:
-                            w = 1.0
                     last = self._x3_error_last
                     over = max(-last, -x3_error, 0.0)  # measured below predicted: the top
                     under = max(last, x3_error, 0.0)
-                    margin_hi = self.miss_margin * over / self.h * w
-                    margin_lo = self.miss_margin * under / self.h * w
+                    margin_hi = self.miss_margin * over / self.h * move
+                    margin_lo = self.miss_margin * under / self.h * move
                 u = self._barrier(
                     2,
                     x3,

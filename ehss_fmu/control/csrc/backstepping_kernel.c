@@ -618,16 +618,17 @@ double ehss_ctrl_step(const double *c, double *s)
                 signed_share /= 1.0 + q * q;
                 lead -= signed_share;
             }
-            /* the delay's share of the lead in proportion to x3's move over the last sample
-               (this sample's prediction against the last one's), in full from move_scale:
-               a hold keeps its band */
+            /* under a delay, x3's move over the last sample (this sample's prediction
+               against the last one's) over move_scale, at most 1 (1 with move_scale 0): it
+               weighs the lead's delay share and the miss margin; a hold keeps its band */
+            double move = 1.0;
             if (c[C_MOVE_SCALE] > 0.0 && c[C_SAMPLE_DELAY] != 0.0) {
-                double w = 0.0;
+                move = 0.0;
                 if (had_prev) {
-                    w = fabs(x3 - x3_pred_last) / c[C_MOVE_SCALE];
-                    if (w > 1.0) w = 1.0;
+                    move = fabs(x3 - x3_pred_last) / c[C_MOVE_SCALE];
+                    if (move > 1.0) move = 1.0;
                 }
-                lead -= (lead_full - one_sample) * (1.0 - w);
+                lead -= (lead_full - one_sample) * (1.0 - move);
             }
             /* the NDO's lag behind a ramping disturbance: Dhat_3's change, minmod of the
                last two samples */
@@ -646,19 +647,14 @@ double ehss_ctrl_step(const double *c, double *s)
             }
             /* the miss margin: under a delay, in a swing, the predictor's miss reverses; each
                edge held a further miss_margin times the larger of the last two misses that
-               point away from it, in proportion to x3's move over the last sample */
+               point away from it, weighted by x3's move as the lead's delay share */
             double margin_hi = 0.0, margin_lo = 0.0;
             if (c[C_MISS_MARGIN] > 0.0 && c[C_SAMPLE_DELAY] != 0.0 && had_prev) {
-                double w = 1.0;
-                if (c[C_MOVE_SCALE] > 0.0) {
-                    w = fabs(x3 - x3_pred_last) / c[C_MOVE_SCALE];
-                    if (w > 1.0) w = 1.0;
-                }
                 double last = s[S_X3_ERROR_LAST];
                 double over = py_max(py_max(-last, -x3_error), 0.0);
                 double under = py_max(py_max(last, x3_error), 0.0);
-                margin_hi = c[C_MISS_MARGIN] * over / h * w;
-                margin_lo = c[C_MISS_MARGIN] * under / h * w;
+                margin_hi = c[C_MISS_MARGIN] * over / h * move;
+                margin_lo = c[C_MISS_MARGIN] * under / h * move;
             }
             u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, predictor_gap / h,
                         u_app, gain_error, uncertainty, margin_hi, margin_lo);
