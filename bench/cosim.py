@@ -501,6 +501,8 @@ def plant_accuracy(stop: float) -> dict[str, float]:
     """Max error / range over (y, v, p_L) of the closed loop's plant against Radau."""
     from scipy.integrate import solve_ivp
 
+    from ehss_fmu.control.factory import make_controller
+    from ehss_fmu.control.gains import rig_gains
     from ehss_fmu.loop import constraint_stress, simulate
     from ehss_fmu.model.params import PAPER_DISTURBANCE, RIG_SENSORS
     from ehss_fmu.model.plant import PlantModel, rhs, rig_plant, valve_opening
@@ -511,9 +513,10 @@ def plant_accuracy(stop: float) -> dict[str, float]:
         if scenario == "stress":
             run = constraint_stress("ndo_anc", stop)
             model = PlantModel(disturbance=PAPER_DISTURBANCE)
-        elif scenario == "rig sine":  # spool, Stribeck friction, noisy sensors
+        elif scenario == "rig sine":  # spool, Stribeck friction, noisy sensors, rig gains
             model = rig_plant(0)
-            run = simulate("ndo_anc", "sine", stop, plant=model, sensors=RIG_SENSORS)
+            ctrl = make_controller("ndo_anc", rig_gains("ndo_anc"), velocity_source="estimated")
+            run = simulate(ctrl, "sine", stop, plant=model, sensors=RIG_SENSORS)
         else:
             run = simulate("ndo_anc", scenario, stop)
             model = PlantModel()

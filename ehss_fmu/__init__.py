@@ -4,4 +4,10 @@ The core (this package) is pure Python + numpy: plant, references, controllers a
 in-process closed loop. The FMU wrappers, SSP files and the fmpy master build on it.
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    # One source for the number: pyproject.toml, through the installed metadata.
+    __version__ = version("ehss-fmu")
+except PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from . import __version__
 from .control.gains import ALGORITHMS
 from .cosim import stepper
 from .cosim.crosscheck import write_artefacts
@@ -22,9 +23,11 @@ from .experiment import ORDERS, STEADY_FROM, STOP_TIME
 from .fmi.build import build_command
 from .fmi.generate import generate_command
 from .signals import SIGNALS
+from .study import actuator
 from .study.compare import compare_command
 from .study.constraints import constraints_command
 from .study.main_job import DEFAULT_OUT, run_main_job
+from .study.main_job import SCENARIOS as RUN_SCENARIOS
 from .study.rig import rig_command
 from .study.sweep import METRICS, parse_value, sweep_command
 from .study.tuning import RULES, SCENARIOS, tune_command
@@ -38,6 +41,11 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key.strip(), parse_value(raw)
 
 
+def _names(choices: tuple[str, ...] | list[str]) -> str:
+    """``a, b, c`` for a help text (argparse's ``%`` escaped)."""
+    return ", ".join(choices).replace("%", "%%")
+
+
 def _study_options(p: argparse.ArgumentParser) -> None:
     """Options ``compare`` and ``sweep`` share: steady part and cluster."""
     p.add_argument(
@@ -45,20 +53,74 @@ def _study_options(p: argparse.ArgumentParser) -> None:
         type=float,
         default=STEADY_FROM,
         metavar="SECONDS",
-        help="start of the steady part the indices are computed over",
+        help="start of the steady part the indices are computed over [s] (default: %(default)s)",
     )
+    _cluster_options(p)
+
+
+def _cluster_options(p: argparse.ArgumentParser) -> None:
+    """Where a study runs: local Dask workers or the user's scheduler."""
     p.add_argument(
         "--scheduler",
         default=None,
         metavar="ADDRESS",
-        help="run on this Dask cluster (tcp://host:8786) instead of local workers",
+        help="run on this Dask cluster (tcp://host:8786) instead of local workers "
+        "(default: a local cluster)",
     )
     p.add_argument(
         "--workers",
         type=int,
         default=None,
+        metavar="N",
         help="local single-threaded worker processes (default: all cores)",
     )
+
+
+def _plant_draw_options(p: argparse.ArgumentParser, what: str) -> None:
+    """Duration, uncertainty and seed of the plants a study draws."""
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=STOP_TIME,
+        metavar="SECONDS",
+        help=f"simulated time of each run [s] (default: %(default)s){what}",
+    )
+    p.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.1,
+        metavar="FRACTION",
+        help="plant parameters drawn within +-FRACTION of nominal (0.1 = +-10 %%; "
+        "0 = the nominal plant) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the first plant draw; run k uses seed + k (default: %(default)s)",
+    )
+
+
+def _out_option(p: argparse.ArgumentParser, default: Path, what: str) -> None:
+    p.add_argument(
+        "--out", type=Path, default=default, metavar="DIR",
+        help=f"{what} (default: %(default)s)",
+    )  # fmt: skip
+
+
+def _build_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--build", type=Path, default=DEFAULT_OUT, metavar="DIR",
+        help="where the FMUs are built, rebuilt when their sources changed "
+        "(default: %(default)s)",
+    )  # fmt: skip
+
+
+def _list_option(p: argparse.ArgumentParser, name: str, default: str, names: tuple) -> None:
+    p.add_argument(
+        f"--{name}", default=default, metavar="A,B,...",
+        help=f"comma-separated, of: {_names(names)} (default: %(default)s)",
+    )  # fmt: skip
 
 
 #: ``ehss compare`` options of the paper's scenario that the rig scenario does not take.
@@ -66,60 +128,127 @@ PAPER_ONLY = ("references", "duration", "uncertainty", "seed", "runs", "via", "s
               "build", "constraints")  # fmt: skip
 
 
+#: ``ehss compare`` options that only the actuator map takes.
+ACTUATOR_ONLY = ("valves", "zetas", "declared")
+#: The default draws of the in-process scenarios (``--test``).
+TEST_DEFAULT = {"rig": "2000-2019", "actuator": actuator.DEFAULT_TEST}
+
+
 def _check_compare_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse options that the chosen ``compare`` scenario would ignore."""
-    if args.scenario == "rig":
-        given = [n for n in PAPER_ONLY if getattr(args, n) != parser.get_default(n)]
+    if args.scenario in ("rig", "actuator"):
+        takes = (
+            PAPER_ONLY
+            if args.scenario == "rig"
+            else tuple(n for n in PAPER_ONLY if n != "references")
+        )
+        given = [n for n in takes if getattr(args, n) != parser.get_default(n)]
+        if args.scenario == "rig":
+            given += [n for n in ACTUATOR_ONLY if getattr(args, n) != parser.get_default(n)]
         if given:
             names = ", ".join("--" + n.replace("_", "-") for n in given)
-            parser.error(f"--scenario rig takes --test, --controllers, --workers, --scheduler "
-                         f"and --out; not {names}")  # fmt: skip
-    elif args.test != parser.get_default("test"):
-        parser.error("--test applies to --scenario rig only (the paper's scenario: --seed, --runs)")
+            extra = "--references, --valves, --zetas, --declared, " * (args.scenario == "actuator")
+            parser.error(f"--scenario {args.scenario} takes --test, --controllers, {extra}"
+                         f"--workers, --scheduler and --out; not {names}")  # fmt: skip
+        if args.test is None:
+            args.test = TEST_DEFAULT[args.scenario]
+        return
+    if args.test is not None:
+        parser.error("--test applies to --scenario rig and actuator only (the paper's "
+                     "scenario: --seed, --runs)")  # fmt: skip
+    given = [n for n in ACTUATOR_ONLY if getattr(args, n) != parser.get_default(n)]
+    if given:
+        parser.error(f"--{given[0]} applies to --scenario actuator only")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ehss`` console script."""
+def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
+    """The ``ehss`` parser and its ``compare`` subparser (for the scenario checks)."""
     parser = argparse.ArgumentParser(prog="ehss", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"ehss-fmu {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("build", help="build plant.fmu, controller.fmu and ehss.ssp")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    _out_option(p, DEFAULT_OUT, "folder for plant.fmu, controller.fmu, ehss.ssp, ehss_rig.ssp")
     p.add_argument(
         "--link-libpython",
         action="store_true",
         help="no-op, kept for old scripts: every build runs in native hosts (docs/hosts.md)",
     )
     p = sub.add_parser("run", help="the main job: run the SSP, print indices, write CSV + PNG")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    p.add_argument("--algorithm", default="ndo_anc")
-    p.add_argument("--reference", default="arctan_sine")
-    p.add_argument("--stop-time", type=float, default=STOP_TIME)
+    _out_option(p, DEFAULT_OUT, "folder of the FMUs (rebuilt when stale), the CSV and the PNG")
     p.add_argument(
-        "--scenario", default="nominal", help="nominal, uncertain (+-10 %%) or rig (docs/rig.md)"
-    )
-    p.add_argument("--order", default="jacobi", choices=ORDERS)
-    p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE")
+        "--algorithm", default="ndo_anc", choices=ALGORITHMS,
+        help=f"controller: {_names(ALGORITHMS)} (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--reference", default="arctan_sine", choices=tuple(SIGNALS),
+        help=f"reference signal y_d: {_names(tuple(SIGNALS))} (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--stop-time", type=float, default=STOP_TIME, metavar="SECONDS",
+        help="simulated time [s] (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--scenario", default="nominal", choices=RUN_SCENARIOS,
+        help="nominal plant, uncertain (+-10 %% and disturbances) or rig (docs/rig.md) "
+        "(default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--order", default="jacobi", choices=ORDERS,
+        help="co-simulation order: jacobi (the command reaches the plant one sample later, "
+        "as libcosim) or gauss_seidel (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--set", action="append", default=[], metavar="COMP.VAR=VALUE",
+        help="set an FMU variable, e.g. plant.m=22 or controller.ndo_anc.valve_omega=400 "
+        "(repeatable; default: none)",
+    )  # fmt: skip
     p = compare = sub.add_parser(
         "compare", help="the paper's comparison: tables, figures, report.md"
     )
-    p.add_argument("--out", type=Path, default=Path("results"))
-    p.add_argument("--build", type=Path, default=DEFAULT_OUT, help="where the FMUs are built")
-    p.add_argument("--references", default=",".join(SIGNALS))
-    p.add_argument("--controllers", default=",".join(ALGORITHMS))
-    p.add_argument("--duration", type=float, default=STOP_TIME)
-    p.add_argument("--uncertainty", type=float, default=0.1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--runs", type=int, default=1, help="Monte Carlo plants per pair")
+    _out_option(p, Path("results"), "folder for the tables, figures and report.md")
+    _build_option(p)
+    _list_option(p, "references", ",".join(SIGNALS), tuple(SIGNALS))
+    _list_option(p, "controllers", ",".join(ALGORITHMS), ALGORITHMS)
+    _plant_draw_options(p, "")
+    p.add_argument(
+        "--runs", type=int, default=1, metavar="N",
+        help="Monte Carlo plants per controller and reference (default: %(default)s)",
+    )  # fmt: skip
     _study_options(p)
-    p.add_argument("--via", default="fmu", choices=("fmu", "core"))
+    p.add_argument(
+        "--via", default="fmu", choices=("fmu", "core"),
+        help="fmu: through the FMUs and our master; core: the in-process loop, the same "
+        "numbers (default: %(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--scenario",
         default="paper",
-        choices=("paper", "rig"),
-        help="rig: the paper's experiments on the virtual rig (docs/rig.md), Monte Carlo "
-        "over the --test draws with the rig gains (in-process)",
+        choices=("paper", "rig", "actuator"),
+        help="paper: the paper's simulations; rig: its experiments on the virtual rig "
+        "(docs/rig.md), Monte Carlo over the --test draws with the rig gains; actuator: "
+        "the robustness map over real and declared servo valves (docs/actuator.md); rig "
+        "and actuator run in-process (default: %(default)s)",
     )
-    p.add_argument("--test", default="2000-2019", metavar="SEEDS", help="rig draws")
+    p.add_argument(
+        "--test", default=None, metavar="SEEDS",
+        help="draws, e.g. 2000-2019 or 1,5 (--scenario rig or actuator only; default: "
+        f"{TEST_DEFAULT['rig']} for rig, {TEST_DEFAULT['actuator']} for actuator)",
+    )  # fmt: skip
+    p.add_argument(
+        "--valves", default="ideal,500,300,200,150,100,64,45,30", metavar="HZ,...",
+        help="real servo valves' natural frequencies [Hz], 'ideal' = no valve dynamics "
+        "(--scenario actuator only; default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--zetas", default="0.5,0.7,1.0", metavar="Z,...",
+        help="real servo valves' damping ratios [1] (--scenario actuator only; default: "
+        "%(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--declared", default=",".join(actuator.DECLARED), metavar="M,...",
+        help=f"what the controllers are told about the valve, of: {_names(actuator.DECLARED)} "
+        "(--scenario actuator only; default: %(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--constraints",
         action="store_true",
@@ -129,50 +258,86 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser(
         "sweep", help="cases (a grid of --set values or a CSV) x references x seeds: one CSV"
     )
-    p.add_argument("--out", type=Path, default=Path("results/sweep"))
-    p.add_argument("--build", type=Path, default=DEFAULT_OUT, help="where the FMUs are built")
+    _out_option(p, Path("results/sweep"), "folder for sweep.csv and its figure")
+    _build_option(p)
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="COMP.VAR=V1,V2,...",
-        help="a swept FMU parameter (repeat: every combination)",
+        help="a swept FMU parameter (repeat: every combination; default: none)",
     )
-    p.add_argument("--cases", type=Path, default=None, help="CSV: header of names, row per case")
-    p.add_argument("--references", default="sine")
-    p.add_argument("--controllers", default="ndo_anc")
-    p.add_argument("--duration", type=float, default=STOP_TIME)
-    p.add_argument("--uncertainty", type=float, default=0.1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--runs", type=int, default=1, help="plants (seeds) per case")
-    p.add_argument("--metric", default="mu_e", choices=METRICS, help="index in the figure")
+    p.add_argument(
+        "--cases", type=Path, default=None, metavar="CSV",
+        help="instead of --set: a CSV with a header of COMP.VAR names and a row per case "
+        "(default: none)",
+    )  # fmt: skip
+    _list_option(p, "references", "sine", tuple(SIGNALS))
+    _list_option(p, "controllers", "ndo_anc", ALGORITHMS)
+    _plant_draw_options(p, "")
+    p.add_argument(
+        "--runs", type=int, default=1, metavar="N",
+        help="plants (seeds) per case (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--metric", default="mu_e", choices=METRICS,
+        help=f"index shown in the figure: {_names(METRICS)} (default: %(default)s)",
+    )  # fmt: skip
     _study_options(p)
     p = sub.add_parser(
         "tune", help="tune every controller on training draws, judge on disjoint test draws"
     )
-    p.add_argument("--out", type=Path, default=Path("results/tune"))
-    p.add_argument("--scenario", default="family", choices=tuple(SCENARIOS))
-    p.add_argument("--controllers", default=",".join(ALGORITHMS))
-    p.add_argument("--train", default="100-107", metavar="SEEDS", help="e.g. 100-107 or 1,5")
-    p.add_argument("--test", default="1000-1019", metavar="SEEDS", help="disjoint from --train")
-    p.add_argument("--budget", type=int, default=30, help="candidate evaluations per controller")
-    p.add_argument("--rule", default="worst", choices=RULES, help="cost over draws: worst or mean")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS")
-    p.add_argument("--workers", type=int, default=None)
+    _out_option(p, Path("results/tune"), "folder for report.md, runs.csv and gains.json")
+    p.add_argument(
+        "--scenario", default="family", choices=tuple(SCENARIOS),
+        help=f"draws to tune on: {_names(tuple(SCENARIOS))} (docs/tuning.md; "
+        "default: %(default)s)",
+    )  # fmt: skip
+    _list_option(p, "controllers", ",".join(ALGORITHMS), ALGORITHMS)
+    p.add_argument(
+        "--train", default="100-107", metavar="SEEDS",
+        help="training draws, e.g. 100-107 or 1,5 (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--test", default="1000-1019", metavar="SEEDS",
+        help="test draws, disjoint from --train (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--budget", type=int, default=30, metavar="N",
+        help="candidate evaluations per controller (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--rule", default="worst", choices=RULES,
+        help=f"cost over the training draws: {_names(RULES)} (default: %(default)s)",
+    )  # fmt: skip
+    _cluster_options(p)
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
-    p.add_argument("folder", nargs="?", type=Path, default=DEFAULT_OUT)
+    p.add_argument(
+        "folder", nargs="?", type=Path, default=DEFAULT_OUT,
+        help="folder with plant.fmu, controller.fmu and ehss.ssp (default: %(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--reference",
         type=Path,
         default=None,
+        metavar="DIR",
         help="folder with <model>_in.csv, _ref.csv, _ref.opt to cross-check against "
         "(default: those beside the FMUs)",
     )
     p = sub.add_parser(
         "generate", help="regenerate ssp/ and the docs' variable tables from the core"
     )
-    p.add_argument("--root", type=Path, default=Path("."))
+    p.add_argument(
+        "--root", type=Path, default=Path("."), metavar="DIR",
+        help="the source tree holding ssp/ and docs/ (default: %(default)s, the current folder)",
+    )  # fmt: skip
     p.add_argument("--check", action="store_true", help="only report stale files")
+    return parser, compare
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ehss`` console script."""
+    parser, compare = build_parser()
     args = parser.parse_args(argv)
     if args.command == "build":
         if args.link_libpython:
@@ -202,6 +367,19 @@ def main(argv: list[str] | None = None) -> int:
         return validate(args.folder, reference=args.reference)
     if args.command == "compare":
         _check_compare_options(compare, args)
+    if args.command == "compare" and args.scenario == "actuator":
+        refs = args.references.split(",")
+        return actuator.actuator_command(
+            args.out,
+            args.test,
+            args.controllers.split(","),
+            None if refs == list(SIGNALS) else refs,
+            args.valves,
+            args.zetas,
+            args.declared,
+            args.workers,
+            args.scheduler,
+        )
     if args.command == "compare" and args.scenario == "rig":
         return rig_command(
             args.out, args.test, args.controllers.split(","), args.workers, args.scheduler

@@ -60,6 +60,7 @@ def simulate(
     bound_schedule: Callable[[float], Bounds] | None = None,
     velocity_source: str = "measured",
     sensors: SensorParams | None = None,
+    stop_beyond: float | None = None,
 ) -> RunResult:
     """Run the sampled closed loop from t = 0 to ``t_end`` [s] with period ``h`` [s].
 
@@ -88,13 +89,19 @@ def simulate(
     sensors : SensorParams, optional
         Feed the controller the measured y_m, p_L_m of these sensors (module
         docstring); None (the default): the true y, p_L.
+    stop_beyond : float, optional
+        End the run once the true y, v or p_L is more than this multiple (> 1) of its
+        bound: a diverging run, told apart without integrating its growth (which costs
+        the plant's step-size control most of the time). None (the default): never.
 
-    A run whose plant state stops being finite ends early; ``error`` then says why and
-    the series hold the samples up to that point.
+    A run whose plant state stops being finite, or leaves ``stop_beyond`` times a bound,
+    ends early; ``error`` then says why and the series hold the samples up to that point.
     """
     check_order(order)
     if not (t_end > 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end = {t_end!r} s must be positive and finite")
+    if stop_beyond is not None and not (stop_beyond > 1.0 and math.isfinite(stop_beyond)):
+        raise ValueError(f"stop_beyond = {stop_beyond!r} must be a finite factor > 1")
     ref = make_reference(reference) if isinstance(reference, str) else reference
     bounds = bounds or Bounds()
     if isinstance(controller, str):
@@ -158,6 +165,10 @@ def simulate(
         u_prev = u_k
         if k == n:
             break
+        if stop_beyond is not None and _beyond(x, bounds, stop_beyond):
+            error = f"a state left {stop_beyond:g} times its bound at t = {t:.4f} s"
+            k_done = k
+            break
         try:
             plant_block.step(t, h, u_apply)
         except FloatingPointError as exc:
@@ -182,6 +193,14 @@ def simulate(
         columns["plant.y_m"] = measured[:, 0]
         columns["plant.p_L_m"] = measured[:, 1]
     return RunResult(structured(columns), error=error, bounds=bounds.as_tuple())
+
+
+def _beyond(x: Sequence[float], bounds: Bounds, factor: float) -> bool:
+    """Whether y, v or p_L of the state ``x`` lies outside ``factor`` times its interval."""
+    return any(
+        not (factor * lo <= value <= factor * hi)
+        for value, (lo, hi) in zip(x[:3], bounds.intervals()[:3], strict=True)
+    )
 
 
 #: The constraint stress scenario: tight velocity bound, plant started off the reference.

@@ -8,12 +8,14 @@ import math
 import os
 import signal
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from distributed import Client, get_task_stream
 
 from ehss_fmu.cosim.master import run_ssp
+from ehss_fmu.study import progress as progress_module
 from ehss_fmu.study.compare import (
     Job,
     RunSummary,
@@ -185,10 +187,30 @@ def test_bad_options_are_named(tmp_path: Path) -> None:
 
 def test_progress_in_logs_is_a_line_per_tenth() -> None:
     stream = io.StringIO()
-    progress = Progress("runs", stream, total=37)
+    progress = Progress("runs", stream, total=37, delay=0.0)
     for done in range(1, 38):
         progress(done / 37)
     lines = stream.getvalue().splitlines()
     assert len(lines) == 10
     assert lines[0].startswith("runs:  10.8 % (4/37)") and "ETA" in lines[0]
     assert lines[-1].startswith("runs: 100.0 % (37/37)")
+
+
+def test_a_short_job_shows_no_progress_and_the_eta_excludes_set_up(monkeypatch) -> None:
+    """A job done within the delay prints nothing; the clock starts at the first report."""
+    stream = io.StringIO()
+    progress = Progress("simulating", stream)
+    for k in range(51):
+        progress(k / 50)
+    assert stream.getvalue() == ""  # 51 calls within microseconds: below the 2 s delay
+    # Set-up took 30 s before the first report; stepping then runs 1 s per 10 %.
+    times = iter([30.0] + [30.0 + k for k in range(1, 11)])
+    monkeypatch.setattr(progress_module, "time", SimpleNamespace(perf_counter=lambda: next(times)))
+    progress = Progress("simulating", stream, delay=2.0)
+    for k in range(11):
+        progress(k / 10)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "simulating:  20.0 % after 2.0 s, ETA 8.0 s"
+    assert len(lines) == 9 and lines[-1].startswith("simulating: 100.0 % after 10.0 s")
+    with pytest.raises(ValueError, match="delay = -1"):
+        Progress("x", stream, delay=-1)

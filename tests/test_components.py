@@ -260,7 +260,8 @@ def test_valve_gain_spread_factor_is_the_posterior_over_the_prior_deviation() ->
 
 def test_the_spread_weight_sets_the_trust_and_the_prior_only_the_mean() -> None:
     """With little information (an alternation of +-2 mV for 0.3 s: S about 0.024 samples
-    of a 1 V third difference, as on plant 40 in docs/constraints.md) a prior of 0.01
+    of a 1 V third difference, as on plant 40 in docs/constraints.md, "The valve-gain
+    estimate's prior") a prior of 0.01
     holds r_hat at 0.858 on a plant of gain 0.8, a prior of 0.001 lets it read 0.808. The
     spread's weight changes the factor, sqrt(W / (W + S)), and nothing of r_hat; W = 0
     switches the spread off (factor 0) and leaves the estimate on."""

@@ -61,12 +61,13 @@ def tight_run(
 
 
 #: NDO-ANC without the input gain's spread (docs/constraints.md, "The input gain's
-#: spread") and without the miss margin that came after it ("The miss margin"): the earlier
-#: pressure-barrier terms were chosen before both (with step 1's NN, which this, as the
-#: default, no longer has) and are checked on that, since the two cover their cases too.
+#: spread") and without the miss margin ("The miss margin"): both also cover the cases of
+#: the pressure barrier's other terms (the lead, the NDO-lag term, the soft clip), so each of
+#: those terms is checked on this design, where it is still needed.
 WITHOUT_SPREAD = NDOANCGains(valve_gain_spread=0.0, miss_margin=0.0)
-#: The same with the valve-gain estimate's prior of sessions 11-16 (0.01): the lead's case
-#: needs the lead only with it (docs/constraints.md, "The valve-gain estimate's prior").
+#: The same with the valve-gain estimate's prior at 0.01 instead of 0.001: with the smaller
+#: prior r_hat leaves 1 soon enough that the lead's braking swing holds without the lead, so
+#: the lead is checked on this prior (docs/constraints.md, "The valve-gain estimate's prior").
 WITHOUT_SPREAD_FIRST_PRIOR = WITHOUT_SPREAD.replace(valve_gain_prior=0.01)
 
 
@@ -141,9 +142,10 @@ def _inside(reference, bound, factor, seed, order) -> None:
 def test_property_no_sample_reaches_a_tight_bound(reference, bound, factor, seed, order):
     """Random reference, bound (each alone or all four), factor in [1.01, 3], plant and
     order, 1 s: every sample of y, v, p_L, u inside; at >= 1.05x the mean error within 2x
-    of the slack-bound one, below it bounded. c_p and all four joined c_y, c_v and c_u here
-    in session 18, when the grid of plants 0-999 (280 000 runs at seven factors) and 8000
-    random c_p and all-four draws held (docs/constraints.md, "The miss margin")."""
+    of the slack-bound one, below it bounded: the two bars of docs/constraints.md, "The
+    guarantee". The grid behind it (each bound alone and all four at seven factors on plants
+    0-1299, 364 000 runs) has no run that breaks either (docs/constraints.md, "The grid on
+    random plants")."""
     _assert_the_bars(*tight_run(reference, bound, factor, seed, order), factor)
 
 
@@ -152,32 +154,24 @@ def test_pressure_bound_holds_on_random_draws(rng_seed) -> None:
     """200 c_p draws as the property tests draw them (``loop.constraint_draws``): none
     reaches c_p. Seed 7's draws are those the pressure barrier's lead and the NDO-lag term
     were designed on, seed 8's played no part in them. Measured: largest 0.9782 and
-    0.9789 c_p (0.9772 and 0.9761 before session 18's miss margin); of 1000 draws of each of
-    seeds 7-10 none reaches c_p (largest 0.9789; 0.9808 before the margin)
-    since the input gain's spread (session 16), 1 of seed 10's, by 0.11 %, before it. c_p
-    joined the hypothesis property test only in session 18; its guarantee is measured, not
-    proven (docs/constraints.md, "Where the guarantee ends"): before the valve-gain estimate
-    1, 1, 2 and 3 of 1000 did, by up to 24 % on plants whose pressure loop limit-cycled; without
-    the lead (``curvature = 0``) 3 of each 200 did, by up to 1.1 % and 2.9 %, and before the
-    one-sided correction 9 of seed 7's, by up to 6.4 %."""
+    0.9789 c_p; of 1000 draws of each of seeds 7-10 none reaches c_p (largest 0.9789;
+    docs/constraints.md, "Random draws"). The guarantee is measured, not proven
+    ("Where the guarantee ends"): without the valve-gain estimate, the input gain's spread,
+    the lead or the one-sided correction such draws do reach c_p (docs/constraints.md, "The
+    design of the constraint layer")."""
     rows = constraint_draws("c_p", draws=200, rng_seed=rng_seed)
     assert all(r["error"] is None for r in rows)
     assert max(r["m_p_L"] for r in rows) < 1.0, max(rows, key=lambda r: r["m_p_L"])
 
 
 def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
-    """The case that was the worst of 1000 draws before the lead (sine, c_p 2.14x, plant
-    40, Jacobi): the catch-up after the start from rest brakes, p_L swings from 0.97 to
-    0.13 c_p and back within 6 ms, and the Euler prediction under-predicts the rise while
-    v falls. With the one-sided second-order term p_L stays inside; without it
-    (curvature = 0) it reached 1.035 c_p at t = 81 ms when the term was chosen. Checked
-    without the input gain's spread (``WITHOUT_SPREAD``; 0.972 c_p with the term, 1.017
-    without): the spread, added later, covers this swing too (on the default gains 0.960
-    c_p with the term, 0.969 c_p without). With the estimate's prior lowered to 0.001
-    (session 17) r_hat leaves 1 sooner and the swing stays inside without the term as well
-    (0.972 / 0.975 c_p without the spread, 0.960 / 0.965 with it, then), so the term is
-    checked on the prior it was needed with (``WITHOUT_SPREAD_FIRST_PRIOR``: 0.972 / 1.017
-    c_p; the miss margin, off there too, came later)."""
+    """The lead's braking swing (sine, c_p 2.14x, plant 40, Jacobi; docs/constraints.md,
+    "The pressure barrier's lead"): the catch-up after the start from rest brakes, p_L
+    swings from 0.97 to 0.13 c_p and back within 6 ms, and the Euler prediction
+    under-predicts the rise while v falls. With the one-sided second-order term p_L stays
+    inside (0.972 c_p), without it (curvature = 0) it does not (1.017 c_p). Checked on
+    ``WITHOUT_SPREAD_FIRST_PRIOR``: the spread, the miss margin and the smaller prior each
+    cover this swing too (on the default gains 0.960 c_p with the term, 0.969 without)."""
     runs = with_and_without(
         "curvature",
         0.0,
@@ -195,22 +189,20 @@ def test_the_pressure_barrier_lead_holds_the_braking_swing() -> None:
 
 def test_the_pressure_barrier_lead_holds_on_the_design_as_shipped() -> None:
     """The lead on NDO-ANC's default gains: without it (curvature = 0) 15 of the 1000 c_p
-    draws of seed 7 reach c_p (up to 1.019 since session 18's miss margin, 1.015 before;
-    all Jacobi, in the start at t = 0.07-0.12 s), with it none. One of them, the largest in
-    session 17: `multisine`, c_p 1.49x, plant 58, Jacobi, 0.972 c_p with the lead and 1.015
-    without (docs/constraints.md, "The valve-gain estimate's prior"); 0.975 and 1.012 since
-    the miss margin."""
+    draws of seed 7 reach c_p (up to 1.019, all Jacobi, in the start at t = 0.07-0.12 s),
+    with it none. One of them: `multisine`, c_p 1.49x, plant 58, Jacobi, 0.975 c_p with the
+    lead and 1.012 without (docs/constraints.md, "The pressure barrier's lead")."""
     runs = with_and_without("curvature", 0.0, "multisine", "c_p", 1.491, 58, "jacobi", 0.6)
     worst = {value: m["p_L"] for value, (_, m) in runs.items()}
     assert worst[NDOANCGains().curvature] < 1.0 < worst[0.0], worst
 
 
 def test_the_leads_delay_share_follows_the_pressures_move() -> None:
-    """`multisine`, c_p 1.05x, plant 42, Jacobi (the worst single-bound run of the 50-plant
-    scan before): a quasi-static hold at the need, 0.952 c_p for about 40 ms. With the
-    lead's delay share in full the barrier held p_L at 0.934 c_p and the error grew to
-    0.17 mm against 2 micrometres (5.5x); weighted by x3's move over the last sample
-    (docs/constraints.md, "The lead's delay share") the hold keeps its band."""
+    """`multisine`, c_p 1.05x, plant 42, Jacobi: a quasi-static hold, where the slack-bound
+    run keeps p_L at its need (0.952 c_p) for about 40 ms. With the lead's delay share in
+    full (``lead_move`` = 0) the barrier holds p_L lower and the error is 17.3x the
+    slack-bound one; weighted by x3's move over the last sample (docs/constraints.md, "The
+    lead's delay share") the hold keeps its band (1.23x)."""
     runs = with_and_without("lead_move", 0.0, "multisine", "c_p", 1.05, 42, "jacobi")
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -220,14 +212,13 @@ def test_the_leads_delay_share_follows_the_pressures_move() -> None:
 
 @pytest.mark.parametrize(("reference", "seed"), [("sine", 246), ("multisine", 244)])
 def test_the_governors_soft_clip_keeps_the_pressure_inside_at_the_re_entry(reference, seed) -> None:
-    """All four bounds at exactly 1.01x, Jacobi: the worst runs of plants 0-299 on `sine`
-    and `multisine` with a hard clip (docs/constraints.md, "The governor's soft clip"). The
-    reference leaves the position band at its turn and re-enters it moving; a hard clip
-    switches the governor's velocity feed-forward back on in one sample, and the pressure
-    pulse that follows comes back past a tight c_p (1.004 and 1.015 c_p when the clip was
-    chosen). Clipped smoothly, p_L stays inside. Checked without the input gain's spread
-    (``WITHOUT_SPREAD``; hard clip 1.0003 and 1.0155 c_p, soft 0.977 and 0.979): the
-    spread and the miss margin, added later, cover these too (hard clip on the default
+    """All four bounds at exactly 1.01x, Jacobi: runs of plants 0-299 on `sine` and
+    `multisine` that a hard clip lets past c_p (docs/constraints.md, "The governor's soft
+    clip"). The reference leaves the position band at its turn and re-enters it moving; a
+    hard clip switches the governor's velocity feed-forward back on in one sample, and the
+    pressure pulse that follows comes back past a tight c_p. Clipped smoothly, p_L stays
+    inside. Checked on ``WITHOUT_SPREAD`` (hard clip 1.0003 and 1.0155 c_p, soft 0.977 and
+    0.979): the spread and the miss margin cover these runs too (hard clip on the default
     gains: 0.978 and 0.974 c_p)."""
     runs = with_and_without(
         "clip_zone", 0.0, reference, "all", 1.01, seed, "jacobi", base=WITHOUT_SPREAD
@@ -242,8 +233,8 @@ def test_the_delay_predictor_damps_the_start_on_a_soft_plant() -> None:
     r = 0.86 while Dhat_3 holds the rest of the gain's error at the last command. The
     start rings at the sample rate (docs/constraints.md, "The delay predictor's gain on the
     command's change"). With the command's change predicted at r_hat g_3 the ring decays
-    several times faster: RMS change of p_L per sample over 0.1-0.15 s 0.07 MPa, against 0.36 MPa
-    without."""
+    several times faster: RMS change of p_L per sample over 0.1-0.15 s 0.06 MPa, against
+    0.32 MPa without."""
     rms = {}
     for value in (1, 0):
         c = make_controller(
@@ -259,14 +250,14 @@ def test_the_delay_predictor_damps_the_start_on_a_soft_plant() -> None:
 @pytest.mark.parametrize(("reference", "seed"), [("multisine", 123), ("sine", 255)])
 def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) -> None:
     """c_y alone at 1.05x, Jacobi, on two plants of that corner of the family: without
-    the command's change at r_hat g_3 the mean error is 54x and 14x the slack-bound one
+    the command's change at r_hat g_3 the mean error is 49x and 21x the slack-bound one
     (the map's slope near c_y raises the loop gain on a loop with little margin left);
-    with it, within 2x. Inside every bound either way. Step 1's feed-forward of r'
-    (``ff_reference``, session 15) removes most of that gain by itself (1.18x and
-    0.90x without the change), so the change is checked on the feed-forward it
-    was chosen on, ``ff_reference`` = 0, for the tight and the slack-bound runs alike, and
-    with step 1's NN (``gamma_1`` = 1, dropped in session 16), with which the gain rang:
-    without the NN of step 1 neither run is above 2x without the change (1.12x, 0.95x)."""
+    with it, 0.98x and 0.94x. Inside every bound either way. Step 1's feed-forward of r'
+    (``ff_reference``) removes most of that gain by itself, and without step 1's NN neither
+    run is above 2x without the change (1.12x, 0.95x), so the change is checked on the
+    design it was chosen on: ``ff_reference`` = 0 and step 1's NN on (``gamma_1`` = 1), for
+    the tight and the slack-bound runs alike (docs/constraints.md, "The delay predictor's
+    gain on the command's change")."""
     base = NDOANCGains(ff_reference=0, gamma_1=1.0)
     runs = with_and_without("predict_change", 0, reference, "c_y", 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
@@ -276,13 +267,13 @@ def test_the_delay_predictors_gain_keeps_a_tight_c_y_within_2x(reference, seed) 
 
 @pytest.mark.parametrize("seed", [7, 254])
 def test_step_1s_feed_forward_keeps_all_four_tight_bounds_within_2x(seed) -> None:
-    """`arctan_sine`, all four bounds at 1.05x, Jacobi: two of the runs above 2x on plants
-    0-299 before session 15 (3.04x and 2.84x). Over the last tenth of each 10 Hz swing y
-    runs from 0.86 to 0.94 c_y, where the continuous design's feed-forward r' mu(r)/mu(y)
-    adds the position gain (mu'/mu) r', 116-156 1/s against k_1 = 264 1/s: added on the
-    way in, taken off on the way out (docs/constraints.md, "Step 1's feed-forward near
-    c_y"). With r' fed forward (``ff_reference``) the error decays at k_1 in y: within
-    1.5x. Inside every bound either way."""
+    """`arctan_sine`, all four bounds at 1.05x, Jacobi, plants 7 and 254. Over the last
+    tenth of each 10 Hz swing y runs from 0.86 to 0.94 c_y, where the continuous design's
+    feed-forward r' mu(r)/mu(y) adds the position gain (mu'/mu) r', 116-156 1/s against
+    k_1 = 264 1/s: added on the way in, taken off on the way out (docs/constraints.md,
+    "Step 1's feed-forward near c_y"). With that feed-forward (``ff_reference`` = 0) the
+    error is above 2x the slack-bound one (2.08x and 2.03x); with r' fed forward it decays
+    at k_1 in y: within 1.5x (1.29x). Inside every bound either way."""
     runs = with_and_without("ff_reference", 0, "arctan_sine", "all", 1.05, seed, "jacobi")
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -295,9 +286,8 @@ def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     the piston accelerates, the Euler prediction over-predicts x3 by th1 h^2/2 dv/dt and the
     upper barrier held p_L at 0.77-0.81 c_p. With the lead's one-sample share signed
     (docs/constraints.md, "The lead's signed share") the mean error is within 1.25x of the
-    slack-bound one (1.218x J, 1.069x GS since session 18's miss margin and spread weight
-    0.01; 1.205x and 1.080x with session 17's weight 0.02); one-sided only (lead_trust = 0)
-    it is above 1.5x (2.38x J, 1.86x GS)."""
+    slack-bound one (1.218x J, 1.069x GS); one-sided only (lead_trust = 0) it is above 1.5x
+    (2.38x J, 1.86x GS)."""
     runs = with_and_without("lead_trust", 0.0, "arctan_sine", "c_p", 1.05, 49, order)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
     ratio = {value: rm[0] for value, rm in runs.items()}
@@ -309,19 +299,15 @@ def test_the_leads_signed_share_frees_the_pressure_band(order) -> None:
     ("reference", "bound", "seed"), [("arctan_sine", "c_y", 7), ("sine", "all", 25)]
 )
 def test_the_nn_gain_cap_keeps_the_position_loop_from_ringing(reference, bound, seed) -> None:
-    """The two worst cases of the 50-plant scan at 1.05x before the NN gain cap was lowered
+    """The two runs of the 50-plant scan at 1.05x that the cap at 0.1 puts above 2x
     (``tools/constraints.py plants``; docs/constraints.md, "The NN gain cap"), Jacobi: with
-    nn_cap 0.05 the mean error is within twice the slack-bound one (1.03x and 0.83x); with
-    the former 0.1 the step-1 NN term's gain near the position bound rings the loop (2.24x
-    and 11.5x when the cap was chosen; 2.07x and 6.9x on this code with the predictor
-    before session 14). Both inside every bound either way. Plant 7's r_hat lies below the
-    band, and the delay predictor's gain on the command's change (session 14) damps that
-    ring too (1.55x with the cap at 0.1; `sine` all four on plant 25 is still 6.4x): so the
-    cap is checked with ``predict_change`` = 0, the predictor it was chosen on, for the
-    tight and the slack-bound runs alike. With step 1's feed-forward of r' (session 15)
-    the cap still decides: 0.86x against 2.32x and 0.83x against 6.81x. The cap acts on
-    step 1's NN, which NDO-ANC dropped in session 16 (``gamma_1`` = 0; docs/constraints.md,
-    "Step 1's NN"), so it is checked with that NN on (``gamma_1`` = 1)."""
+    nn_cap 0.05 the mean error is within twice the slack-bound one (0.86x and 0.83x); at
+    0.1 the step-1 NN term's gain near the position bound rings the loop (2.36x and 7.8x).
+    Both inside every bound either way. The cap acts on step 1's NN, which NDO-ANC does not
+    have (``gamma_1`` = 0; docs/constraints.md, "Step 1's NN"), and on plant 7, whose r_hat
+    lies below the band, the delay predictor's gain on the command's change damps the same
+    ring; so the cap is checked on the design it was chosen on, ``gamma_1`` = 1 and
+    ``predict_change`` = 0, for the tight and the slack-bound runs alike."""
     base = NDOANCGains(predict_change=0, gamma_1=1.0)
     runs = with_and_without("nn_cap", 0.1, reference, bound, 1.05, seed, "jacobi", base=base)
     assert all(max(m.values()) < 1.0 for _, m in runs.values()), runs
@@ -359,12 +345,12 @@ def test_ndo_lag_gain_is_what_the_sampled_observer_misses_on_a_ramp(kappa, sampl
 
 
 def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
-    """The worst of seed 7's 1000 c_p draws before the NDO-lag term (multisine, c_p 1.085x,
-    plant 348, Jacobi): p_L's first rise at t = 9 ms, while the disturbance the NDO tracks
-    ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
-    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md). Checked without the
-    input gain's spread (``WITHOUT_SPREAD``; 0.995 and 1.013 c_p): the spread, added later,
-    covers this start too (on the default gains 0.967 c_p with the term, 0.974 without)."""
+    """The worst of seed 7's 1000 c_p draws without the NDO-lag term (multisine, c_p
+    1.085x, plant 348, Jacobi): p_L's first rise at t = 9 ms, while the disturbance the NDO
+    tracks ramps with the velocity. With the term p_L stays inside (0.995 c_p); without it
+    (``ndo_lag_gain`` = 0) it reaches 1.013 c_p (docs/constraints.md, "The NDO's lag").
+    Checked on ``WITHOUT_SPREAD``: the spread covers this start too (on the default gains
+    0.967 c_p with the term, 0.974 without)."""
     base = WITHOUT_SPREAD
     worst = {}
     for on in (True, False):
@@ -379,8 +365,10 @@ def test_the_ndo_lag_term_holds_the_start_from_rest(monkeypatch) -> None:
 
 
 def test_pressure_bound_on_a_plant_whose_pressure_loop_limit_cycled() -> None:
-    """The worst of 4000 random c_p draws (seeds 7-10) before the valve-gain estimate
-    (1.241 c_p): plant 829, r = 1.28, whose pressure loop limit-cycled with slack bounds."""
+    """The worst of 4000 random c_p draws (seeds 7-10) without the valve-gain estimate
+    (1.241 c_p): plant 829, r = 1.28, whose pressure loop limit-cycles with slack bounds
+    unless the estimate keeps the gain the loop sees inside its stable band
+    (docs/constraints.md, "The pressure loop's limit cycle")."""
     _inside("multisine", "c_p", 1.2318, 829, "jacobi")
 
 
@@ -390,8 +378,8 @@ def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
     t = 8 ms, before the estimate has seen the command move, while the plant's input gain
     is 0.87 of the nominal. With the pressure barrier held for every gain within
     ``valve_gain_spread`` p_L stays inside (0.971 c_p); without it (0) p_L reaches
-    1.0011 c_p (docs/constraints.md, "The input gain's spread"); the same with session 18's
-    miss margin, which does not cover this rise."""
+    1.0011 c_p (docs/constraints.md, "The input gain's spread"); the miss margin does not
+    cover this rise."""
     out = with_and_without("valve_gain_spread", 0.0, "multisine", "c_p", 1.1518, 628, "jacobi", 0.6)
     worst = {value: margins["p_L"] for value, (_, margins) in out.items()}
     assert worst[NDOANCGains().valve_gain_spread] < 1.0 < worst[0.0], worst
@@ -399,9 +387,9 @@ def test_the_input_gains_spread_holds_the_first_rise_from_rest() -> None:
 
 @pytest.mark.parametrize(("seed", "worst_without"), [(630, 1.0211), (295, 1.0009)])
 def test_the_miss_margin_holds_the_swings_of_the_start(seed, worst_without) -> None:
-    """`multisine`, all four bounds at 1.5x, Jacobi: the runs that reached c_p on the design
-    of session 17 (plant 630, held out until then, and plant 295 with the spread's weight
-    at 0.01). In the catch-up from rest p_L swings from +0.92 to -0.43 c_p and back within
+    """`multisine`, all four bounds at 1.5x, Jacobi, plants 630 (one of the plants 300-999
+    held out from the design until this term) and 295: the runs that reach c_p without the
+    miss margin. In the catch-up from rest p_L swings from +0.92 to -0.43 c_p and back within
     about 10 ms, and over the rise the delay predictor misses by up to 2.6 % of the band,
     one way and then the other. With each edge held a further the larger of the last two
     misses that point away from it, in proportion to x3's move (docs/constraints.md, "The
@@ -427,16 +415,13 @@ def test_the_miss_margin_acts_only_under_a_delay() -> None:
 
 
 def test_the_valve_gain_estimate_follows_a_little_information() -> None:
-    """`multisine`, c_p 1.5x, plant 40 (gain ratio 0.811), Jacobi: the one case above the 2x
-    bar in session 16's scan (2.19x). The spread's clamp keeps the command's sample-rate
-    content small, so the estimate gathers little information (S about 3 P), and with the
-    prior 0.01 it sat at 0.866, pulled towards 1; the loop then saw the gain 0.84 below
-    the band's edge. With the prior 0.001 (the spread shrinking on its own weight, 0.02 in
-    session 17, 0.01 since) it reads 0.828 (r_hat reads 1-4 % above r, docs/constraints.md)
-    and the error is 1.44x (docs/constraints.md, "The valve-gain estimate's prior"); 1.08x
-    with session 18's miss margin, whose clamp in the start raised the slack-bound run
-    (1.57 -> 2.09 micrometres, r_hat 0.788 -> 0.821) while the tight one stayed. Session
-    16's design (prior 0.01, no miss margin): 2.27x."""
+    """`multisine`, c_p 1.5x, plant 40 (gain ratio 0.811), Jacobi. The spread's clamp keeps
+    the command's sample-rate content small, so the estimate gathers little information
+    (S about 3 P). With the prior 0.01 (and W = 0.01, no miss margin) it sits at 0.870,
+    pulled towards 1: the loop then sees about 0.84 of its gain, below the band's edge, and
+    the error is 2.27x the slack-bound one. With the design's prior 0.001 (the spread
+    shrinking on its own weight) it reads 0.827 and the error is 1.08x
+    (docs/constraints.md, "The valve-gain estimate's prior")."""
     first = NDOANCGains(valve_gain_prior=0.01, valve_gain_spread_weight=0.01, miss_margin=0.0)
     ratio, error = {}, {}
     for name, gains in (("design", NDOANCGains()), ("first", first)):
@@ -494,7 +479,7 @@ def test_the_valve_gain_estimate_ends_the_pressure_loops_limit_cycle(seed, refer
 @pytest.mark.parametrize("seed", [0, 1])
 def test_all_bounds_at_1_01x_hold_on_arctan_sine(seed, order) -> None:
     """Every bound 1 % above its need on the fastest reference: the braking envelope keeps
-    y inside (1.32 c_y without it, docs/constraints.md)."""
+    y inside (docs/constraints.md, "The braking envelope")."""
     r, bounds, _ = tight_run("arctan_sine", "all", 1.01, seed, order)
     assert r.error is None
     assert max(bound_margins(r.y, r.v, r.p_L, r.u, bounds).values()) < 1.0
@@ -503,10 +488,10 @@ def test_all_bounds_at_1_01x_hold_on_arctan_sine(seed, order) -> None:
 @pytest.mark.parametrize("order", ORDERS)
 @pytest.mark.parametrize("reference", ["sine", "multisine"])
 def test_all_bounds_at_1_01x_hold_on_the_plants_that_broke_them(reference, order) -> None:
-    """All four bounds 1 % above their needs on plants 3-5, where p_L reached up to
-    1.063 c_p under Jacobi before the pressure barrier's lead (5 of the 6 Jacobi runs; the
-    GS runs stayed inside, 0.980, and are here for both orders); measured with it: at most
-    0.990 of a bound (docs/constraints.md)."""
+    """All four bounds 1 % above their needs on plants 3-5, where c_p is about 3.6 % of the
+    supply: on the design the pressure barrier's lead was chosen on, 5 of the 6 Jacobi runs
+    reached c_p without it (up to 1.063 c_p; the GS runs are here for both orders); with it
+    at most 0.990 of a bound (docs/constraints.md, "The pressure barrier's lead")."""
     for seed in (3, 4, 5):
         r, bounds, _ = tight_run(reference, "all", 1.01, seed, order)
         assert r.error is None

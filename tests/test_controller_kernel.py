@@ -241,11 +241,10 @@ def test_braking_envelope_same_with_and_without_kernel(built) -> None:
         kernel.set_enabled(previous)
     a, b, off = runs[True, 4e-3], runs[False, 4e-3], runs[True, -1.0]
     margin = bound_margins(off.y, off.v, off.p_L, off.u, bounds)["y"]
-    # Without the envelope y leaves c_y (1.26 c_y with step 1's NN, which the default NDO-ANC
-    # dropped in session 16 and the rig keeps, 1.10 without session 18's miss margin, 1.12 in
-    # session 17; without that NN only 1.0018 c_y then; 1.26 c_y before the input gain's
-    # spread; on plant 0, used before the governor's soft clip, 1.08 then
-    # and 0.995 with it; docs/constraints.md): the envelope binds here.
+    # Without the envelope y leaves c_y: 1.26 c_y with step 1's NN (on, as on the rig, so
+    # that the case leaves by a clear margin), 1.10 c_y with the default gamma_1 = 0; with the
+    # envelope 0.975 c_y (docs/constraints.md, "The braking envelope"): the envelope binds
+    # here.
     assert margin > 1.1
     assert max(bound_margins(a.y, a.v, a.p_L, a.u, bounds).values()) < 1.0
     for name in b.data.dtype.names:

@@ -18,11 +18,12 @@ from ehss_fmu.signals import SIGNALS, make_reference
 SEEDS = range(10)
 STEADY = 0.5
 #: (reference, plant) where NDO-ANC's mu_e is not the smallest of the five, by a hair:
-#: ANC ties it there (docs/constraints.md, "The pressure demand's filter in x_3").
+#: ANC ties it there. Three terms of NDO-ANC's constraint layer each cost this slack-bound
+#: run a little (docs/constraints.md, "The pressure demand's filter in x_3", "Step 1's
+#: feed-forward near c_y", "Step 1's NN"), and together they take it just past ANC's.
 TIES = {
-    ("arctan_sine", 6): "NDO-ANC 0.19960 mm against ANC's 0.19927 mm (1.0017x) since step 1 "
-    "feeds forward r' (session 15); 1.0006x (0.19939 mm) since step 2's filter runs on the "
-    "pressure demand in x3; 0.9998x (0.19923 mm) before",
+    ("arctan_sine", 6): "NDO-ANC's mu_e is about 1.003x ANC's (0.19927 mm): step 2's filter "
+    "on the pressure demand in x3, step 1's feed-forward of r' and step 1 without NN",
 }
 
 
@@ -83,9 +84,9 @@ def _tied_mu(
 @pytest.mark.parametrize(("reference", "seed"), list(TIES))
 def test_ndo_anc_ties_the_best_on_the_plants_left_out(uncertain_runs, reference, seed) -> None:
     """The plants left out above: NDO-ANC's mu_e is within 0.4 % of the smallest there
-    (measured 1.0029x ANC's since session 16, when step 1 lost its NN, which cost this
-    slack-bound run 0.12 %, docs/constraints.md, "Step 1's NN"; 1.0017x in session 15, whose
-    feed-forward of r' cost it 0.11 %; the bound was 0.1 % until session 15, 0.2 % then)."""
+    (measured 1.0029x ANC's). Step 2's filter in x3 (+0.08 %), step 1's feed-forward of r'
+    (+0.11 %) and step 1 without NN (+0.12 %) each cost this slack-bound run a little
+    (docs/constraints.md, "Step 1's NN"); the bar leaves 0.1 % above what they add up to."""
     mu = _tied_mu(uncertain_runs, reference, seed)
     assert mu["ndo_anc"] <= 1.004 * min(mu.values()), mu
 

@@ -128,8 +128,8 @@ def test_slave_get_set_real_equal_pythonfmu_s() -> None:
 def test_reference_block_survives_a_jittering_step_size() -> None:
     """The controller slave evaluates its built-in reference in blocks of samples
     (``JET_BLOCK``). libcosim passes step sizes that differ from 1 ms in the last bit from
-    step to step; keyed on that, the block was refilled at every step (libcosim at 3.5x
-    instead of 8-9x real time, 2026-12-18). Its jets, the ones of a steady step size."""
+    step to step; keyed on that, the block would be refilled at every step (libcosim at
+    3.5x instead of 8-9x real time). Its jets, the ones of a steady step size."""
     from ehss_fmu.fmi.controller_slave import JET_BLOCK
 
     runs = []
@@ -577,8 +577,8 @@ except Exception as exc:
 
 def test_a_finished_runs_logger_is_never_called(fmu_dir: Path) -> None:
     """After a run_ssp, an FMU on fmpy's default callbacks logs an error: the message
-    reaches fmpy's logger. (With fmpy's proxy registered by each run, it went to the
-    finished run's freed logger: a segfault, 2026-12-18.)"""
+    reaches fmpy's logger. (With fmpy's proxy registered by each run, it would go to the
+    finished run's freed logger: a segfault.)"""
     done = subprocess.run(
         [sys.executable, "-c", _FREED_LOGGER, str(fmu_dir)],
         capture_output=True,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import ctypes
 import importlib.util
+import os
 import shutil
 import stat
 import subprocess
@@ -106,18 +107,33 @@ def test_missing_libpython_fails_cleanly_with_its_message(fmu_dir: Path, tmp_pat
     assert not (tmp_path / "c_host.csv").exists()
 
 
+def venv_with_numpy(folder: Path) -> Path:
+    """A venv that sees this interpreter's numpy (system site-packages); its bin folder."""
+    subprocess.run(
+        [sys.executable, "-m", "venv", "--without-pip", "--system-site-packages", str(folder)],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    return folder / "bin"
+
+
 def test_numpy_comes_from_the_recorded_site_packages(
     fmu_dir: Path, tmp_path: Path, reference: np.ndarray
 ) -> None:
-    """Another installation's libpython (no numpy) runs the FMUs with the build's numpy."""
+    """Another installation's libpython (no numpy) runs the FMUs with the build's numpy.
+
+    The host runs with a venv that has numpy first on PATH, as in a shell with an
+    activated venv: the embedded interpreter must still be the loaded library's own
+    installation, so numpy comes from the fallback and EHSS_SITE_PACKAGES decides it.
+    """
     other = other_libpython()
     if other is None:
         pytest.skip(f"no second Python {python_version()} without numpy on this machine")
-    env = {"EHSS_LIBPYTHON": str(other), "EHSS_VERBOSE": "1"}
+    path = f"{venv_with_numpy(tmp_path / 'venv')}{os.pathsep}{os.environ.get('PATH', '')}"
+    env = {"EHSS_LIBPYTHON": str(other), "EHSS_VERBOSE": "1", "PATH": path}
     done = run_c_host(fmu_dir, tmp_path / "recorded", t_end=T_END, env=env)
     assert done.returncode == 0, done.stderr
     assert f"loaded {other} (EHSS_LIBPYTHON" in done.stderr
-    assert "fallback site-packages from resources/ehss_python.cfg" in done.stderr
+    assert "numpy from the fallback site-packages of resources/ehss_python.cfg" in done.stderr
     check_equal(tmp_path / "recorded" / "c_host.csv", reference)
     # EHSS_SITE_PACKAGES overrides the record: pointing nowhere, numpy is missing.
     env["EHSS_SITE_PACKAGES"] = str(tmp_path / "empty")
@@ -126,6 +142,17 @@ def test_numpy_comes_from_the_recorded_site_packages(
     assert "ModuleNotFoundError: No module named 'numpy'" in done.stderr
     assert "numpy is not importable by that Python" in done.stderr
     assert f"{tmp_path / 'empty'} (EHSS_SITE_PACKAGES)" in done.stderr
+
+
+def test_own_numpy_is_reported_as_such(fmu_dir: Path, tmp_path: Path) -> None:
+    """The build's libpython imports numpy from its own installation, and says so."""
+    own = importlib.util.find_spec("numpy")
+    assert own is not None and own.origin is not None
+    if Path(sys.prefix) != Path(sys.base_prefix):
+        pytest.skip("running in a venv: the base installation's numpy may be absent")
+    done = run_c_host(fmu_dir, tmp_path, t_end=0.01, env={"EHSS_VERBOSE": "1"})
+    assert done.returncode == 0, done.stderr
+    assert f"numpy from its own installation: {own.origin}" in done.stderr
 
 
 def test_loader_path_is_tried_after_a_missing_build_time_path(

@@ -7,7 +7,14 @@ import dataclasses
 import pytest
 
 from ehss_fmu.control import make_controller
-from ehss_fmu.control.gains import GAINS, Bounds, check_initial_state
+from ehss_fmu.control.gains import (
+    GAINS,
+    NDO_ANC_GROUPS,
+    Bounds,
+    NDOANCGains,
+    check_initial_state,
+)
+from ehss_fmu.fmi.controller_variables import controller_table
 from ehss_fmu.model.params import (
     UNCERTAIN_FIELDS,
     DisturbanceParams,
@@ -70,3 +77,23 @@ def test_perturb_is_bounded_seeded_and_touches_only_uncertain_fields() -> None:
     assert spread > 1.15  # the draws really use the +-10 % range
     with pytest.raises(ValueError, match="fraction"):
         perturb(nominal, 1.5, 0)
+
+
+def test_every_ndo_anc_parameter_has_one_group_and_its_role_in_the_fmu() -> None:
+    """NDO_ANC_GROUPS sorts every NDOANCGains field into exactly one group (a new field
+    without a group fails here), a group's user-set fields are its own, and each FMU
+    description opens with the field's group and role."""
+    grouped = [name for group in NDO_ANC_GROUPS for name in group.fields]
+    assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(NDOANCGains))
+    assert len(grouped) == len(set(grouped))
+    for group in NDO_ANC_GROUPS:
+        assert set(group.user_set) <= set(group.fields), group.key
+    assert {"valve_omega", "valve_zeta", "k_1", "kappa_2"} <= {
+        name for group in NDO_ANC_GROUPS for name in group.user_set
+    }
+    descriptions = {v.name: v.description for v in controller_table()}
+    for group in NDO_ANC_GROUPS:
+        for name in group.fields:
+            who = "user-set" if name in group.user_set else "design constant"
+            assert descriptions[f"ndo_anc.{name}"].startswith(f"[{group.key}, {who}] ")
+    assert not descriptions["bc.k_1"].startswith("[")

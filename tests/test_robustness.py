@@ -312,7 +312,9 @@ def test_validate_cli_takes_a_reference_folder(fmu_dir: Path, tmp_path: Path, ca
 
 # --------------------------------------------------------------------------- soak
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("EHSS_SOAK"), reason="set EHSS_SOAK=1 (about 6 min)")
+@pytest.mark.skipif(
+    not os.environ.get("EHSS_SOAK"), reason="set EHSS_SOAK=1 (600 s simulated, about 20 s)"
+)
 def test_soak_600_s(fmu_dir: Path) -> None:
     spec = importlib.util.spec_from_file_location("soak", ROOT / "tools" / "soak.py")
     soak = importlib.util.module_from_spec(spec)

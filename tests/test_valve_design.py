@@ -206,10 +206,10 @@ def _rig_draw(gains, reference: str, seed: int = 2000) -> tuple[float, float]:
 
 
 def test_the_valve_model_restores_a_fast_pressure_loop_on_a_rig_draw() -> None:
-    """Gains with the ideal-valve pressure bandwidth (k_3 = 1500; the first rig tuning of
-    the valve design, 6 training draws): on rig draw 2000 (sine) the valve model keeps
-    the mean error a fraction of what the same gains give without it (0.24 against
-    5.6 mm when measured)."""
+    """Gains with the ideal-valve pressure bandwidth (the default k_3 = 1500; k_2 and
+    kappa_1 from a rig tuning of the valve design on training draws 200-205, docs/rig.md):
+    on rig draw 2000 (sine) the valve model keeps the mean error a fraction of what the
+    same gains give without it (0.24 against 5.6 mm when measured)."""
     fast = NDOANCGains().replace(**RIG_DESIGN["ndo_anc"], k_2=9.375, kappa_1=6400.0)
     with_model = _rig_draw(fast, "sine")
     without = _rig_draw(fast.replace(valve_omega=0.0), "sine")
@@ -221,8 +221,8 @@ def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
     """The rig's NDO-ANC gains (tuned with the valve model) on the 20 rig test draws
     2000-2019, arctan_sine: inside every bound with the model (max|x|/c up to 0.990, mu_e
     6.4-7.6 mm), and a lower mean error than the same gains without it on every draw;
-    without it they reach a bound on 6 of the 20 (up to 1.196; 18 of 20 before session
-    18's miss margin, which holds the pressure's swings on the others; on the slow
+    without it they reach a bound on 6 of the 20 (up to 1.196; 18 of 20 without the
+    miss margin, which holds the pressure's swings on the others; on the slow
     references they track better without it: docs/rig.md)."""
     g = rig_gains("ndo_anc")
     seeds = range(2000, 2020)

@@ -83,7 +83,8 @@ Below the band (r_hat < r_lo, so r_hat < r < 1), the delay predictor
 at u_app, the command of the NDO's last sample, so only the change since then is missing
 from it; the pressure barrier keeps the prediction without it as a one-sided margin.
 (Above 1 the same term cost the slack-bound `arctan_sine` run up to 13 %, and inside the
-band it let the start from rest overshoot c_p by 4.8 %: measured, docs/constraints.md.)
+band it let the start from rest overshoot c_p by 4.8 %: docs/constraints.md, "The delay
+predictor's gain on the command's change".)
 
 The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
@@ -535,10 +536,10 @@ class Backstepping(Controller):
         is predicted that much further towards that edge (one-sided, so a stale error
         never loosens the barrier). ``lead`` [unit of x_i / s] is a second-order term of
         the prediction, the rate the drift gains over the sample (h/2 d(drift)/dt, times
-        curvature (1 + sample_delay): docs/constraints.md); it too tightens only the side
-        it points to (one-sided). The pressure step passes its weighted signed share (the
-        lead's one-sample part, ``lead_trust``) in ``drift`` instead, and only the rest as
-        ``lead``.
+        curvature (1 + sample_delay): docs/constraints.md, "The pressure barrier's lead"); it
+        too tightens only the side it points to (one-sided). The pressure step passes its
+        weighted signed share (the lead's one-sample part, ``lead_trust``) in ``drift``
+        instead, and only the rest as ``lead``.
         ``lag`` [unit of x_i / s] is what a ramping disturbance adds to the prediction
         beyond the correction while the NDO's estimate lags it (:func:`ndo_lag_gain`);
         one-sided like the others.
@@ -625,8 +626,9 @@ class Backstepping(Controller):
 
             |v| <= sqrt((a tau_b)^2 + 2 a d + (K/m) d^2) - a tau_b
 
-        (docs/constraints.md). tau_b covers the inner loops' reaction: the filter's lag
-        2 zeta/omega, the pressure step and the sample the command waits."""
+        (docs/constraints.md, "The braking envelope"). tau_b covers the inner loops'
+        reaction: the filter's lag 2 zeta/omega, the pressure step and the sample the
+        command waits."""
         y_lo, y_hi = self._band[0]
         x3_lo, x3_hi = self._band[2]
         tau, k_s = self.tau_b, self.spring

@@ -19,8 +19,8 @@
   makes it unbiased for a constant D.
 * :class:`SecondOrderFilter` - the second-order integral filter
   q1' = q2, q2' = -2 zeta omega q2 - omega^2 (q1 - x), discretised exactly (matrix
-  exponential) with the input extrapolated as a ramp between samples, so omega may
-  exceed 1/h without biasing the derivative estimate.
+  exponential) with the input held over each sample, so omega may exceed 1/h; q2 is
+  divided by its exact steady response to a ramp, so the derivative estimate is unbiased.
 * :class:`ValveCompensator` - the servo valve's spool lag moved on the command: a spool
   estimate driven by the command (exact for a known second-order valve under a
   zero-order hold) fed back so that the spool follows a faster lag of the pressure

@@ -476,6 +476,88 @@ class NDOANCGains(ANCGains):
     )
 
 
+@dataclass(frozen=True)
+class ParameterGroup:
+    """A group of an algorithm's parameters, as a user meets them.
+
+    ``user_set`` are the fields a user (or ``ehss tune``) is expected to set; the other
+    ``fields`` are design constants, kept at their defaults unless the docs say otherwise.
+    """
+
+    key: str
+    title: str
+    summary: str
+    fields: tuple[str, ...]
+    user_set: tuple[str, ...]
+
+    def role(self, name: str) -> str:
+        """The role of field ``name`` in one phrase (the FMU description's prefix)."""
+        who = "user-set" if name in self.user_set else "design constant"
+        return f"{self.key}, {who}"
+
+
+_DESIGN_GAINS = (
+    "k_1", "k_2", "k_3", "omega", "zeta", "a_1", "a_2", "a_3", "gamma_1", "gamma_2",
+    "gamma_3", "sigma_1", "sigma_2", "sigma_3", "rbf_centres", "rbf_width", "kappa_1",
+    "kappa_2", "kappa_3", "lam", "lam_v", "lam_u",
+)  # fmt: skip
+_CONSTRAINT_LAYER = (
+    "margin", "nn_cap", "omega_g", "gov", "clip_zone", "rho_1", "rho_2", "rho_3",
+    "curvature", "lead_trust", "lead_move", "valve_gain_prior", "r_lo", "r_hi",
+    "predict_change", "ff_reference", "valve_gain_spread", "valve_gain_spread_weight",
+    "miss_margin", "tau_b", "knee",
+)  # fmt: skip
+_ACTUATOR = ("valve_omega", "valve_zeta", "valve_omega_f", "valve_zeta_f", "valve_spool_input")
+
+#: NDO-ANC's parameters in the four groups of docs/variables.md (every field of
+#: NDOANCGains in exactly one; a test checks it).
+NDO_ANC_GROUPS: tuple[ParameterGroup, ...] = (
+    ParameterGroup(
+        "design gain",
+        "The paper's design gains",
+        "The gains of the 4-step backstepping design: step gains, the filters, the RBF "
+        "networks and their adaptive laws, the NDOs, and the saturation levels of the "
+        "virtual controls. Set them yourself or let `ehss tune` set them.",
+        _DESIGN_GAINS,
+        _DESIGN_GAINS,
+    ),
+    ParameterGroup(
+        "constraint layer",
+        "The sampled-data constraint layer",
+        "What keeps every state inside its bound when the law is sampled at the "
+        "communication step: the reference governor, the braking envelope, the one-sample "
+        "barriers and their lead, the valve-gain estimate and the miss margin "
+        "([constraints.md](constraints.md)). Design constants: the bounds themselves "
+        "(`c_y`, `c_v`, `c_p`, `c_u`) are what a user sets.",
+        _CONSTRAINT_LAYER,
+        (),
+    ),
+    ParameterGroup(
+        "actuator model",
+        "The actuator model",
+        "The servo valve the law compensates. Set `valve_omega` and `valve_zeta` from the "
+        "valve's datasheet (the 90-degree phase point and its damping; `valve_omega = 0` "
+        "declares no valve model); the compensator's lag and input choice are design "
+        "constants.",
+        _ACTUATOR,
+        ("valve_omega", "valve_zeta"),
+    ),
+    ParameterGroup(
+        "other",
+        "The rest",
+        "The paper's cross term between the steps, 0 in the sampled design (1 is unstable "
+        "when sampled at 1 ms): a design constant.",
+        ("coupling",),
+        (),
+    ),
+)
+
+
+def parameter_roles(groups: tuple[ParameterGroup, ...]) -> dict[str, str]:
+    """Field name -> its role phrase (``"design gain, user-set"``), over ``groups``."""
+    return {name: group.role(name) for group in groups for name in group.fields}
+
+
 #: Algorithm name -> its gain dataclass; FMU parameters are ``<algorithm>.<field>``.
 GAINS: dict[str, type] = {
     "ndo_anc": NDOANCGains,
@@ -494,11 +576,11 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
     # No valve-gain estimate: its regression takes the command to reach the flow within the
     # sample, which the spool's lag and the noisy p_L break (docs/constraints.md). The NN
     # gain cap of the rig's tuning, 0.1: with its k_1 of 66 (a quarter of the ideal plant's)
-    # the step-1 NN term carries a share of the loop that 0.03 cuts (arctan_sine Me median
-    # 9.4 -> 16.2 mm on draws 2000-2019; docs/constraints.md, "The NN gain cap"). The lead's
-    # signed share off, as in the rig's tuning (measured on: Me median 9.399 -> 9.395 mm).
+    # the step-1 NN term carries a share of the loop that the default cap of 0.05 cuts
+    # (arctan_sine Me median 12.4 mm against 9.57 on draws 2000-2019; docs/rig.md). The
+    # lead's signed share off, as in the rig's tuning (on, Me median differs by < 0.1 %).
     # Step 1's NN kept (gamma_1 1, the rig's tuning's): on the ideal plant NDO-ANC drops it
-    # (session 16, docs/constraints.md, "Step 1's NN"), but here its term is a share of the
+    # (docs/constraints.md, "Step 1's NN"), but here its term is a share of the
     # low-k_1 position loop, as the cap's figures above show.
     "ndo_anc": {
         **asdict(RIG_VALVE),
@@ -510,21 +592,18 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
         "lead_move": 0.0,
     },
 }
-#: How the rig gains below were found (quoted by every rig study's report).
+#: How the rig gains below were found (quoted by every rig study's report, rig_report.md,
+#: after "Gains: "). 12 training draws, because 6 miss the high-gain plants on which
+#: NDO-ANC's pressure loop cycles; valve_omega_f searched, because at a fixed 1500 rad/s
+#: NDO-ANC falls behind PID on the low-k_v plants on arctan_sine (docs/rig.md).
 RIG_TUNING = (
-    "retuned for the rig on 2026-12-18 by `ehss tune --scenario rig --train 200-211 "
+    "tuned for the rig by `ehss tune --scenario rig --train 200-211 "
     "--test 2000-2019 --budget 40` (rule worst, the same budget and the same 12 training "
     "draws for all five, NDO-ANC with the valve in its design, RIG_DESIGN, and its "
-    "compensator target valve_omega_f searched after k_3; 19 min here). The 2026-12-17 "
-    "tuning (valve_omega_f fixed at 1500) left NDO-ANC behind PID on the low-k_v plants "
-    "on arctan_sine; the 6-draw tunings of 2026-12-14/17 missed the high-gain plants on "
-    "which its pressure loop cycled (docs/rig.md)"
+    "compensator target valve_omega_f searched after k_3; docs/rig.md)"
 )
-#: Gains retuned for the virtual rig (docs/rig.md): per algorithm, the fields that differ
-#: from its defaults (the tuning's gains.json, copied). On 2026-12-17 (valve_omega_f not
-#: searched): NDO-ANC k_1 16.5, kappa_1 6.25, valve_omega_f 1500, the others as now. Before
-#: (6 training draws): NDO-ANC k_1 66, k_2 9.375, k_3 93.75, kappa_1 400 (no valve model);
-#: ANC k_1 1.03125, k_2 12000, k_3 4504, a_1 0.16; SMC eta 560, phi 4.096; BC and PID as now.
+#: Gains tuned for the virtual rig (docs/rig.md, by RIG_TUNING's command): per algorithm,
+#: the fields that differ from its defaults (the tuning's gains.json, copied).
 RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
     # NDO-ANC with the valve in its design (RIG_DESIGN), its spool placed at 6000 rad/s.
     "ndo_anc": {

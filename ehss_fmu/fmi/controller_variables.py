@@ -7,7 +7,14 @@ import functools
 
 from ..control.backstepping import BACKSTEPPING_INTERNALS
 from ..control.estimator import ESTIMATOR_INTERNALS
-from ..control.gains import GAINS, Bounds, ControllerConfig, EstimatorGains
+from ..control.gains import (
+    GAINS,
+    NDO_ANC_GROUPS,
+    Bounds,
+    ControllerConfig,
+    EstimatorGains,
+    parameter_roles,
+)
 from ..control.pid import PID
 from ..control.smc import SlidingMode
 from ..model.params import PlantParams
@@ -116,6 +123,7 @@ def controller_table() -> list[Variable]:
 def _controller_table() -> tuple[Variable, ...]:
     # Built once per process: every FMU instance registers it (~1 ms to build).
     table = CONTROLLER_INPUTS + CONTROLLER_OUTPUTS
+    roles = {"gains:ndo_anc": parameter_roles(NDO_ANC_GROUPS)}
     for group, (cls, prefix) in controller_groups().items():
-        table += parameters_of(cls, prefix, group)
+        table += parameters_of(cls, prefix, group, roles.get(group))
     return tuple(table)

@@ -9,27 +9,58 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..control.gains import NDO_ANC_GROUPS
 from . import ssp
 from .controller_variables import controller_table
 from .plant_variables import plant_table
-from .variables import markdown
+from .variables import Variable, markdown
+
+#: The FMU variables whose table is grouped by role (NDO_ANC_GROUPS), not listed flat.
+_GROUPED_PREFIX = "ndo_anc."
+
+
+def ndo_anc_parameters_markdown(table: list[Variable]) -> str:
+    """NDO-ANC's parameters of ``table``, one subsection per group of NDO_ANC_GROUPS: what
+    the group is, which of its parameters a user sets, and its variable table."""
+    by_name = {v.name: v for v in table}
+    parts = []
+    for group in NDO_ANC_GROUPS:
+        names = [_GROUPED_PREFIX + name for name in group.fields]
+        user = ", ".join(f"`{_GROUPED_PREFIX}{name}`" for name in group.user_set)
+        if not user:
+            who = "All of them are design constants."
+        elif len(group.user_set) == len(group.fields):
+            who = "All of them are set by the user."
+        else:
+            who = f"Set by the user: {user}; the others are design constants."
+        table_text = markdown([by_name[n] for n in names])
+        parts.append(f"### {group.title}\n\n{group.summary}\n\n{who}\n\n{table_text}")
+    return "\n\n".join(parts)
 
 
 def generated_files(root: Path) -> dict[Path, str]:
     """Every committed generated file and its content: ``ssp/`` and the variable tables
-    between ``<!-- plant-variables:start/end -->`` markers in ``README.md`` and ``docs/``."""
+    between ``<!-- KEY:start/end -->`` markers in ``README.md`` and ``docs/`` (KEY:
+    ``plant-variables``, ``controller-variables`` without NDO-ANC's parameters, and
+    ``ndo-anc-parameters``, those grouped by role)."""
     files = {root / "ssp" / name: text for name, text in ssp.sources().items()}
     for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
         if not page.exists():
             continue
         text = original = page.read_text()
-        for key, table in (("plant", plant_table()), ("controller", controller_table())):
-            start, end = f"<!-- {key}-variables:start -->", f"<!-- {key}-variables:end -->"
+        controller = controller_table()
+        flat = [v for v in controller if not v.name.startswith(_GROUPED_PREFIX)]
+        for key, body in (
+            ("plant-variables", markdown(plant_table())),
+            ("controller-variables", markdown(flat)),
+            ("ndo-anc-parameters", ndo_anc_parameters_markdown(controller)),
+        ):
+            start, end = f"<!-- {key}:start -->", f"<!-- {key}:end -->"
             if start in text and end in text:
                 head, rest = text.split(start, 1)
                 _, tail = rest.split(end, 1)
-                text = f"{head}{start}\n{markdown(table)}\n{end}{tail}"
-        if text != original or "-variables:start -->" in text:
+                text = f"{head}{start}\n{body}\n{end}{tail}"
+        if text != original or ":start -->" in text:
             files[page] = text
     return files
 

@@ -10,6 +10,7 @@ modelDescription.xml against them. No number is written twice.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,8 +49,14 @@ def _type_of(value: Any) -> str:
     return "Real"
 
 
-def parameters_of(cls: type, prefix: str, group: str) -> list[Variable]:
-    """Parameter variables for every field of the dataclass ``cls``."""
+def parameters_of(
+    cls: type, prefix: str, group: str, roles: Mapping[str, str] | None = None
+) -> list[Variable]:
+    """Parameter variables for every field of the dataclass ``cls``.
+
+    ``roles`` maps a field to its role phrase, which opens its description in brackets
+    (``[design gain, user-set] gain of step 1``).
+    """
     out = []
     for f in dataclasses.fields(cls):
         meta = f.metadata
@@ -57,6 +64,8 @@ def parameters_of(cls: type, prefix: str, group: str) -> list[Variable]:
         desc = meta.get("description", "")
         if symbol and symbol != f.name:
             desc = f"{desc} ({symbol})"
+        if roles is not None:
+            desc = f"[{roles[f.name]}] {desc}"
         out.append(
             Variable(
                 name=prefix + f.name,

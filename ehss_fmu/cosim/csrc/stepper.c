@@ -142,9 +142,9 @@ int ehss_stepper_run(ehss_port *ports, long n_ports, const long *seq, int jacobi
  * them but sends every message of the process to one global target, the logger most
  * recently registered with it: a later registration steals the messages of runs in
  * progress, and once that logger is freed the next message calls freed memory (a
- * segfault, found 2026-12-18: an FMU on fmpy's default callbacks logging after a
- * run_ssp). This one sends each message to the target in the callbacks'
- * componentEnvironment, which the FMU hands back with every message. */
+ * segfault, e.g. an FMU on fmpy's default callbacks logging after a run_ssp). This one
+ * sends each message to the target in the callbacks' componentEnvironment, which the
+ * FMU hands back with every message. */
 typedef void (*target_logger_fn)(void *, const char *, int, const char *, const char *);
 
 typedef struct {

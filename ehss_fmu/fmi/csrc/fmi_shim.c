@@ -12,9 +12,12 @@
  *    modules need its symbols even when the host dlopen()ed us with RTLD_LOCAL), trying
  *    $EHSS_LIBPYTHON alone if set, else the build-time EHSS_LIBPYTHON_BUILD, then
  *    libpythonX.Y.so.1.0 and libpythonX.Y.so on the loader's path.
- * 2. Packages. When the shim starts the interpreter itself and numpy is not importable,
- *    it adds $EHSS_SITE_PACKAGES, else the build's site-packages recorded in
- *    resources/ehss_python.cfg, with site.addsitedir (so .pth files work).
+ * 2. Packages. When the shim starts the interpreter itself, it names the loaded library
+ *    as the program, so the interpreter's prefix is that library's installation (never a
+ *    python3 or venv found on PATH). When numpy is not importable there, it adds
+ *    $EHSS_SITE_PACKAGES, else the build's site-packages recorded in
+ *    resources/ehss_python.cfg, with site.addsitedir (so .pth files work). With
+ *    EHSS_VERBOSE=1 it says which of the two numpy came from.
  * 3. Clean failure. Without a usable Python, fmi2Instantiate logs what was tried and how
  *    to fix it (host logger and stderr) and returns NULL. Every other entry point checks
  *    that its component is a live instance of this shim (by address, never reading it)
@@ -259,6 +262,22 @@ static int start_python(void *py, const char *dir) {
         return -1;
     }
     if (is_init()) return 0; /* the host runs Python: its sys.path is its own business */
+    /* Name the loaded library as the program: with no name the embedded interpreter
+     * searches PATH for "python3" and adopts whatever installation or venv comes first
+     * there, so numpy would come from an unrelated environment and EHSS_SITE_PACKAGES
+     * could never take effect. From the library's own path the prefix search finds the
+     * installation the library belongs to. */
+    void (*set_name)(const wchar_t *) =
+        (void (*)(const wchar_t *))dlsym(py, "Py_SetProgramName");
+    wchar_t *(*decode)(const char *, size_t *) =
+        (wchar_t * (*)(const char *, size_t *)) dlsym(py, "Py_DecodeLocale");
+    Dl_info where;
+    if (set_name && decode && dladdr((void *)init, &where) && where.dli_fname &&
+        strchr(where.dli_fname, '/')) {
+        static wchar_t *program; /* must outlive the interpreter */
+        program = decode(where.dli_fname, NULL);
+        if (program) set_name(program);
+    }
     char sites[4096], literal[16384], code[20480];
     const char *origin = "EHSS_SITE_PACKAGES";
     const char *env = getenv("EHSS_SITE_PACKAGES");
@@ -279,6 +298,7 @@ static int start_python(void *py, const char *dir) {
              "    import os, site\n"
              "    try:\n"
              "        import numpy\n"
+             "        os.environ['EHSS_SHIM_NUMPY'] = 'own:' + numpy.__file__\n"
              "        return\n"
              "    except ImportError:\n"
              "        pass\n"
@@ -286,6 +306,7 @@ static int start_python(void *py, const char *dir) {
              "        if p:\n"
              "            site.addsitedir(p)\n"
              "    import numpy\n"
+             "    os.environ['EHSS_SHIM_NUMPY'] = 'fallback:' + numpy.__file__\n"
              "try:\n"
              "    _ehss_paths(%s)\n"
              "finally:\n"
@@ -299,8 +320,17 @@ static int start_python(void *py, const char *dir) {
               sites[0] ? sites : "(none recorded)", origin);
         return -1;
     }
-    note("embedded Python started, numpy importable (fallback site-packages from %s: %s)",
-         origin, sites);
+    /* Say where numpy came from: the Python's own installation, or the fallback. */
+    const char *found = getenv("EHSS_SHIM_NUMPY");
+    if (found && strncmp(found, "own:", 4) == 0) {
+        note("embedded Python started, numpy from its own installation: %s "
+             "(fallback site-packages not needed: %s from %s)",
+             found + 4, sites[0] ? sites : "(none)", origin);
+    } else {
+        note("embedded Python started, numpy from the fallback site-packages of %s (%s): %s",
+             origin, sites, found ? found + 9 : "?");
+    }
+    unsetenv("EHSS_SHIM_NUMPY");
     return 0;
 }
 
