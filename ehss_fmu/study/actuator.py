@@ -198,6 +198,40 @@ def map_table(rows: list[dict[str, Any]], references: Sequence[str]) -> list[dic
     return out
 
 
+def summary_table(rows: list[dict[str, Any]], candidate: str = "ndo_anc") -> list[dict[str, Any]]:
+    """Per (declared, real valve), dampings and references pooled: ``candidate``'s largest
+    max|x|/c, its diverged runs and median mu_e [mm], beside the controller with the lowest
+    median mu_e of the others and every other controller's largest max|x|/c."""
+    groups: dict[tuple, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        groups[(r["declared"], r["f_real"])][r["algorithm"]].append(r)
+    order = {m: i for i, m in enumerate(DECLARED)}
+    out = []
+    for (model, f_real), by_alg in sorted(
+        groups.items(), key=lambda kv: (order[kv[0][0]], -(kv[0][1] or math.inf))
+    ):
+        own = by_alg.get(candidate, [])
+        others = {
+            a: _median([r["mu_e"] for r in sel]) for a, sel in by_alg.items() if a != candidate
+        }
+        best = min(others, key=others.get) if others else None
+        row: dict[str, Any] = {
+            "declared": model,
+            "real valve [Hz]": "ideal" if f_real == 0.0 else f"{f_real:g}",
+            "region": region(f_real, model),
+            f"{LABELS[candidate]} max x/c": max((r["worst"] for r in own), default=math.nan),
+            "diverged": f"{sum(r['diverged'] for r in own)}/{len(own)}",
+            "mu_e median [mm]": _median([r["mu_e"] for r in own]),
+            "best other": LABELS[best] if best else "",
+            "its mu_e median [mm]": others[best] if best else math.nan,
+        }
+        for alg, sel in by_alg.items():
+            if alg != candidate:
+                row[f"{LABELS[alg]} max x/c"] = max(r["worst"] for r in sel)
+        out.append(row)
+    return out
+
+
 def targets(
     rows: list[dict[str, Any]], references: Sequence[str], candidate: str = "ndo_anc"
 ) -> list[dict[str, Any]]:
@@ -277,12 +311,16 @@ def map_figure(
         top.set_title(f"declared: {model}")
         top.set_ylim(0.0, 2.05)
         bottom.set_yscale("log")
+        present = {r["f_real"] for r in rows if r["declared"] == model}
+        ticks = sorted(f for f in present if f > 0.0)
+        labels = [f"{t:g}" for t in ticks]
+        if 0.0 in present:
+            ticks, labels = [*ticks, ideal_x], [*labels, "ideal"]
         for ax in (top, bottom):
             ax.set_xscale("log")
             ax.grid(True, alpha=0.3, which="both")
-            ticks = [*sorted(set(finite)), ideal_x]
             ax.set_xticks(ticks)
-            ax.set_xticklabels([*(f"{t:g}" for t in ticks[:-1]), "ideal"], fontsize=7)
+            ax.set_xticklabels(labels, fontsize=7)
             ax.minorticks_off()
         bottom.set_xlabel("real valve [Hz]")
     axes[0][0].set_ylabel("max |x| / c  (clipped at 2)")
@@ -354,6 +392,7 @@ def actuator_study(
     elapsed = time.perf_counter() - t0
     table = map_table(rows, references)
     goals = targets(rows, references)
+    summary = summary_table(rows)
     write_csv(rows, out / "actuator_runs.csv")
     write_csv(table, out / "actuator_map.csv")
     figure = map_figure(rows, declared, algorithms, out / "actuator_map.png")
@@ -371,6 +410,10 @@ def actuator_study(
         "## The targets, per region (NDO-ANC)",
         "",
         markdown_table(list(goals[0]), [list(g.values()) for g in goals], 4) if goals else "",
+        "",
+        "## NDO-ANC against the others, dampings and references pooled",
+        "",
+        markdown_table(list(summary[0]), [list(t.values()) for t in summary], 3),
         "",
         "## The map",
         "",
