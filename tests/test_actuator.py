@@ -97,3 +97,84 @@ def test_bad_map_input_is_named_before_any_run(tmp_path, capsys) -> None:
     with pytest.raises(SystemExit):  # an actuator-only option in the paper's scenario
         main(["compare", "--valves", "64", "--out", out])
     assert not (tmp_path / "m").exists()
+
+
+# --------------------------------------------------------------------------- the lag mode
+def _lag_run(f_real: float, seed: int = 3000, reference: str = "sine", **changes):
+    """NDO-ANC's default set (no valve declared) on the rig's conditions with a real valve
+    of ``f_real`` Hz (0: ideal), zeta 0.7; 1 s, stopped past 1.5x a bound."""
+    import dataclasses
+
+    from ehss_fmu.control.factory import default_gains, make_controller
+    from ehss_fmu.model.params import ValveParams
+    from ehss_fmu.study.tuning import SCENARIOS
+
+    sc = SCENARIOS["rig"]
+    omega = 2.0 * math.pi * f_real
+    plant = dataclasses.replace(
+        sc.draw(seed), valve=ValveParams(omega, 0.7) if omega else ValveParams()
+    )
+    gains = default_gains("ndo_anc").replace(**changes)
+    ctrl = make_controller("ndo_anc", gains, velocity_source="estimated")
+    return simulate(ctrl, reference, 1.0, plant=plant, sensors=sc.sensors(seed), stop_beyond=1.5)
+
+
+def test_the_lag_mode_holds_an_unknown_fast_valve_and_leaves_the_ideal_one_alone() -> None:
+    """With nothing declared, a real valve of 200-500 Hz made the default set diverge
+    (docs/actuator.md); the lag mode latches within 50 ms and keeps every state inside.
+    On the ideal valve it never switches, so the run is the one without it, bit for bit."""
+    for f_real in (500.0, 300.0, 200.0):
+        run = _lag_run(f_real)
+        mode = run["controller.mode"]
+        assert run.error is None and max(run.margins().values()) < 1.0, f_real
+        assert mode[run["time"] <= 0.05].max() == 1.0 and mode[-1] == 1.0, f_real
+        if f_real <= 300.0:  # without it these diverge (at 500 Hz on 4 of 24 map runs)
+            assert _lag_run(f_real, lag_detect=0.0).error is not None
+    ideal, without = _lag_run(0.0), _lag_run(0.0, lag_detect=0.0)
+    assert ideal["controller.mode"].max() == 0.0
+    np.testing.assert_array_equal(ideal["plant.u"], without["plant.u"])
+
+
+@pytest.mark.parametrize("reference", ["multisine", "arctan_sine"])
+def test_the_lag_mode_over_draws_and_valves(reference: str) -> None:
+    """Property over draws, real valves >= 200 Hz and dampings: inside and switched."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=6, deadline=None, derandomize=True)
+    @given(st.integers(3100, 3999), st.floats(200.0, 800.0))
+    def check(seed: int, f_real: float) -> None:
+        run = _lag_run(f_real, seed, reference)
+        assert run.error is None, (seed, f_real, run.error)
+        assert max(run.margins().values()) < 1.0, (seed, f_real)
+        assert run["controller.mode"][-1] == 1.0
+
+    check()
+
+
+def test_the_lag_mode_through_the_fmus_warns_once_and_shows_in_the_output(
+    fmu_dir, monkeypatch
+) -> None:
+    """A 300 Hz valve in the plant FMU, nothing declared: the controller FMU says once,
+    with fmi2Warning, what it saw and which parameter to check, its ``mode`` output turns
+    1, every state stays inside; the shim's compiled step hands the switching step to
+    Python and gives the same run as Python alone."""
+    from ehss_fmu.cosim.master import run_ssp
+    from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
+
+    overrides = {"plant.valve_omega": 2.0 * math.pi * 300.0, "plant.valve_zeta": 0.7,
+                 "controller.reference": "sine"}  # fmt: skip
+    runs = {}
+    for off in ("", "1"):
+        monkeypatch.setenv(NO_COMPILED_STEP, off)
+        runs[off] = run_ssp(fmu_dir / "ehss.ssp", overrides=overrides, stop_time=0.5)
+    run = runs[""]
+    assert run.error is None and max(run.margins(Bounds().as_tuple()).values()) < 1.0
+    mode = run["controller.mode"]
+    assert mode[run["time"] <= 0.05].max() == 1.0 and mode[-1] == 1.0
+    warnings = [m for (name, status, m) in run.log if name == "controller" and status == 1]
+    assert len(warnings) == 1, warnings
+    assert "lag mode" in warnings[0] and "ndo_anc.valve_omega" in warnings[0]
+    assert "at t = 0.00" in warnings[0] and "declared valve: none" in warnings[0]
+    for name in run.data.dtype.names:
+        np.testing.assert_array_equal(run[name], runs["1"][name], err_msg=name)

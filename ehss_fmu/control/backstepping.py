@@ -86,6 +86,13 @@ from it; the pressure barrier keeps the prediction without it as a one-sided mar
 band it let the start from rest overshoot c_p by 4.8 %: docs/constraints.md, "The delay
 predictor's gain on the command's change".)
 
+The lag mode (``ndo_anc``, ``lag_detect > 0`` with the valve-gain estimate): r_hat below
+lag_detect says the plant answers the command later than within the sample, a servo valve
+slower than the one the law models (docs/actuator.md), not a low gain: dividing by it would
+raise the loop gain where the lag already erodes the phase. The law then latches its lag
+mode (the internal ``mode`` = 1, for good): r = 1 (no gain correction) and the step gains
+k_i scaled by SAFE_SCALE.
+
 The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
 turns it into u = sat(k_r alpha - K X_v), X_v a spool estimate (the known second-order
@@ -141,6 +148,8 @@ from .nominal import NominalModel
 
 #: The barriers trust the NDO estimates as 1 - exp(-kappa t / TRUST_SLOWDOWN) after a start.
 TRUST_SLOWDOWN = 2.0
+#: The lag mode's share of the step gains k_1, k_2, k_3 (module docstring).
+SAFE_SCALE = 0.5
 FULL_TRUST = (1.0, 1.0, 1.0)
 
 
@@ -170,6 +179,7 @@ def ndo_lag_gain(kappa: float, h: float, sample_delay: int) -> float:
 _ACT1 = KERNEL_STATE.index("act1")
 _NEEDS_U = KERNEL_STATE.index("needs_u")
 _U1 = KERNEL_STATE.index("u1")
+_MODE = KERNEL_STATE.index("mode")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
 _OUT0 = OUT_U + 1
 
@@ -186,7 +196,7 @@ BACKSTEPPING_INTERNALS = (
     "q1_1", "q2_1", "q1_2", "q2_2",
     "Dhat_1", "Dhat_2", "Dhat_3",
     "theta_1", "theta_2", "theta_3",
-    "r_hat",
+    "r_hat", "mode",
 )  # fmt: skip
 
 
@@ -247,6 +257,7 @@ class Backstepping(Controller):
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))
         self.valve_gain_spread = float(getattr(gains, "valve_gain_spread", 0.0))
         self.miss_margin = float(getattr(gains, "miss_margin", 0.0))
+        self.lag_detect = float(getattr(gains, "lag_detect", 0.0))
         self.set_bounds(bounds)
         self.reset()
 
@@ -418,6 +429,7 @@ class Backstepping(Controller):
         c["vg_spread"] = self.valve_gain_spread
         c["vg_spread_weight"] = self.valve_gain_spread_weight
         c["miss_margin"] = self.miss_margin
+        c["lag_detect"], c["safe_scale"] = self.lag_detect, SAFE_SCALE
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -690,6 +702,12 @@ class Backstepping(Controller):
         # the band's nearer edge.
         lo, hi = self.valve_gain_band
         r = r_hat / clip(r_hat, lo, hi)
+        last = self._last
+        if self.lag_detect > 0.0 and estimating:
+            if r_hat < self.lag_detect:  # a lag the model lacks (module docstring)
+                last["mode"] = 1.0
+            if last["mode"] != 0.0:
+                r = 1.0
         if self.use_ndo:
             D = self._observe(x1, x2, x3, f2, f3, f3_prev, g_now, g_prev, r * u_app)
         else:
@@ -732,6 +750,8 @@ class Backstepping(Controller):
         x = (x1, x2, x3)
         f = (0.0, f2, f3)
         k = (g.k_1, g.k_2, g.k_3)
+        if self._last["mode"] != 0.0:
+            k = (SAFE_SCALE * g.k_1, SAFE_SCALE * g.k_2, SAFE_SCALE * g.k_3)
         if self.use_nn:
             c_y, c_v, c3 = self.scales
             # Phi'Phi of (x1), (x1, x2), (x1, x2, x3): the prefixes of one product.
@@ -910,6 +930,12 @@ class Backstepping(Controller):
                 laws[2].theta,
             )
         return u
+
+    def lag_mode(self) -> bool:
+        """Whether the law has latched its lag mode (module docstring)."""
+        if self._compiled:
+            return self._kstate[_MODE] != 0.0
+        return self._last["mode"] != 0.0
 
     def shaped(self) -> tuple[str, ...]:
         """Bounds that shaped the last command: the governor's active limits (c_y, c_v,

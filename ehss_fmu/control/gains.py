@@ -454,6 +454,17 @@ class NDOANCGains(ANCGains):
         hi=1.0,
         hi_open=True,
     )
+    lag_detect: float = param(
+        0.65,
+        "1",
+        "",
+        "with the valve-gain estimate (valve_gain_prior > 0): r_hat below this reads as a "
+        "servo-valve lag the law does not model, not a low gain; the law latches its lag "
+        "mode (output mode = 1, a warning): no gain correction, k_1-k_3 halved (0 = off)",
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+    )
     # The valve model of the law: the plant's valve parameters (unit, symbol, range and
     # default from ValveParams; 0 = ideal valve, u = the pressure step's command).
     valve_omega: float = redefault(ValveParams, "valve_omega", ValveParams.valve_omega)
@@ -507,7 +518,10 @@ _CONSTRAINT_LAYER = (
     "predict_change", "ff_reference", "valve_gain_spread", "valve_gain_spread_weight",
     "miss_margin", "tau_b", "knee",
 )  # fmt: skip
-_ACTUATOR = ("valve_omega", "valve_zeta", "valve_omega_f", "valve_zeta_f", "valve_spool_input")
+_ACTUATOR = (
+    "valve_omega", "valve_zeta", "valve_omega_f", "valve_zeta_f", "valve_spool_input",
+    "lag_detect",
+)  # fmt: skip
 
 #: NDO-ANC's parameters in the four groups of docs/variables.md (every field of
 #: NDOANCGains in exactly one; a test checks it).
@@ -537,8 +551,8 @@ NDO_ANC_GROUPS: tuple[ParameterGroup, ...] = (
         "The actuator model",
         "The servo valve the law compensates. Set `valve_omega` and `valve_zeta` from the "
         "valve's datasheet (the 90-degree phase point and its damping; `valve_omega = 0` "
-        "declares no valve model); the compensator's lag and input choice are design "
-        "constants.",
+        "declares no valve model); the compensator's lag and input choice, and the lag "
+        "mode's threshold, are design constants.",
         _ACTUATOR,
         ("valve_omega", "valve_zeta"),
     ),

@@ -48,7 +48,7 @@ KERNEL_CONSTANTS = (
     "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "move_scale",
     "ndo_lag",
     "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max", "predict_change", "ff_reference",
-    "vg_spread", "vg_spread_weight", "miss_margin",
+    "vg_spread", "vg_spread_weight", "miss_margin", "lag_detect", "safe_scale",
     *(f"map{i}_{f}" for i in range(4) for f in MAP_FIELDS),
     *(f"centre{j}" for j in range(MAX_CENTRES)),
 )  # fmt: skip
@@ -60,9 +60,9 @@ KERNEL_STATE = (
     "gd0", "gd1", "gd2", "gstarted", "act1", "act2", "act3",
     "f1_q1", "f1_r2", "f1_started", "f2_q1", "f2_r2", "f2_started",
     "th1", "th2", "th3", "u1", "u2", "needs_u", "x3_pred", "d3_last", "d3_step", "x3_error_last",
-    "vg_q1", "vg_q2", "vg_q3", "vg_p1", "vg_p2", "vg_p3", "vg_n", "vg_sxx", "vg_sxy",
+    "vg_q1", "vg_q2", "vg_q3", "vg_p1", "vg_p2", "vg_p3", "vg_n", "vg_sxx", "vg_sxy", "mode",
     "in_y", "in_v", "in_p", "in_r0", "in_r1", "in_r2", "in_r3", "out_u",
-    *(f"out{i}" for i in range(19)),
+    *(f"out{i}" for i in range(20)),
 )  # fmt: skip
 #: Where the step's inputs and outputs sit in the state array.
 IN_Y = KERNEL_STATE.index("in_y")

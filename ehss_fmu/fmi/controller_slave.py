@@ -51,6 +51,7 @@ class ControllerSlave(EhssSlave):
         "bounds",
         "bound_inputs",
         "warned",
+        "lag_warned",
         "uses_v",
     )
 
@@ -70,6 +71,7 @@ class ControllerSlave(EhssSlave):
         self.bounds = None  # the bounds in force (parameters, overridden by bound inputs)
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
+        self.lag_warned = False  # the law's lag mode reported
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
         # (names, store): values[name] = ... for the controller's internals, made for the
         # names of the controller in use (a restored FMU state may bring another one).
@@ -98,6 +100,7 @@ class ControllerSlave(EhssSlave):
             self.bounds = groups["bounds"]
             self.bound_inputs = None
             self.warned = set()
+            self.lag_warned = False
             self.controller = None  # built at the first do_step, with its step size
             self.jet_block = None
             self.values["u"] = 0.0
@@ -278,6 +281,9 @@ class ControllerSlave(EhssSlave):
         shaped = controller.shaped()
         if shaped:
             self._warn_shaped(shaped, current_time)
+        if not self.lag_warned and isinstance(controller, Backstepping) and controller.lag_mode():
+            self.lag_warned = True
+            self._warn_lag(current_time)
         if not isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
@@ -301,6 +307,23 @@ class ControllerSlave(EhssSlave):
                     f"bound {name} allows ({_describe(self.bounds, name)}); "
                     f"{self.controller.name} tracks the feasible part (docs/constraints.md)"
                 )
+
+    def _warn_lag(self, t: float) -> None:
+        """Once: the law found a valve lag it does not model and took its lag mode."""
+        c = self.controller
+        g = c.gains
+        declared = (
+            f"a {g.valve_omega / (2 * math.pi):.4g} Hz valve" if g.valve_omega > 0 else "none"
+        )
+        self.log_warning(
+            f"controller: at t = {t:g} s the plant answered the command later than within "
+            f"a sample, as a servo valve slower than the one the law models would "
+            f"(valve-gain estimate r_hat = {c.internals()['r_hat']:.3g} < ndo_anc.lag_detect "
+            f"= {g.lag_detect:g}; declared valve: {declared}). {c.name} switched to its lag "
+            f"mode for the rest of the run (output mode = 1: no gain correction, step gains "
+            f"halved). Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the real "
+            f"valve's datasheet (docs/actuator.md)"
+        )
 
     # --------------------------------------------- compiled steps (fast_step.py)
     def compiled_step(self):
@@ -361,6 +384,7 @@ class ControllerSlave(EhssSlave):
         ctx.n_internals = len(c.INTERNALS)
         for i, name in enumerate(c.INTERNALS):
             ctx.slot_internal[i] = slot[name]
+        ctx.mode = layout.index("mode")
         return ctx, (c, law, constants, state, saved)
 
 

@@ -94,6 +94,11 @@ INTERNAL_DOC: dict[str, tuple[str, str] | tuple[str, str, float]] = {
         "valve-gain estimate: the plant's dx_3/du over the nominal g_3 (1 without it)",
         1.0,
     ),
+    "mode": (
+        "1",
+        "ndo_anc's mode: 0 normal, 1 the lag mode (a valve lag the law does not model was "
+        "detected: no gain correction, halved step gains; latched)",
+    ),
     "smc.S": ("m/s2", "sliding variable S = e'' + 2 lam e' + lam^2 e (smc)"),
     "smc.e": ("m", "predicted error e = y - y_d one sample ahead (smc)"),
     "smc.de": ("m/s", "its derivative e' (smc)"),

@@ -114,4 +114,5 @@ class ControllerContext(ctypes.Structure):
         ("bound_key", ctypes.c_double * MAX_BOUND_INPUTS),
         ("n_internals", ctypes.c_int),
         ("slot_internal", ctypes.c_int * MAX_INTERNALS),
+        ("mode", ctypes.c_int),
     ]

@@ -6,7 +6,7 @@
    signals.py, minmod in scalar.py).
 
    ehss_ctrl_step(c, s) takes the measurements (y, v, p_L) and the reference jet
-   (y_d, dy_d, ddy_d, dddy_d) from s, returns u [V] and writes u and the 19 internals
+   (y_d, dy_d, ddy_d, dddy_d) from s, returns u [V] and writes u and the 20 internals
    (in the order of BACKSTEPPING_INTERNALS) to s; inputs and outputs sit in the state
    array because ctypes passes two array arguments for a fraction of what seven doubles
    cost. c holds the constants in the order of KERNEL_CONSTANTS in
@@ -40,7 +40,7 @@ enum {
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
-    C_VG_SPREAD, C_VG_SPREAD_WEIGHT, C_MISS_MARGIN,
+    C_VG_SPREAD, C_VG_SPREAD_WEIGHT, C_MISS_MARGIN, C_LAG_DETECT, C_SAFE_SCALE,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -55,10 +55,10 @@ enum {
     S_GD0, S_GD1, S_GD2, S_GSTARTED, S_ACT1, S_ACT2, S_ACT3,
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
     S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP, S_X3_ERROR_LAST,
-    S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY,
+    S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY, S_MODE,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
-    S_COUNT = S_OUT0 + 19
+    S_COUNT = S_OUT0 + 20
 };
 
 #ifndef EHSS_KERNEL_HASH
@@ -447,6 +447,11 @@ double ehss_ctrl_step(const double *c, double *s)
     /* the input gain the law divides by, over the nominal: 1.0 exactly inside the band */
     double r_edge = r_hat > c[C_VG_HI] ? c[C_VG_HI] : (r_hat < c[C_VG_LO] ? c[C_VG_LO] : r_hat);
     double r = r_hat / r_edge;
+    /* the lag mode: r_hat this low is a lag the model lacks, not a low gain (latched) */
+    if (c[C_LAG_DETECT] > 0.0 && estimate) {
+        if (r_hat < c[C_LAG_DETECT]) s[S_MODE] = 1.0;
+        if (s[S_MODE] != 0.0) r = 1.0;
+    }
     double ru_app = r * u_app;
     if (c[C_USE_NDO] != 0.0) {
         double mean_1 = 0.0, mean_2 = 0.0, mean_3 = 0.0;
@@ -522,7 +527,12 @@ double ehss_ctrl_step(const double *c, double *s)
     f[0] = 0.0;
     f[1] = f2;
     f[2] = f3;
-    const double k[3] = {c[C_K1], c[C_K2], c[C_K3]};
+    double k[3] = {c[C_K1], c[C_K2], c[C_K3]};
+    if (s[S_MODE] != 0.0) {
+        k[0] = c[C_SAFE_SCALE] * c[C_K1];
+        k[1] = c[C_SAFE_SCALE] * c[C_K2];
+        k[2] = c[C_SAFE_SCALE] * c[C_K3];
+    }
     int use_nn = c[C_USE_NN] != 0.0;
     double phis[3] = {0.0, 0.0, 0.0};
     if (use_nn) {
@@ -712,6 +722,7 @@ double ehss_ctrl_step(const double *c, double *s)
     out[16] = s[S_TH2];
     out[17] = s[S_TH3];
     out[18] = r_hat;
+    out[19] = s[S_MODE];
     s[S_OUT_U] = u;
     return u;
 }

@@ -957,6 +957,7 @@ typedef struct {
     double bound_key[MAX_BOUND_INPUTS];
     int n_internals;
     int slot_internal[MAX_INTERNALS];
+    int mode;                      /* index in s of the law's latched mode; -1: none */
 } ControllerCtx;
 
 __attribute__((visibility("default"))) int ehss_fast_controller_step(void *ctx, double *values,
@@ -981,7 +982,8 @@ __attribute__((visibility("default"))) int ehss_fast_controller_step(void *ctx, 
     if (x->flags >= 0)
         shaped = (s[x->flags] != 0.0) | (s[x->flags + 1] != 0.0) << 1 |
                  (s[x->flags + 2] != 0.0) << 2 | (s[x->needs_u] != 0.0) << 3;
-    if ((shaped & ~x->warned) || !isfinite(u)) { /* a warning or an error: Python's */
+    int mode_changed = x->mode >= 0 && s[x->mode] != x->saved[x->mode]; /* it warns */
+    if ((shaped & ~x->warned) || mode_changed || !isfinite(u)) { /* warning, error: Python's */
         memcpy(s, x->saved, sizeof(double) * x->n_state);
         return 1;
     }
