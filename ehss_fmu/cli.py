@@ -129,7 +129,7 @@ PAPER_ONLY = ("references", "duration", "uncertainty", "seed", "runs", "via", "s
 
 
 #: ``ehss compare`` options that only the actuator map takes.
-ACTUATOR_ONLY = ("valves", "zetas", "declared")
+ACTUATOR_ONLY = ("valves", "zetas", "declared", "ndo_anc")
 #: The default draws of the in-process scenarios (``--test``).
 TEST_DEFAULT = {"rig": "2000-2019", "actuator": actuator.DEFAULT_TEST}
 
@@ -248,6 +248,11 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--declared", default=",".join(actuator.DECLARED), metavar="M,...",
         help=f"what the controllers are told about the valve, of: {_names(actuator.DECLARED)} "
         "(--scenario actuator only; default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--ndo-anc", action="append", default=[], metavar="NAME=VALUE",
+        help="an NDO-ANC parameter set on top of its set in every run, an ablation, e.g. "
+        "rho_3=0 (repeatable; --scenario actuator only; default: none)",
     )  # fmt: skip
     p.add_argument(
         "--constraints",
@@ -379,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
             args.declared,
             args.workers,
             args.scheduler,
+            args.ndo_anc,
         )
     if args.command == "compare" and args.scenario == "rig":
         return rig_command(

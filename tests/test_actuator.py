@@ -60,6 +60,11 @@ def test_the_declared_model_sets_only_ndo_anc_s_valve() -> None:
     assert actuator.gains_for("ndo_anc", "truth", 0.0, 0.7).valve_omega == 0.0
     assert actuator.gains_for("pid", "double", 64.0, 0.7) == rig_gains("pid")
     assert actuator.gains_for("ndo_anc", "nothing", 64.0, 0.7).valve_omega == 0.0
+    changes = actuator.parse_changes(["valve_omega=0", "valve_spool_input=0"])
+    ablated = actuator.gains_for("ndo_anc", "truth", 64.0, 0.7, changes)
+    assert ablated.valve_omega == 0.0 and ablated.valve_spool_input == 0
+    assert isinstance(ablated.valve_spool_input, int)
+    assert actuator.gains_for("pid", "truth", 64.0, 0.7, changes) == rig_gains("pid")
     cases = actuator.cases((0.0, 64.0), (0.5, 1.0), actuator.DECLARED, ["sine"], ["pid"], [1])
     # ideal: nothing, truth (zeta once); 64 Hz: 4 models x 2 dampings
     assert len(cases) == 2 + 8
@@ -94,6 +99,12 @@ def test_bad_map_input_is_named_before_any_run(tmp_path, capsys) -> None:
     assert "zeta 0.0: allowed (0, inf)" in capsys.readouterr().err
     assert main([*base, "--declared", "exact"]) == 2
     assert "'exact' is unknown; allowed: nothing, truth, half, double" in capsys.readouterr().err
+    assert main([*base, "--ndo-anc", "rho_9=0"]) == 2
+    assert "'rho_9=0': expected NAME=VALUE with NAME a field of NDOANCGains" in (
+        capsys.readouterr().err
+    )
+    assert main([*base, "--ndo-anc", "lag_detect=1.5"]) == 2
+    assert "ndo_anc.lag_detect" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # an actuator-only option in the paper's scenario
         main(["compare", "--valves", "64", "--out", out])
     assert not (tmp_path / "m").exists()

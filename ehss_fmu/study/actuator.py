@@ -15,7 +15,8 @@ what the controllers are told about it (``declared``):
 
 Per run: ``worst`` = max over y, v, p_L, u of max|x|/c (true states), Me, mu_e, sigma_e [mm]
 of the true position over the steady part. A run that leaves 1.5 times a bound is stopped
-there (:data:`STOP_BEYOND`) and counts as diverged, with ``worst`` >= 1.5.
+there (:data:`STOP_BEYOND`) and counts as diverged, with ``worst`` >= 1.5. ``t_mode`` [s] is
+when NDO-ANC latched its lag mode (nan: it did not; docs/design.md, "The lag mode").
 
 The targets a design is judged by (:func:`region`):
 
@@ -41,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..control.factory import default_gains, make_controller
-from ..control.gains import ALGORITHMS, rig_gains
+from ..control.gains import ALGORITHMS, NDOANCGains, rig_gains
 from ..loop import simulate
 from ..markdown import markdown_table
 from ..model.params import ValveParams
@@ -73,7 +74,8 @@ REGIONS = {
 @dataclass(frozen=True)
 class Case:
     """One run of the map: a controller on a reference and draw, with a real valve
-    (``f_real`` [Hz], 0 = ideal; ``zeta``) and what it is told about it (``declared``)."""
+    (``f_real`` [Hz], 0 = ideal; ``zeta``) and what it is told about it (``declared``);
+    ``changes`` are NDO-ANC parameters set on top of its set (an ablation)."""
 
     algorithm: str
     reference: str
@@ -81,6 +83,7 @@ class Case:
     f_real: float
     zeta: float
     declared: str
+    changes: tuple[tuple[str, Any], ...] = ()
 
 
 def region(f_real: float, declared: str) -> str:
@@ -93,17 +96,48 @@ def region(f_real: float, declared: str) -> str:
     return "a" if 30.0 <= f_real <= 500.0 else "outside"
 
 
-def gains_for(algorithm: str, declared: str, f_real: float, zeta: float) -> Any:
-    """The parameter set ``algorithm`` runs with under ``declared`` (module docstring)."""
+def gains_for(
+    algorithm: str,
+    declared: str,
+    f_real: float,
+    zeta: float,
+    changes: tuple[tuple[str, Any], ...] = (),
+) -> Any:
+    """The parameter set ``algorithm`` runs with under ``declared`` (module docstring),
+    with ``changes`` (NDO-ANC parameter, value) set last on NDO-ANC's."""
     if declared == "nothing":
-        return default_gains(algorithm)
-    gains = rig_gains(algorithm)
-    if algorithm != "ndo_anc":
-        return gains
-    omega = 2.0 * math.pi * f_real * _DECLARED_FACTOR[declared]
-    if omega == 0.0:
-        return gains.replace(valve_omega=0.0)
-    return gains.replace(valve_omega=omega, valve_zeta=zeta)
+        gains = default_gains(algorithm)
+    else:
+        gains = rig_gains(algorithm)
+        if algorithm == "ndo_anc":
+            omega = 2.0 * math.pi * f_real * _DECLARED_FACTOR[declared]
+            if omega == 0.0:
+                gains = gains.replace(valve_omega=0.0)
+            else:
+                gains = gains.replace(valve_omega=omega, valve_zeta=zeta)
+    if algorithm == "ndo_anc" and changes:
+        gains = gains.replace(**dict(changes))
+    return gains
+
+
+def parse_changes(items: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """``['rho_3=0', 'valve_spool_input=0']`` -> checked (name, value) pairs of NDO-ANC's
+    parameters; ``ValueError`` naming an unknown name or a value outside its range."""
+    out = []
+    fields = {f.name: f for f in dataclasses.fields(NDOANCGains)}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        name = name.strip()
+        if not sep or name not in fields:
+            raise ValueError(f"--ndo-anc {item!r}: expected NAME=VALUE with NAME a field of "
+                             "NDOANCGains (docs/variables.md, NDO-ANC's parameters)")  # fmt: skip
+        try:
+            value = type(fields[name].default)(float(raw))
+        except ValueError:
+            raise ValueError(f"--ndo-anc {name}: {raw!r} is not a number") from None
+        out.append((name, value))
+    NDOANCGains().replace(**dict(out)).validate(prefix="ndo_anc.")
+    return tuple(out)
 
 
 def cases(
@@ -113,6 +147,7 @@ def cases(
     references: Sequence[str],
     algorithms: Sequence[str],
     seeds: Sequence[int],
+    changes: tuple[tuple[str, Any], ...] = (),
 ) -> list[Case]:
     """Every run of the map (an ideal valve once, not per zeta; ``half`` and ``double`` of
     an ideal valve do not exist and are left out)."""
@@ -125,7 +160,7 @@ def cases(
                 for ref in references:
                     for seed in seeds:
                         for alg in algorithms:
-                            out.append(Case(alg, ref, seed, f_real, zeta, model))
+                            out.append(Case(alg, ref, seed, f_real, zeta, model, changes))
     return out
 
 
@@ -135,9 +170,10 @@ def run_case(case: Case) -> dict[str, Any]:
     omega = 2.0 * math.pi * case.f_real
     valve = ValveParams(omega, case.zeta) if omega > 0.0 else ValveParams()
     plant = dataclasses.replace(sc.draw(case.seed), valve=valve)
-    gains = gains_for(case.algorithm, case.declared, case.f_real, case.zeta)
+    gains = gains_for(case.algorithm, case.declared, case.f_real, case.zeta, case.changes)
     ctrl = make_controller(case.algorithm, gains, velocity_source=sc.velocity_source)
     row: dict[str, Any] = dataclasses.asdict(case)
+    row["changes"] = " ".join(f"{k}={v}" for k, v in case.changes)
     row["region"] = region(case.f_real, case.declared)
     r = simulate(
         ctrl,
@@ -157,6 +193,10 @@ def run_case(case: Case) -> dict[str, Any]:
         row.update(Me=ind.Me * 1e3, mu_e=ind.mu_e * 1e3, sigma_e=ind.sigma_e * 1e3)
     row["diverged"] = diverged
     row["inside"] = not diverged and worst < 1.0
+    # NDO-ANC's lag mode: when it latched (nan: never; the others have none).
+    names = r.data.dtype.names
+    mode = r["controller.mode"] if "controller.mode" in names else np.zeros(1)
+    row["t_mode"] = float(r["time"][np.argmax(mode > 0.0)]) if mode.max() > 0.0 else math.nan
     row["message"] = r.error or ""
     return row
 
@@ -164,9 +204,10 @@ def run_case(case: Case) -> dict[str, Any]:
 def failed_case(case: Case, message: str) -> dict[str, Any]:
     """The row of a run whose task raised: diverged, with the message."""
     row: dict[str, Any] = dataclasses.asdict(case)
+    row["changes"] = " ".join(f"{k}={v}" for k, v in case.changes)
     row.update(region=region(case.f_real, case.declared), worst=math.inf, Me=math.inf,
                mu_e=math.inf, sigma_e=math.inf, diverged=True, inside=False,
-               message=message)  # fmt: skip
+               t_mode=math.nan, message=message)  # fmt: skip
     return row
 
 
@@ -221,6 +262,7 @@ def summary_table(rows: list[dict[str, Any]], candidate: str = "ndo_anc") -> lis
             "region": region(f_real, model),
             f"{LABELS[candidate]} max x/c": max((r["worst"] for r in own), default=math.nan),
             "diverged": f"{sum(r['diverged'] for r in own)}/{len(own)}",
+            "lag mode": f"{sum(r['t_mode'] == r['t_mode'] for r in own)}/{len(own)}",
             "mu_e median [mm]": _median([r["mu_e"] for r in own]),
             "best other": LABELS[best] if best else "",
             "its mu_e median [mm]": others[best] if best else math.nan,
@@ -345,6 +387,7 @@ def actuator_study(
     declared: Sequence[str] = DECLARED,
     workers: int | None = None,
     scheduler: str | None = None,
+    changes: tuple[tuple[str, Any], ...] = (),
 ) -> list[dict[str, Any]]:
     """Run the actuator map.
 
@@ -365,6 +408,8 @@ def actuator_study(
         Declared models, of :data:`DECLARED`.
     workers, scheduler
         The cluster (:func:`.engine.connect`).
+    changes : tuple of (str, value)
+        NDO-ANC parameters set on top of its set in every run (:func:`parse_changes`).
 
     Returns
     -------
@@ -383,7 +428,7 @@ def actuator_study(
     for model in declared:
         if model not in DECLARED:
             raise ValueError(f"declared model {model!r} is unknown; allowed: {', '.join(DECLARED)}")
-    todo = cases(valves_hz, zetas, declared, references, algorithms, test)
+    todo = cases(valves_hz, zetas, declared, references, algorithms, test, changes)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     progress = Progress("actuator map", total=len(todo))
@@ -405,7 +450,8 @@ def actuator_study(
         f"(ehss_fmu.study.actuator). References {', '.join(references)}; {sc.t_end:g} s "
         f"runs, indices of the true position over t >= {sc.steady_from:g} s, in mm. Draws "
         f"{format_seeds(test)}. A run past {STOP_BEYOND:g}x a bound is stopped and counts "
-        f"as diverged. {len(rows)} runs, {elapsed:.0f} s.",
+        f"as diverged. {len(rows)} runs, {elapsed:.0f} s."
+        + (f" NDO-ANC with {rows[0]['changes']}." if changes else ""),
         "",
         "## The targets, per region (NDO-ANC)",
         "",
@@ -452,6 +498,7 @@ def actuator_command(
     declared: str,
     workers: int | None = None,
     scheduler: str | None = None,
+    changes: Sequence[str] = (),
 ) -> int:
     """``ehss compare --scenario actuator``: 0 on success, 2 on bad input (named)."""
     try:
@@ -465,6 +512,7 @@ def actuator_command(
             [d.strip() for d in declared.split(",")],
             workers,
             scheduler,
+            parse_changes(changes),
         )
     except ValueError as exc:
         print(f"ehss compare --scenario actuator: {exc}", file=sys.stderr)

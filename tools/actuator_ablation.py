@@ -1,0 +1,79 @@
+"""What each NDO-ANC mechanism does on the actuator map: one parameter change at a time.
+
+    PYTHONPATH=. python3 tools/actuator_ablation.py            # about 1 min on 2 cores
+
+Runs NDO-ANC on cuts of the actuator map (:mod:`ehss_fmu.study.actuator`, zeta 0.7, draws
+3000-3001, ``sine`` and ``arctan_sine``) with its parameter set as the map gives it and
+with each change of :data:`VARIANTS`, and prints per variant and real valve the largest
+max|x|/c over the runs and the median mean error [mm] (``DIV``: a run left 1.5x a bound):
+
+- ``half``: the declared valve at half the real one's bandwidth (the rig set), where the
+  map's NDO-ANC diverges;
+- ``nothing``: nothing declared (the default set), where the lag mode acts.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+
+from ehss_fmu.markdown import markdown_table
+from ehss_fmu.study import engine
+from ehss_fmu.study.actuator import cases, parse_changes, run_case
+
+#: (declared model, real valves [Hz], {variant: NDO-ANC changes}).
+VARIANTS = {
+    "half": (
+        (300.0, 200.0, 100.0, 64.0, 30.0),
+        {
+            "the rig set": [],
+            "no valve model (valve_omega = 0)": ["valve_omega=0"],
+            "NDO on the step's command (valve_spool_input = 0)": ["valve_spool_input=0"],
+            "no one-sample barriers (rho_i = 0)": ["rho_1=0", "rho_2=0", "rho_3=0"],
+            "no governor (omega_g = 0)": ["omega_g=0"],
+            "no miss margin": ["miss_margin=0"],
+            "Euler pressure prediction (curvature = 0)": ["curvature=0"],
+        },
+    ),
+    "nothing": (
+        (0.0, 500.0, 300.0, 200.0, 100.0, 30.0),
+        {
+            "the default set": [],
+            "no lag mode (lag_detect = 0)": ["lag_detect=0"],
+            "no valve-gain estimate (valve_gain_prior = 0)": ["valve_gain_prior=0"],
+        },
+    ),
+}
+REFERENCES = ("sine", "arctan_sine")
+SEEDS = (3000, 3001)
+
+
+def cell(rows: list[dict]) -> str:
+    """'max x/c / median mu_e' of a variant's runs on one valve, or DIV."""
+    worst = max(r["worst"] for r in rows)
+    if any(r["diverged"] for r in rows):
+        return f"DIV ({sum(r['diverged'] for r in rows)}/{len(rows)})"
+    mu = statistics.median(r["mu_e"] for r in rows)
+    return f"{worst:.2f} / {mu:.3g}"
+
+
+def main() -> int:
+    with engine.connect(workers=2) as client:
+        for declared, (valves, variants) in VARIANTS.items():
+            table = []
+            for name, items in variants.items():
+                todo = cases(valves, (0.7,), [declared], REFERENCES, ["ndo_anc"], SEEDS,
+                             parse_changes(items))  # fmt: skip
+                rows = engine.map_ordered(client, run_case, todo)
+                table.append([name] + [
+                    cell([r for r in rows if r["f_real"] == f]) for f in valves
+                ])  # fmt: skip
+            header = [f"declared {declared}: NDO-ANC"] + [
+                "ideal" if f == 0.0 else f"{f:g} Hz" for f in valves
+            ]
+            print(markdown_table(header, table), end="\n\n", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
