@@ -76,14 +76,14 @@ def _cluster_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _plant_draw_options(p: argparse.ArgumentParser, what: str) -> None:
+def _plant_draw_options(p: argparse.ArgumentParser) -> None:
     """Duration, uncertainty and seed of the plants a study draws."""
     p.add_argument(
         "--duration",
         type=float,
         default=STOP_TIME,
         metavar="SECONDS",
-        help=f"simulated time of each run [s] (default: %(default)s){what}",
+        help="simulated time of each run [s] (default: %(default)s)",
     )
     p.add_argument(
         "--uncertainty",
@@ -123,42 +123,30 @@ def _list_option(p: argparse.ArgumentParser, name: str, default: str, names: tup
     )  # fmt: skip
 
 
-#: ``ehss compare`` options of the paper's scenario that the rig scenario does not take.
-PAPER_ONLY = ("references", "duration", "uncertainty", "seed", "runs", "via", "steady_from",
-              "build", "constraints")  # fmt: skip
-
-
-#: ``ehss compare`` options that only the actuator map takes.
-ACTUATOR_ONLY = ("valves", "zetas", "declared", "ndo_anc")
+#: ``ehss compare`` options that only some scenarios take: scenario -> those it takes.
+SCENARIO_OPTIONS = {
+    "paper": ("references", "duration", "uncertainty", "seed", "runs", "via", "steady_from",
+              "build", "constraints"),
+    "rig": ("test",),
+    "actuator": ("test", "references", "valves", "zetas", "declared", "ndo_anc"),
+}  # fmt: skip
 #: The default draws of the in-process scenarios (``--test``).
 TEST_DEFAULT = {"rig": "2000-2019", "actuator": actuator.DEFAULT_TEST}
 
 
 def _check_compare_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse options that the chosen ``compare`` scenario would ignore."""
-    if args.scenario in ("rig", "actuator"):
-        takes = (
-            PAPER_ONLY
-            if args.scenario == "rig"
-            else tuple(n for n in PAPER_ONLY if n != "references")
-        )
-        given = [n for n in takes if getattr(args, n) != parser.get_default(n)]
-        if args.scenario == "rig":
-            given += [n for n in ACTUATOR_ONLY if getattr(args, n) != parser.get_default(n)]
-        if given:
-            names = ", ".join("--" + n.replace("_", "-") for n in given)
-            extra = "--references, --valves, --zetas, --declared, " * (args.scenario == "actuator")
-            parser.error(f"--scenario {args.scenario} takes --test, --controllers, {extra}"
-                         f"--workers, --scheduler and --out; not {names}")  # fmt: skip
-        if args.test is None:
-            args.test = TEST_DEFAULT[args.scenario]
-        return
-    if args.test is not None:
-        parser.error("--test applies to --scenario rig and actuator only (the paper's "
-                     "scenario: --seed, --runs)")  # fmt: skip
-    given = [n for n in ACTUATOR_ONLY if getattr(args, n) != parser.get_default(n)]
+    takes = SCENARIO_OPTIONS[args.scenario]
+    every = (n for names in SCENARIO_OPTIONS.values() for n in names)
+    others = dict.fromkeys(n for n in every if n not in takes)
+    given = [n for n in others if getattr(args, n) != parser.get_default(n)]
     if given:
-        parser.error(f"--{given[0]} applies to --scenario actuator only")
+        names = ", ".join("--" + n.replace("_", "-") for n in given)
+        own = ", ".join("--" + n.replace("_", "-") for n in takes)
+        parser.error(f"--scenario {args.scenario} does not take {names} (of the options only "
+                     f"some scenarios take, it takes {own})")  # fmt: skip
+    if args.test is None and args.scenario in TEST_DEFAULT:
+        args.test = TEST_DEFAULT[args.scenario]
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
@@ -209,7 +197,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     _build_option(p)
     _list_option(p, "references", ",".join(SIGNALS), tuple(SIGNALS))
     _list_option(p, "controllers", ",".join(ALGORITHMS), ALGORITHMS)
-    _plant_draw_options(p, "")
+    _plant_draw_options(p)
     p.add_argument(
         "--runs", type=int, default=1, metavar="N",
         help="Monte Carlo plants per controller and reference (default: %(default)s)",
@@ -279,7 +267,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     )  # fmt: skip
     _list_option(p, "references", "sine", tuple(SIGNALS))
     _list_option(p, "controllers", "ndo_anc", ALGORITHMS)
-    _plant_draw_options(p, "")
+    _plant_draw_options(p)
     p.add_argument(
         "--runs", type=int, default=1, metavar="N",
         help="plants (seeds) per case (default: %(default)s)",

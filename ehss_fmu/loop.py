@@ -139,6 +139,7 @@ def simulate(
     error = None
     k_done = n
     jacobi = order == "jacobi"
+    limits = _limits(bounds, stop_beyond)  # stop_beyond times the bounds of y, v, p_L
     # A built-in signal evaluates its jets for the whole run at once (the same values:
     # signals.py); any other callable is called at each sample.
     jet_rows = getattr(ref, "jet_rows", None)
@@ -152,6 +153,7 @@ def simulate(
             if b != bounds:
                 bounds = b
                 controller.set_bounds(b)
+                limits = _limits(bounds, stop_beyond)
         if sensor_block is not None:
             y_m, p_m = sensor_block.measure(x[0], x[2])
             measured_rows.append((y_m, p_m))
@@ -165,7 +167,9 @@ def simulate(
         u_prev = u_k
         if k == n:
             break
-        if stop_beyond is not None and _beyond(x, bounds, stop_beyond):
+        if limits is not None and not all(
+            lo <= v <= hi for v, (lo, hi) in zip(x[:3], limits, strict=True)
+        ):  # a NaN state fails too
             error = f"a state left {stop_beyond:g} times its bound at t = {t:.4f} s"
             k_done = k
             break
@@ -195,12 +199,11 @@ def simulate(
     return RunResult(structured(columns), error=error, bounds=bounds.as_tuple())
 
 
-def _beyond(x: Sequence[float], bounds: Bounds, factor: float) -> bool:
-    """Whether y, v or p_L of the state ``x`` lies outside ``factor`` times its interval."""
-    return any(
-        not (factor * lo <= value <= factor * hi)
-        for value, (lo, hi) in zip(x[:3], bounds.intervals()[:3], strict=True)
-    )
+def _limits(bounds: Bounds, factor: float | None) -> list[tuple[float, float]] | None:
+    """``factor`` times the intervals of y, v and p_L (None without a factor)."""
+    if factor is None:
+        return None
+    return [(factor * lo, factor * hi) for lo, hi in bounds.intervals()[:3]]
 
 
 #: The constraint stress scenario: tight velocity bound, plant started off the reference.

@@ -112,22 +112,11 @@ def test_bad_map_input_is_named_before_any_run(tmp_path, capsys) -> None:
 
 # --------------------------------------------------------------------------- the lag mode
 def _lag_run(f_real: float, seed: int = 3000, reference: str = "sine", **changes):
-    """NDO-ANC's default set (no valve declared) on the rig's conditions with a real valve
+    """NDO-ANC's default set (no valve declared) on the map's conditions with a real valve
     of ``f_real`` Hz (0: ideal), zeta 0.7; 1 s, stopped past 1.5x a bound."""
-    import dataclasses
-
-    from ehss_fmu.control.factory import default_gains, make_controller
-    from ehss_fmu.model.params import ValveParams
-    from ehss_fmu.study.tuning import SCENARIOS
-
-    sc = SCENARIOS["rig"]
-    omega = 2.0 * math.pi * f_real
-    plant = dataclasses.replace(
-        sc.draw(seed), valve=ValveParams(omega, 0.7) if omega else ValveParams()
-    )
-    gains = default_gains("ndo_anc").replace(**changes)
-    ctrl = make_controller("ndo_anc", gains, velocity_source="estimated")
-    return simulate(ctrl, reference, 1.0, plant=plant, sensors=sc.sensors(seed), stop_beyond=1.5)
+    case = actuator.Case("ndo_anc", reference, seed, f_real, 0.7, "nothing",
+                         tuple(changes.items()))  # fmt: skip
+    return actuator.simulate_case(case)
 
 
 def test_the_lag_mode_holds_an_unknown_fast_valve_and_leaves_the_ideal_one_alone() -> None:

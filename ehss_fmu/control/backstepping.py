@@ -257,7 +257,9 @@ class Backstepping(Controller):
         self.ff_reference = bool(getattr(gains, "ff_reference", 0))
         self.valve_gain_spread = float(getattr(gains, "valve_gain_spread", 0.0))
         self.miss_margin = float(getattr(gains, "miss_margin", 0.0))
-        self.lag_detect = float(getattr(gains, "lag_detect", 0.0))
+        # The lag mode reads the valve-gain estimate: without the estimate, no lag mode.
+        lag_detect = float(getattr(gains, "lag_detect", 0.0))
+        self.lag_detect = lag_detect if self.valve_gain_prior > 0.0 else 0.0
         self.set_bounds(bounds)
         self.reset()
 
@@ -703,7 +705,7 @@ class Backstepping(Controller):
         lo, hi = self.valve_gain_band
         r = r_hat / clip(r_hat, lo, hi)
         last = self._last
-        if self.lag_detect > 0.0 and estimating:
+        if self.lag_detect > 0.0:
             if r_hat < self.lag_detect:  # a lag the model lacks (module docstring)
                 last["mode"] = 1.0
             if last["mode"] != 0.0:

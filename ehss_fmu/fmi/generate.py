@@ -11,12 +11,12 @@ from pathlib import Path
 
 from ..control.gains import NDO_ANC_GROUPS
 from . import ssp
-from .controller_variables import controller_table
+from .controller_variables import controller_groups, controller_table
 from .plant_variables import plant_table
 from .variables import Variable, markdown
 
 #: The FMU variables whose table is grouped by role (NDO_ANC_GROUPS), not listed flat.
-_GROUPED_PREFIX = "ndo_anc."
+_GROUPED_PREFIX = controller_groups()["gains:ndo_anc"][1]
 
 
 def ndo_anc_parameters_markdown(table: list[Variable]) -> str:

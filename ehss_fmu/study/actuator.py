@@ -46,6 +46,7 @@ from ..control.gains import ALGORITHMS, NDOANCGains, rig_gains
 from ..loop import simulate
 from ..markdown import markdown_table
 from ..model.params import ValveParams
+from ..results import RunResult
 from . import engine
 from .compare import write_csv
 from .paper import LABELS, check_selection
@@ -164,18 +165,16 @@ def cases(
     return out
 
 
-def run_case(case: Case) -> dict[str, Any]:
-    """One run of the map (a Dask task's item): the case's fields and its figures."""
+def simulate_case(case: Case) -> RunResult:
+    """The closed-loop run of ``case``: the rig's draw with the case's real valve, the
+    controller with its set for the declared model, stopped past :data:`STOP_BEYOND`."""
     sc = SCENARIOS["rig"]
     omega = 2.0 * math.pi * case.f_real
     valve = ValveParams(omega, case.zeta) if omega > 0.0 else ValveParams()
     plant = dataclasses.replace(sc.draw(case.seed), valve=valve)
     gains = gains_for(case.algorithm, case.declared, case.f_real, case.zeta, case.changes)
     ctrl = make_controller(case.algorithm, gains, velocity_source=sc.velocity_source)
-    row: dict[str, Any] = dataclasses.asdict(case)
-    row["changes"] = " ".join(f"{k}={v}" for k, v in case.changes)
-    row["region"] = region(case.f_real, case.declared)
-    r = simulate(
+    return simulate(
         ctrl,
         case.reference,
         sc.t_end,
@@ -183,6 +182,21 @@ def run_case(case: Case) -> dict[str, Any]:
         sensors=sc.sensors(case.seed),
         stop_beyond=STOP_BEYOND,
     )
+
+
+def _case_row(case: Case) -> dict[str, Any]:
+    """The fields of ``case`` as a result row's first columns, with its region."""
+    row: dict[str, Any] = dataclasses.asdict(case)
+    row["changes"] = " ".join(f"{k}={v}" for k, v in case.changes)
+    row["region"] = region(case.f_real, case.declared)
+    return row
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """One run of the map (a Dask task's item): the case's fields and its figures."""
+    sc = SCENARIOS["rig"]
+    r = simulate_case(case)
+    row = _case_row(case)
     worst = max(r.margins().values())
     diverged = r.error is not None or not math.isfinite(worst)
     row["worst"] = max(worst, STOP_BEYOND) if diverged and math.isfinite(worst) else worst
@@ -203,16 +217,18 @@ def run_case(case: Case) -> dict[str, Any]:
 
 def failed_case(case: Case, message: str) -> dict[str, Any]:
     """The row of a run whose task raised: diverged, with the message."""
-    row: dict[str, Any] = dataclasses.asdict(case)
-    row["changes"] = " ".join(f"{k}={v}" for k, v in case.changes)
-    row.update(region=region(case.f_real, case.declared), worst=math.inf, Me=math.inf,
-               mu_e=math.inf, sigma_e=math.inf, diverged=True, inside=False,
-               t_mode=math.nan, message=message)  # fmt: skip
+    row = _case_row(case)
+    row.update(worst=math.inf, Me=math.inf, mu_e=math.inf, sigma_e=math.inf, diverged=True,
+               inside=False, t_mode=math.nan, message=message)  # fmt: skip
     return row
 
 
 def _median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else math.nan
+
+
+def _valve_label(f_real: float) -> str:
+    return "ideal" if f_real == 0.0 else f"{f_real:g}"
 
 
 def map_table(rows: list[dict[str, Any]], references: Sequence[str]) -> list[dict[str, Any]]:
@@ -225,7 +241,7 @@ def map_table(rows: list[dict[str, Any]], references: Sequence[str]) -> list[dic
     for (model, f_real, zeta, alg), sel in groups.items():
         row: dict[str, Any] = {
             "declared": model,
-            "real valve [Hz]": "ideal" if f_real == 0.0 else f"{f_real:g}",
+            "real valve [Hz]": _valve_label(f_real),
             "zeta": zeta,
             "region": region(f_real, model),
             "controller": LABELS[alg],
@@ -258,7 +274,7 @@ def summary_table(rows: list[dict[str, Any]], candidate: str = "ndo_anc") -> lis
         best = min(others, key=others.get) if others else None
         row: dict[str, Any] = {
             "declared": model,
-            "real valve [Hz]": "ideal" if f_real == 0.0 else f"{f_real:g}",
+            "real valve [Hz]": _valve_label(f_real),
             "region": region(f_real, model),
             f"{LABELS[candidate]} max x/c": max((r["worst"] for r in own), default=math.nan),
             "diverged": f"{sum(r['diverged'] for r in own)}/{len(own)}",
@@ -274,9 +290,7 @@ def summary_table(rows: list[dict[str, Any]], candidate: str = "ndo_anc") -> lis
     return out
 
 
-def targets(
-    rows: list[dict[str, Any]], references: Sequence[str], candidate: str = "ndo_anc"
-) -> list[dict[str, Any]]:
+def targets(rows: list[dict[str, Any]], candidate: str = "ndo_anc") -> list[dict[str, Any]]:
     """Per region: how ``candidate`` meets the targets over its (declared, valve) cases.
 
     Counts the cases, the runs of ``candidate`` that left a bound or diverged, and the
@@ -436,7 +450,7 @@ def actuator_study(
         rows = engine.map_ordered(client, run_case, todo, progress=progress, failed=failed_case)
     elapsed = time.perf_counter() - t0
     table = map_table(rows, references)
-    goals = targets(rows, references)
+    goals = targets(rows)
     summary = summary_table(rows)
     write_csv(rows, out / "actuator_runs.csv")
     write_csv(table, out / "actuator_map.csv")

@@ -448,7 +448,7 @@ double ehss_ctrl_step(const double *c, double *s)
     double r_edge = r_hat > c[C_VG_HI] ? c[C_VG_HI] : (r_hat < c[C_VG_LO] ? c[C_VG_LO] : r_hat);
     double r = r_hat / r_edge;
     /* the lag mode: r_hat this low is a lag the model lacks, not a low gain (latched) */
-    if (c[C_LAG_DETECT] > 0.0 && estimate) {
+    if (c[C_LAG_DETECT] > 0.0) { /* 0 without the estimate */
         if (r_hat < c[C_LAG_DETECT]) s[S_MODE] = 1.0;
         if (s[S_MODE] != 0.0) r = 1.0;
     }
