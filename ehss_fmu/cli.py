@@ -1,10 +1,13 @@
-"""The ``ehss`` command: build, run, validate, compare, sweep, tune, generate.
+"""The ``ehss`` command: build, run, validate, compare, sweep, tune, excite, identify, generate.
 
 Argument parsing only: each subcommand's logic is an importable function
 (:func:`ehss_fmu.study.main_job.run_main_job`, :func:`ehss_fmu.cosim.validate.validate`,
 :func:`ehss_fmu.study.compare.compare_command`, :func:`ehss_fmu.study.sweep.sweep_command`,
 :func:`ehss_fmu.study.tuning.tune_command`, :func:`ehss_fmu.study.rig.rig_command`,
-:func:`ehss_fmu.fmi.build.build_command`, :func:`ehss_fmu.fmi.generate.generate_command`).
+:func:`ehss_fmu.fmi.build.build_command`, :func:`ehss_fmu.fmi.generate.generate_command`,
+:func:`ehss_fmu.study.excite.excite_command`, :func:`ehss_fmu.study.identify.identify_command`,
+:func:`ehss_fmu.study.machine.tune_plant_command`,
+:func:`ehss_fmu.study.machine.compare_plant_command`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,10 @@ from .signals import SIGNALS
 from .study import actuator
 from .study.compare import compare_command
 from .study.constraints import constraints_command
+from .study.excite import DURATION as EXCITE_DURATION
+from .study.excite import excite_command
+from .study.identify import identify_command
+from .study.machine import compare_plant_command, tune_plant_command
 from .study.main_job import DEFAULT_OUT, run_main_job
 from .study.main_job import SCENARIOS as RUN_SCENARIOS
 from .study.rig import rig_command
@@ -129,6 +136,7 @@ SCENARIO_OPTIONS = {
               "build", "constraints"),
     "rig": ("test",),
     "actuator": ("test", "references", "valves", "zetas", "declared", "ndo_anc"),
+    "plant": ("test", "build", "plant", "params"),
 }  # fmt: skip
 #: The default draws of the in-process scenarios (``--test``).
 TEST_DEFAULT = {"rig": "2000-2019", "actuator": actuator.DEFAULT_TEST}
@@ -145,6 +153,8 @@ def _check_compare_options(parser: argparse.ArgumentParser, args: argparse.Names
         own = ", ".join("--" + n.replace("_", "-") for n in takes)
         parser.error(f"--scenario {args.scenario} does not take {names} (of the options only "
                      f"some scenarios take, it takes {own})")  # fmt: skip
+    if args.scenario == "plant" and (args.plant is None or args.params is None):
+        parser.error("--plant PLANT.ssv needs --params DIR (the folder of `ehss tune --plant`)")
     if args.test is None and args.scenario in TEST_DEFAULT:
         args.test = TEST_DEFAULT[args.scenario]
 
@@ -211,16 +221,27 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     p.add_argument(
         "--scenario",
         default="paper",
-        choices=("paper", "rig", "actuator"),
+        choices=("paper", "rig", "actuator", "plant"),
         help="paper: the paper's simulations; rig: its experiments on the virtual rig "
         "(docs/rig.md), Monte Carlo over the --test draws with the rig gains; actuator: "
         "the robustness map over real and declared servo valves (docs/actuator.md); rig "
-        "and actuator run in-process (default: %(default)s)",
+        "and actuator run in-process; plant: your machine (set by --plant; "
+        "docs/own-actuator.md) (default: %(default)s)",
     )
     p.add_argument(
+        "--plant", type=Path, default=None, metavar="PLANT.ssv",
+        help="your machine's plant set (ehss identify's plant_identified.ssv): the tuned "
+        "controllers of --params through the FMUs on its test draws (default: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--params", type=Path, default=None, metavar="DIR",
+        help="with --plant: the folder of `ehss tune --plant` (default: none)",
+    )  # fmt: skip
+    p.add_argument(
         "--test", default=None, metavar="SEEDS",
-        help="draws, e.g. 2000-2019 or 1,5 (--scenario rig or actuator only; default: "
-        f"{TEST_DEFAULT['rig']} for rig, {TEST_DEFAULT['actuator']} for actuator)",
+        help="draws, e.g. 2000-2019 or 1,5 (--scenario rig, actuator or --plant only; "
+        f"default: {TEST_DEFAULT['rig']} for rig, {TEST_DEFAULT['actuator']} for actuator, "
+        "the tuning's test draws for --plant)",
     )  # fmt: skip
     p.add_argument(
         "--valves", default="ideal,500,300,200,150,100,64,45,30", metavar="HZ,...",
@@ -303,7 +324,67 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--rule", default="worst", choices=RULES,
         help=f"cost over the training draws: {_names(RULES)} (default: %(default)s)",
     )  # fmt: skip
+    p.add_argument(
+        "--plant", type=Path, default=None, metavar="PLANT.ssv",
+        help="tune for your machine instead of --scenario: draws about this plant set "
+        "(ehss identify's plant_identified.ssv; docs/own-actuator.md) (default: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--uncertainty", type=float, default=0.1, metavar="FRACTION",
+        help="with --plant: the draws' plant parameters and valve bandwidth within "
+        "+-FRACTION of the set (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--bound", action="append", default=[], metavar="NAME=VALUE",
+        help="with --plant: your machine's bound, e.g. c_y=0.15 (stroke [m]), c_v (speed "
+        "[m/s]), c_p (pressure rating [Pa]), c_u (valve input [V]), or a lower one c_y_lo "
+        "...; repeatable (default: the controller's default bounds)",
+    )  # fmt: skip
     _cluster_options(p)
+    p = sub.add_parser(
+        "excite", help="write an identification experiment: excite.csv, controller_excite.ssv"
+    )
+    _out_option(p, Path("results/excite"), "folder for excite.csv, controller_excite.ssv, log.csv")
+    _build_option(p)
+    p.add_argument(
+        "--set", action="append", default=[], metavar="excite.NAME=VALUE",
+        help="a parameter of the experiment, e.g. excite.u_amplitude=0.5 (repeatable; "
+        "docs/variables.md; default: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--duration", type=float, default=EXCITE_DURATION, metavar="SECONDS",
+        help="length of the experiment [s] (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--plant", type=Path, default=None, metavar="PLANT.ssv",
+        help="also run it through the FMUs on this plant set and write log.csv, what "
+        "`ehss identify` reads (default: none)",
+    )  # fmt: skip
+    p = sub.add_parser("identify", help="fit the plant's parameters to a logged experiment (CSV)")
+    p.add_argument(
+        "data",
+        type=Path,
+        metavar="DATA.csv",
+        help="the log: columns time, u, y, p_L (v optional), at the sample rate",
+    )
+    _out_option(
+        p, Path("results/identify"),
+        "folder for plant_identified.ssv, controller_identified.ssv, identify.md, identify.png",
+    )  # fmt: skip
+    p.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE",
+        help="a plant parameter you know, by its plant FMU name, e.g. A=2e-3 (A and p_s "
+        "are required; repeatable; default: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--known", type=Path, default=None, metavar="FILE.ssv",
+        help="known plant parameters as an .ssv (--set applies after it; default: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--segment", type=float, default=0.5, metavar="SECONDS",
+        help="length of the multiple-shooting segments the log is cut into [s] "
+        "(default: %(default)s)",
+    )  # fmt: skip
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
     p.add_argument(
         "folder", nargs="?", type=Path, default=DEFAULT_OUT,
@@ -359,7 +440,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "validate":
         return validate(args.folder, reference=args.reference)
     if args.command == "compare":
+        if args.plant is not None and args.scenario == "paper":
+            args.scenario = "plant"
         _check_compare_options(compare, args)
+    if args.command == "compare" and args.scenario == "plant":
+        return compare_plant_command(
+            args.out, args.plant, args.params, args.test, args.workers, args.scheduler,
+            args.build,
+        )  # fmt: skip
     if args.command == "compare" and args.scenario == "actuator":
         refs = args.references.split(",")
         return actuator.actuator_command(
@@ -418,7 +506,16 @@ def main(argv: list[str] | None = None) -> int:
             args.build,
             args.steady_from,
         )
+    if args.command == "tune" and args.plant is not None:
+        if args.scenario != "family":
+            parser.error("--plant replaces --scenario: give one of them")
+        return tune_plant_command(
+            args.out, args.plant, args.bound, args.uncertainty, args.controllers.split(","),
+            args.train, args.test, args.budget, args.workers, args.scheduler, args.rule,
+        )  # fmt: skip
     if args.command == "tune":
+        if args.bound or args.uncertainty != 0.1:
+            parser.error("--bound and --uncertainty go with --plant")
         return tune_command(
             args.out,
             args.scenario,
@@ -430,6 +527,12 @@ def main(argv: list[str] | None = None) -> int:
             args.scheduler,
             args.rule,
         )
+    if args.command == "excite":
+        sets = [parse_assignment(text) for text in args.set]
+        return excite_command(args.out, sets, args.duration, args.plant, args.build)
+    if args.command == "identify":
+        sets = [parse_assignment(text) for text in args.set]
+        return identify_command(args.data, sets, args.known, args.out, args.segment)
     if args.command == "generate":
         return generate_command(args.root, args.check)
     return 2  # pragma: no cover

@@ -35,6 +35,8 @@ def test_every_option_has_help_with_its_default_and_choices(name: str) -> None:
         shown = sub._get_formatter()._expand_help(action)
         if action.default not in (None, False, []):
             assert f"default: {action.default}" in shown, f"{name} {label}: {shown!r}"
+        elif action.required and not action.option_strings:
+            pass  # a required positional (ehss identify DATA.csv) has no default to show
         else:  # no value set: the help says what happens without the option
             assert action.nargs == 0 or "default" in shown, f"{name} {label}: {shown!r}"
         for choice in action.choices or ():

@@ -10,7 +10,8 @@ from ..model.params import PlantParams
 from .backstepping import Backstepping
 from .base import Controller
 from .estimator import EstimatedVelocity
-from .gains import GAINS, Bounds, ControllerConfig, EstimatorGains
+from .excitation import Excitation
+from .gains import EXCITE, GAINS, Bounds, ControllerConfig, EstimatorGains
 from .pid import PID
 from .smc import SlidingMode
 
@@ -44,7 +45,8 @@ def make_controller(
     Parameters
     ----------
     algorithm : str
-        One of ``ndo_anc``, ``anc``, ``bc``, ``smc``, ``pid``.
+        One of ``ndo_anc``, ``anc``, ``bc``, ``smc``, ``pid``, or ``excite`` (the
+        identification experiment, :mod:`.excitation`).
     gains : dataclass, optional
         That algorithm's gains (default: its tuned defaults).
     nominal : PlantParams, optional
@@ -106,4 +108,6 @@ def _law(
         )
     if algorithm == "smc":
         return SlidingMode(gains, nominal, bounds, h, sample_delay)
+    if algorithm == EXCITE:
+        return Excitation(gains, bounds, h)
     return PID(gains, bounds, h)

@@ -90,6 +90,8 @@ def bound_margins(y, v, p_L, u, bounds: Bounds) -> dict[str, float]:
 
 # --------------------------------------------------------------------------- controllers
 ALGORITHMS = ("ndo_anc", "anc", "bc", "smc", "pid")
+#: The controller FMU's other mode: the identification experiment (``ehss excite``).
+EXCITE = "excite"
 REFERENCES = ("external", "arctan_sine", "sine", "multisine", "quasi_sine")
 VELOCITY_SOURCES = ("measured", "estimated")
 
@@ -98,7 +100,14 @@ VELOCITY_SOURCES = ("measured", "estimated")
 class ControllerConfig(ParamSet):
     """Which controller runs, what it tracks, and the loop's sampling order."""
 
-    algorithm: str = param("ndo_anc", "", "", "control algorithm", choices=ALGORITHMS)
+    algorithm: str = param(
+        "ndo_anc",
+        "",
+        "",
+        "control algorithm ('excite': the identification experiment of ehss excite, "
+        "docs/own-actuator.md)",
+        choices=(*ALGORITHMS, EXCITE),
+    )
     reference: str = param(
         "arctan_sine",
         "",
@@ -572,13 +581,56 @@ def parameter_roles(groups: tuple[ParameterGroup, ...]) -> dict[str, str]:
     return {name: group.role(name) for group in groups for name in group.fields}
 
 
-#: Algorithm name -> its gain dataclass; FMU parameters are ``<algorithm>.<field>``.
+@dataclass(frozen=True)
+class ExcitationParams(ParamSet):
+    """The identification experiment (``algorithm = 'excite'``, :mod:`.excitation`): a weak
+    position loop holds the working point, stepped up and down, and a multisine on the
+    command excites the valve, the pressure and the load; the excitation is cut for good
+    (the hold stays) once y leaves its band about the held point or |v| its limit."""
+
+    y_0: float = param(0.0, "m", "y_0", "working point the experiment holds")
+    k_p: float = positive(50.0, "V/m", "k_p", "gain of the holding position loop")
+    u_amplitude: float = nonnegative(
+        0.3, "V", "a_u", "peak of the multisine added to the command (0 = none)"
+    )
+    f_lo: float = positive(0.5, "Hz", "f_lo", "lowest tone of the multisine")
+    f_hi: float = positive(60.0, "Hz", "f_hi", "highest tone of the multisine")
+    tones: int = param(24, "", "", "tones of the multisine, log-spaced f_lo-f_hi", lo=1, hi=200)
+    step_amplitude: float = nonnegative(
+        0.002, "m", "a_s", "steps of the held point: y_0 +- this (0 = none)"
+    )
+    step_period: float = positive(1.0, "s", "T_s", "period of the up-and-down steps")
+    y_band: float = positive(
+        0.03, "m", "", "the excitation is cut once |y - held point| exceeds this"
+    )
+    v_limit: float = positive(
+        0.5, "m/s", "", "the excitation is cut once |v| (from successive y) exceeds this"
+    )
+    u_limit: float = positive(5.0, "V", "", "the command is clipped to +-u_limit")
+
+    def _check_relations(self, prefix: str) -> None:
+        if self.f_hi < self.f_lo:
+            raise ValueError(
+                f"{prefix}f_hi = {self.f_hi!r} Hz lies below {prefix}f_lo = {self.f_lo!r} Hz; "
+                f"allowed range [{self.f_lo:g}, inf)"
+            )
+        if self.y_band <= self.step_amplitude:
+            raise ValueError(
+                f"{prefix}y_band = {self.y_band!r} m must exceed {prefix}step_amplitude = "
+                f"{self.step_amplitude!r} m (the steps would cut the excitation); allowed "
+                f"range ({self.step_amplitude:g}, inf)"
+            )
+
+
+#: Algorithm name -> its gain dataclass; FMU parameters are ``<algorithm>.<field>``
+#: (the five controllers, then the experiment's ``excite``).
 GAINS: dict[str, type] = {
     "ndo_anc": NDOANCGains,
     "anc": ANCGains,
     "bc": BCGains,
     "smc": SMCGains,
     "pid": PIDGains,
+    EXCITE: ExcitationParams,
 }
 
 

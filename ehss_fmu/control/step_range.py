@@ -53,7 +53,9 @@ def check_step(algorithm: str, h: float, default_gains: bool = True) -> tuple[st
     None inside it. ``default_gains`` says whether the controller runs the gains the
     range was measured with; only then is a step known to diverge refused.
     """
-    rng = STEP_RANGES[algorithm]
+    rng = STEP_RANGES.get(algorithm)
+    if rng is None:  # the experiment (excite): no loop designed for one step
+        return None
     if rng.lo * (1 - _TOL) <= h <= rng.hi * (1 + _TOL):
         return None
     span = f"stable range {rng.lo:g} s to {rng.hi:g} s with the default gains"

@@ -18,6 +18,7 @@ import numpy as np
 from ..control import kernel as control_kernel
 from ..control import make_controller
 from ..control.backstepping import Backstepping
+from ..control.excitation import Excitation
 from ..control.gains import BOUND_NAMES, GAINS
 from ..control.step_range import check_step
 from ..signals import make_reference
@@ -52,6 +53,7 @@ class ControllerSlave(EhssSlave):
         "bound_inputs",
         "warned",
         "lag_warned",
+        "cut_warned",
         "uses_v",
     )
 
@@ -72,6 +74,7 @@ class ControllerSlave(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.lag_warned = False  # the law's lag mode reported
+        self.cut_warned = False  # the experiment's cut excitation reported
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
         # (names, store): values[name] = ... for the controller's internals, made for the
         # names of the controller in use (a restored FMU state may bring another one).
@@ -101,6 +104,7 @@ class ControllerSlave(EhssSlave):
             self.bound_inputs = None
             self.warned = set()
             self.lag_warned = False
+            self.cut_warned = False
             self.controller = None  # built at the first do_step, with its step size
             self.jet_block = None
             self.values["u"] = 0.0
@@ -287,6 +291,19 @@ class ControllerSlave(EhssSlave):
         if not isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
+        law = getattr(controller, "law", controller)  # under a velocity estimate
+        if isinstance(law, Excitation):  # y_d, e: of the held point
+            jet = nxt = (law.internals()["excite.y_hold"], 0.0, 0.0, 0.0)
+            if law.cut and not self.cut_warned:
+                self.cut_warned = True
+                p = law.params
+                self.log_warning(
+                    f"controller: at t = {current_time:g} s y = {y:g} m left the experiment's "
+                    f"band y_0 +- excite.y_band = {p.y_0:g} +- {p.y_band:g} m or |v| exceeded "
+                    f"excite.v_limit = {p.v_limit:g} m/s: the excitation is cut for the rest "
+                    "of the run (output excite.cut = 1), the holding loop stays; lower "
+                    "excite.u_amplitude or raise excite.k_p"
+                )
         values["u"] = u
         values["e"] = y - jet[0]
         names = controller.INTERNALS

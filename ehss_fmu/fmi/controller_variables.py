@@ -7,6 +7,7 @@ import functools
 
 from ..control.backstepping import BACKSTEPPING_INTERNALS
 from ..control.estimator import ESTIMATOR_INTERNALS
+from ..control.excitation import Excitation
 from ..control.gains import (
     GAINS,
     NDO_ANC_GROUPS,
@@ -108,8 +109,17 @@ INTERNAL_DOC: dict[str, tuple[str, str] | tuple[str, str, float]] = {
     "pid.derivative": ("V", "filtered derivative state D (pid)"),
     "est.v_hat": ("m/s", "velocity estimate v_hat the law used (velocity_source = 'estimated')"),
     "est.d_hat": ("m/s2", "the observer's lumped acceleration disturbance d_hat (estimated)"),
+    "excite.y_hold": ("m", "the point the experiment holds, y_0 +- the steps (excite)"),
+    "excite.u_exc": ("V", "the multisine part of the command, 0 once cut (excite)"),
+    "excite.cut": ("1", "1 once the excitation was cut: y left its band or v its limit (excite)"),
 }
-INTERNALS = BACKSTEPPING_INTERNALS + SlidingMode.INTERNALS + PID.INTERNALS + ESTIMATOR_INTERNALS
+INTERNALS = (
+    BACKSTEPPING_INTERNALS
+    + SlidingMode.INTERNALS
+    + PID.INTERNALS
+    + ESTIMATOR_INTERNALS
+    + Excitation.INTERNALS
+)
 
 CONTROLLER_OUTPUTS = [
     io_variable("u", "output", "V", "valve command"),

@@ -32,8 +32,9 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from ..control.gains import ALGORITHMS, GAINS, rig_gains
+from ..control.gains import ALGORITHMS, EXCITE, GAINS, rig_gains
 from ..experiment import START_TIME, STEP_SIZE, STOP_TIME
+from ..model.examples import EXAMPLE_PLANTS
 from ..model.params import (
     PAPER_DISTURBANCE,
     RIG_DISTURBANCE,
@@ -113,6 +114,12 @@ def parameter_sets() -> dict[str, str]:
         for f in dataclasses.fields(cls):
             rig[f.name] = getattr(values, f.name)
     sets["plant_rig.ssv"] = ssv("plant_rig", rig)
+    excite = {"algorithm": EXCITE}
+    excite.update({f"{EXCITE}.{k}": v for k, v in dataclasses.asdict(GAINS[EXCITE]()).items()})
+    sets[f"controller_{EXCITE}.ssv"] = ssv(f"controller_{EXCITE}", excite)
+    for name, (model, sensors) in EXAMPLE_PLANTS.items():
+        values = {**_defaults(plant_table()), **model.parameter_values(sensors)}
+        sets[f"plant_{name}.ssv"] = ssv(f"plant_{name}", values)
     for algorithm in ALGORITHMS:
         values: dict[str, Any] = {"algorithm": algorithm}
         gains = GAINS[algorithm]()

@@ -57,6 +57,7 @@ operand for operand the code below, so the two agree to rounding); elsewhere, or
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -82,6 +83,7 @@ from .params import (
     DisturbanceParams,
     InitialState,
     PlantParams,
+    SensorParams,
     SolverParams,
     ValveParams,
     perturb,
@@ -105,6 +107,15 @@ class PlantModel:
         self.disturbance.validate()
         self.solver.validate()
         self.valve.validate()
+
+    def parameter_values(self, sensors: SensorParams | None = None) -> dict[str, Any]:
+        """The plant FMU's parameters of this model (and ``sensors``), flat by name: what
+        a plant ``.ssv`` holds (the initial state and solver left out)."""
+        values: dict[str, Any] = {}
+        for obj in (self.params, self.disturbance, self.valve, sensors):
+            if obj is not None:
+                values.update({f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)})
+        return values
 
     @property
     def has_valve(self) -> bool:

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from ..control.factory import default_gains, make_controller
-from ..control.gains import RIG_DESIGN
+from ..control.gains import RIG_DESIGN, Bounds
 from ..experiment import STEADY_FROM
 from ..loop import constraint_stress, simulate
 from ..model.params import (
@@ -62,7 +62,7 @@ from ..model.params import (
 from ..model.plant import PlantModel, paper_plant, rig_plant
 from ..parameters import to_flat
 from ..results import RunResult
-from ..signals import SIGNALS
+from ..signals import SIGNALS, make_reference
 from . import engine
 from .compare import write_csv
 from .paper import LABELS, check_selection
@@ -112,6 +112,13 @@ class Scenario:
     p_L_m instead of the true values; ``velocity_source`` is the controllers' (the
     estimator replaces the velocity sensor the rig does not have). The indices are of the
     true position.
+
+    A user's machine (:mod:`.machine`) sets the rest: the controllers' ``nominal`` model
+    and ``bounds`` (None: the defaults), the references' sizes (``reference_params``:
+    (name, ((field, value), ...)) pairs), the design constants the tuning starts from
+    (``design``, per algorithm, over :data:`DESIGN`), the gains searched besides
+    :data:`SEARCH` (``search_extra``, as :data:`SEARCH_EXTRA`), and whether NDO-ANC's
+    candidates must also pass the constraint stress run (``stress``, on the paper's plant).
     """
 
     name: str
@@ -122,6 +129,28 @@ class Scenario:
     steady_from: float = STEADY_FROM
     sensors: Callable[[int], SensorParams] | None = None
     velocity_source: str = "measured"
+    nominal: PlantParams | None = None
+    bounds: Bounds | None = None
+    reference_params: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    design: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    search_extra: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = ()
+    stress: bool = True
+
+    def reference(self, name: str) -> Any:
+        """The reference ``name`` with this scenario's sizes."""
+        return make_reference(name, **dict(dict(self.reference_params).get(name, ())))
+
+    def start(self, algorithm: str) -> Any:
+        """The gains the tuning of ``algorithm`` starts from: its defaults with the design
+        constants of :data:`DESIGN` and of ``design``."""
+        changes = {**DESIGN.get(self.name, {}).get(algorithm, {}),
+                   **dict(dict(self.design).get(algorithm, ()))}  # fmt: skip
+        return default_gains(algorithm).replace(**changes)
+
+    def extra(self, algorithm: str) -> dict[str, str]:
+        """The gains searched besides :data:`SEARCH` (name -> the gain it follows)."""
+        own = dict(self.search_extra).get(algorithm)
+        return dict(own) if own is not None else SEARCH_EXTRA.get(self.name, {}).get(algorithm, {})
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -188,9 +217,15 @@ def run_indices(run: Run) -> dict[str, Any]:
             return {**bad, "diverged": bool(r.error), "inside": over == 0.0, "stress": True,
                     "excess": over, "message": message}  # fmt: skip
         sc = run.scenario
-        ctrl = make_controller(run.algorithm, run.gains, velocity_source=sc.velocity_source)
+        ctrl = make_controller(
+            run.algorithm, run.gains, nominal=sc.nominal, bounds=sc.bounds,
+            velocity_source=sc.velocity_source,
+        )  # fmt: skip
         sensors = sc.sensors(run.seed) if sc.sensors is not None else None
-        r = simulate(ctrl, run.reference, sc.t_end, plant=sc.draw(run.seed), sensors=sensors)
+        r = simulate(
+            ctrl, sc.reference(run.reference), sc.t_end, plant=sc.draw(run.seed),
+            sensors=sensors, bounds=sc.bounds,
+        )  # fmt: skip
         if r.error:
             return {**bad, "diverged": True, "inside": False, "excess": math.inf,
                     "message": r.error}  # fmt: skip
@@ -309,20 +344,22 @@ def tune(
     def cost(gains: Any) -> tuple[float, float]:
         """(total excess over the bounds, J) of ``gains`` on the training draws."""
         runs = [Run(algorithm, gains, scenario, r, k) for r in scenario.references for k in train]
-        if algorithm == "ndo_anc":
+        if algorithm == "ndo_anc" and scenario.stress:
             runs.append(Run(algorithm, gains, scenario, "", None))
         results = engine.map_ordered(client, run_indices, runs)
         tagged = [{**x, "reference": r.reference} for r, x in zip(runs, results, strict=True)]
         return sum(x["excess"] for x in results), cost_of(tagged, rule)
 
-    start = default_gains(algorithm).replace(**DESIGN.get(scenario.name, {}).get(algorithm, {}))
-    return descend(algorithm, cost, budget, log, start, searched(scenario.name, algorithm))
+    names = searched(scenario.name, algorithm, scenario.extra(algorithm))
+    return descend(algorithm, cost, budget, log, scenario.start(algorithm), names)
 
 
-def searched(scenario: str, algorithm: str) -> tuple[str, ...]:
+def searched(scenario: str, algorithm: str, extra: dict[str, str] | None = None) -> tuple[str, ...]:
     """The gains the descent scales for ``algorithm`` in ``scenario``, in order: its
-    :data:`SEARCH`, with the scenario's :data:`SEARCH_EXTRA` inserted after their anchors."""
-    extra = SEARCH_EXTRA.get(scenario, {}).get(algorithm, {})
+    :data:`SEARCH`, with the scenario's :data:`SEARCH_EXTRA` (or ``extra``) inserted after
+    their anchors."""
+    if extra is None:
+        extra = SEARCH_EXTRA.get(scenario, {}).get(algorithm, {})
     for name, after in extra.items():
         if name in SEARCH[algorithm]:
             raise ValueError(f"{scenario}: {algorithm}'s extra gain {name!r} is searched already")
@@ -511,7 +548,7 @@ def gains_json(tuned: dict[str, Tuned]) -> dict[str, dict[str, float]]:
 
 def tune_study(
     out: Path,
-    scenario: str,
+    scenario: str | Scenario,
     algorithms: Sequence[str],
     train: Sequence[int],
     test: Sequence[int],
@@ -520,15 +557,16 @@ def tune_study(
     scheduler: str | None = None,
     log: Callable[[str], None] = print,
     rule: str = "worst",
-) -> list[dict[str, Any]]:
+    extra_sections: Callable[[dict[str, Tuned]], list[str]] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Tuned]]:
     """Tune every algorithm on ``train``, judge all on ``test``.
 
     Parameters
     ----------
     out : Path
         Folder for ``report.md``, ``runs.csv`` and ``gains.json``.
-    scenario : str
-        A name of :data:`SCENARIOS`.
+    scenario : str or Scenario
+        A name of :data:`SCENARIOS`, or a scenario (a machine's, :mod:`.machine`).
     algorithms : sequence of str
         Controllers to tune and judge.
     train, test : sequence of int
@@ -539,14 +577,16 @@ def tune_study(
         The cluster (:func:`.engine.connect`).
     rule : {'worst', 'mean'}
         How the training runs make the cost (:func:`cost_of`).
+    extra_sections : callable, optional
+        Lines for the report after its tables, from the tuned controllers.
 
     Returns
     -------
-    list of dict
-        :func:`summary` of the test draws. Bad input raises ``ValueError`` naming it,
-        before any run.
+    (list of dict, dict)
+        :func:`summary` of the test draws, and the :class:`Tuned` per algorithm. Bad input
+        raises ``ValueError`` naming it, before any run.
     """
-    sc = scenario_of(scenario)
+    sc = scenario if isinstance(scenario, Scenario) else scenario_of(scenario)
     check_selection(sc.references, algorithms)
     check_seeds(train, test)
     if budget < 1:
@@ -598,9 +638,11 @@ def tune_study(
         format_rows(table),
         "",
     ]
+    if extra_sections is not None:
+        lines += extra_sections(tuned)
     (out / "report.md").write_text("\n".join(lines))
     log(f"wrote {out / 'report.md'}, runs.csv, gains.json ({t_all:.0f} s)")
-    return table
+    return table, tuned
 
 
 def format_seeds(seeds: Sequence[int]) -> str:
@@ -631,7 +673,7 @@ def tune_command(
     """``ehss tune``: :func:`tune_study` with its inputs checked; 0 on success, 2 on bad
     input (the message names it)."""
     try:
-        table = tune_study(
+        table, _ = tune_study(
             out, scenario, controllers, parse_seeds(train), parse_seeds(test), budget,
             workers, scheduler, rule=rule,
         )  # fmt: skip
