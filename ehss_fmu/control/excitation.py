@@ -44,9 +44,12 @@ def tone_table(p: ExcitationParams) -> tuple[np.ndarray, np.ndarray, float]:
     return f, phi, p.u_amplitude / math.sqrt(n)
 
 
-def excitation(p: ExcitationParams, t: Any) -> tuple[Any, Any]:
-    """(y_h [m], u_e [V]) at the time or times ``t`` [s] (module docstring)."""
-    f, phi, a = tone_table(p)
+def excitation(
+    p: ExcitationParams, t: Any, tones: tuple[np.ndarray, np.ndarray, float] | None = None
+) -> tuple[Any, Any]:
+    """(y_h [m], u_e [V]) at the time or times ``t`` [s] (module docstring); ``tones``:
+    :func:`tone_table` of ``p``, if made already."""
+    f, phi, a = tone_table(p) if tones is None else tones
     t_arr = np.asarray(t, dtype=float)
     u = a * np.cos(2.0 * math.pi * np.multiply.outer(t_arr, f) + phi).sum(axis=-1)
     u_e = np.clip(u, -p.u_amplitude, p.u_amplitude)
@@ -66,6 +69,7 @@ class Excitation(Controller):
     def __init__(self, params: ExcitationParams, bounds: Bounds, h: float):
         params.validate(prefix="excite.")
         self.params, self.h = params, h
+        self.tones = tone_table(params)
         self.set_bounds(bounds)
         self.reset()
 
@@ -89,7 +93,7 @@ class Excitation(Controller):
         self.y_prev = y
         if not self.cut and (abs(y - p.y_0) > p.y_band or abs(v) > p.v_limit):
             self.cut = True
-        y_hold, u_exc = excitation(p, t)
+        y_hold, u_exc = excitation(p, t, self.tones)
         if self.cut:
             u_exc = 0.0
         u = clip(p.k_p * (y_hold - y) + u_exc, *self.u_range)

@@ -32,7 +32,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from ..control.gains import ALGORITHMS, EXCITE, GAINS, rig_gains
+from ..control.gains import ALGORITHMS, GAINS, rig_gains
 from ..experiment import START_TIME, STEP_SIZE, STOP_TIME
 from ..model.examples import EXAMPLE_PLANTS
 from ..model.params import (
@@ -114,18 +114,14 @@ def parameter_sets() -> dict[str, str]:
         for f in dataclasses.fields(cls):
             rig[f.name] = getattr(values, f.name)
     sets["plant_rig.ssv"] = ssv("plant_rig", rig)
-    excite = {"algorithm": EXCITE}
-    excite.update({f"{EXCITE}.{k}": v for k, v in dataclasses.asdict(GAINS[EXCITE]()).items()})
-    sets[f"controller_{EXCITE}.ssv"] = ssv(f"controller_{EXCITE}", excite)
     for name, (model, sensors) in EXAMPLE_PLANTS.items():
         values = {**_defaults(plant_table()), **model.parameter_values(sensors)}
         sets[f"plant_{name}.ssv"] = ssv(f"plant_{name}", values)
-    for algorithm in ALGORITHMS:
+    for algorithm, cls in GAINS.items():  # the five controllers and the experiment (excite)
         values: dict[str, Any] = {"algorithm": algorithm}
-        gains = GAINS[algorithm]()
-        for f in dataclasses.fields(gains):
-            values[f"{algorithm}.{f.name}"] = getattr(gains, f.name)
+        values.update({f"{algorithm}.{k}": v for k, v in dataclasses.asdict(cls()).items()})
         sets[f"controller_{algorithm}.ssv"] = ssv(f"controller_{algorithm}", values)
+    for algorithm in ALGORITHMS:
         rig_values: dict[str, Any] = {"algorithm": algorithm, "velocity_source": "estimated"}
         gains = rig_gains(algorithm)
         for f in dataclasses.fields(gains):

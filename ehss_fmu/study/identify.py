@@ -58,7 +58,6 @@ from scipy.optimize import least_squares
 from scipy.signal import lfilter, savgol_filter, ss2tf
 from scipy.sparse import lil_matrix
 
-from ..control.gains import NDOANCGains
 from ..cosim.master import MasterError, read_parameter_file
 from ..fmi.plant_variables import PLANT_GROUPS
 from ..fmi.ssp import ssv
@@ -221,16 +220,6 @@ def check_log(data: Mapping[str, np.ndarray], source: str = "log") -> Log:
 
 
 # ------------------------------------------------------------------------ known values
-#: The plant FMU's parameters by group (flat names, as in plant_*.ssv).
-_PLANT_FIELDS = {
-    name: f.name
-    for group, (cls, _prefix) in PLANT_GROUPS.items()
-    if group in ("params", "disturbance", "valve")
-    for f in dataclasses.fields(cls)
-    for name in [f.name]
-}
-
-
 def known_values(
     sets: Sequence[tuple[str, Any]] = (), known: Path | None = None
 ) -> dict[str, float]:
@@ -248,7 +237,7 @@ def known_values(
         if name not in plant_names:
             raise ValueError(
                 f"known parameter {name!r} is not a plant parameter; known: "
-                f"{', '.join(sorted(_PLANT_FIELDS))}"
+                f"{', '.join(sorted(plant_names))}"
             )
     missing = [n for n in REQUIRED if n not in values]
     if missing:
@@ -339,11 +328,16 @@ def simulate_segments(
     return ys, ps
 
 
+def smoothing_window(h: float) -> int:
+    """Samples of the Savitzky-Golay smooths (odd, ~15 ms, at least 7) at period ``h`` [s]."""
+    return max(7, round(0.015 / h) | 1)
+
+
 def smoothed_velocity(log: Log) -> np.ndarray:
     """The logged v, or the Savitzky-Golay derivative of y (window ~ 15 ms, cubic)."""
     if log.v is not None:
         return log.v
-    window = max(7, round(0.015 / log.h) | 1)
+    window = smoothing_window(log.h)
     return savgol_filter(log.y, window, 3, deriv=1, delta=log.h)
 
 
@@ -355,7 +349,7 @@ def equation_error_start(log: Log, known: Mapping[str, Any]) -> dict[str, float]
     estimates of positive parameters fall back to the defaults."""
     base = model_of(known, {})
     p, d = base.params, base.disturbance
-    window = max(7, round(0.015 / log.h) | 1)
+    window = smoothing_window(log.h)
     v = smoothed_velocity(log)
     a = savgol_filter(log.y, window, 3, deriv=2, delta=log.h)
     dp = savgol_filter(log.p_L, window, 3, deriv=1, delta=log.h)
@@ -717,7 +711,6 @@ def controller_values(fit: Fit, velocity_source: str) -> dict[str, Any]:
             for f in dataclasses.fields(PlantParams)
         }
     )
-    assert "valve_omega" in {f.name for f in dataclasses.fields(NDOANCGains)}
     values["ndo_anc.valve_omega"] = model.valve.valve_omega
     values["ndo_anc.valve_zeta"] = model.valve.valve_zeta
     return values

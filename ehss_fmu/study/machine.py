@@ -40,6 +40,7 @@ from ..control.factory import default_gains
 from ..control.gains import ALGORITHMS, RIG_GAIN_CHANGES, Bounds
 from ..cosim.master import MasterError, read_parameter_file, run_ssp
 from ..fmi.build import ensure_built
+from ..fmi.plant_variables import PLANT_GROUPS
 from ..fmi.ssp import ssv
 from ..model.examples import EXAMPLE_PLANTS
 from ..model.params import (
@@ -60,9 +61,10 @@ from .tuning import (
     INDICES,
     Scenario,
     Tuned,
-    excess,
+    failed_indices,
     format_seeds,
     parse_seeds,
+    result_indices,
     summary,
     tune_study,
 )
@@ -103,9 +105,7 @@ def read_plant_set(path: Path) -> tuple[PlantModel, SensorParams]:
         values = read_parameter_file(path)
     except MasterError as exc:
         raise ValueError(str(exc)) from None
-    classes = (PlantParams, DisturbanceParams, ValveParams, SensorParams)
-    names = {f.name for cls in classes for f in dataclasses.fields(cls)}
-    names |= {"y_0", "v_0", "p_L0", "h_max", "dp_reg"}  # initial state, solver: not used
+    names = {f.name for cls, _ in PLANT_GROUPS.values() for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - names)
     if unknown:
         raise ValueError(f"{path}: {unknown[0]!r} is not a plant parameter")
@@ -157,11 +157,11 @@ def reference_scale(name: str, nominal: PlantParams, bounds: Bounds, fill: float
 
     def need(s: float) -> float:
         ref = scaled_reference(name, s)
-        jets = np.array([ref(float(ti)) for ti in t])
+        y, v, _, _ = ref.jets(t)
         inv = inverse_dynamics(ref, nominal, t)
         ratios = [
-            np.max(np.abs(jets[:, 0])) / bounds.c_y,
-            np.max(np.abs(jets[:, 1])) / bounds.c_v,
+            np.max(np.abs(y)) / bounds.c_y,
+            np.max(np.abs(v)) / bounds.c_v,
             np.max(np.abs(inv["p_L"])) / bounds.c_p,
             np.max(np.abs(inv["u"])) / min(bounds.c_u, nominal.u_max),
         ]
@@ -406,23 +406,15 @@ def run_fmu_indices(run: FMURun) -> dict[str, Any]:
     local = engine.local_ssp(run.ssp_digest) if run.ssp_digest else None
     ssp = local if local is not None else Path(run.ssp)
     kwargs = {"unpacked": local.parent / "unpacked"} if local is not None else {}
-    bad = {"Me": math.inf, "mu_e": math.inf, "sigma_e": math.inf, "amplitude": 1.0,
-           "diverged": True, "inside": False, "excess": math.inf}  # fmt: skip
     try:
         r = run_ssp(
             ssp, parameter_files=[("controller", run.controller_set)], overrides=overrides,
             stop_time=sc.t_end, **kwargs,
         )  # fmt: skip
     except MasterError as exc:
-        return {**bad, "message": str(exc)}
+        return failed_indices(str(exc))
     r.bounds = (sc.bounds or Bounds()).as_tuple()
-    if r.error:
-        return {**bad, "message": r.error}
-    over = excess(r)
-    ind = r.indices(sc.steady_from).as_dict()
-    return {**ind, "amplitude": float(np.abs(r.y_d).max()), "diverged": False,
-            "inside": over == 0.0, "excess": over,
-            "message": "" if over == 0.0 else "left a bound"}  # fmt: skip
+    return result_indices(r, sc.steady_from)
 
 
 def compare_plant_command(

@@ -226,20 +226,28 @@ def run_indices(run: Run) -> dict[str, Any]:
             ctrl, sc.reference(run.reference), sc.t_end, plant=sc.draw(run.seed),
             sensors=sensors, bounds=sc.bounds,
         )  # fmt: skip
-        if r.error:
-            return {**bad, "diverged": True, "inside": False, "excess": math.inf,
-                    "message": r.error}  # fmt: skip
-        ind = r.indices(sc.steady_from).as_dict()
+        return result_indices(r, sc.steady_from)
     except (ArithmeticError, ValueError) as exc:
-        return {**bad, "diverged": True, "inside": False, "excess": math.inf,
-                "message": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+        return failed_indices(f"{type(exc).__name__}: {exc}")
+
+
+def failed_indices(message: str) -> dict[str, Any]:
+    """:func:`run_indices`' row of a run that diverged or could not run."""
+    return {"Me": math.inf, "mu_e": math.inf, "sigma_e": math.inf, "amplitude": 1.0,
+            "diverged": True, "inside": False, "excess": math.inf, "message": message}  # fmt: skip
+
+
+def result_indices(r: RunResult, steady_from: float) -> dict[str, Any]:
+    """:func:`run_indices`' row of a finished run (in process or through the FMUs; its
+    ``bounds`` set)."""
+    if r.error:
+        return failed_indices(r.error)
     over = excess(r)
     if math.isinf(over):  # a margin that is not finite
-        return {**bad, "diverged": True, "inside": False, "excess": over,
-                "message": "a state or u is not finite"}  # fmt: skip
+        return failed_indices("a state or u is not finite")
     inside = over == 0.0
-    return {**ind, "amplitude": float(np.abs(r.y_d).max()), "diverged": False,
-            "inside": inside, "excess": over,
+    return {**r.indices(steady_from).as_dict(), "amplitude": float(np.abs(r.y_d).max()),
+            "diverged": False, "inside": inside, "excess": over,
             "message": "" if inside else "left a bound"}  # fmt: skip
 
 
