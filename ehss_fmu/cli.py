@@ -31,7 +31,7 @@ from .study.compare import compare_command
 from .study.constraints import constraints_command
 from .study.excite import DURATION as EXCITE_DURATION
 from .study.excite import excite_command
-from .study.identify import identify_command
+from .study.identify import MAX_SECONDS, identify_command
 from .study.machine import compare_plant_command, tune_plant_command
 from .study.main_job import DEFAULT_OUT, run_main_job
 from .study.main_job import SCENARIOS as RUN_SCENARIOS
@@ -385,6 +385,11 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         help="length of the multiple-shooting segments the log is cut into [s] "
         "(default: %(default)s)",
     )  # fmt: skip
+    p.add_argument(
+        "--max-seconds", type=float, default=MAX_SECONDS, metavar="SECONDS",
+        help="wall time the fit may take before it gives up, writing nothing [s] "
+        "(default: %(default)s)",
+    )  # fmt: skip
     p = sub.add_parser("validate", help="validate the FMUs and the SSP (for CI)")
     p.add_argument(
         "folder", nargs="?", type=Path, default=DEFAULT_OUT,
@@ -532,7 +537,9 @@ def main(argv: list[str] | None = None) -> int:
         return excite_command(args.out, sets, args.duration, args.plant, args.build)
     if args.command == "identify":
         sets = [parse_assignment(text) for text in args.set]
-        return identify_command(args.data, sets, args.known, args.out, args.segment)
+        return identify_command(
+            args.data, sets, args.known, args.out, args.segment, args.max_seconds
+        )
     if args.command == "generate":
         return generate_command(args.root, args.check)
     return 2  # pragma: no cover

@@ -253,6 +253,22 @@ def test_a_failed_fit_writes_nothing(tmp_path: Path, monkeypatch) -> None:
     assert not out.exists()
 
 
+def test_a_fit_that_runs_out_of_time_stops_and_writes_nothing(tmp_path: Path, capsys) -> None:
+    """A log that no model explains (y a sine unrelated to u) drives the fit to stiff
+    candidates; its wall-time budget stops it with a named error and nothing written."""
+    _, log, known = hidden_case(5, duration=1.0)
+    y = 0.01 * np.sin(2 * np.pi * 3.0 * log.t)
+    path = _write(tmp_path / "log.csv", {"time": log.t, "u": log.u, "y": y, "p_L": log.p_L})
+    out = tmp_path / "out"
+    sets = [("A", known["A"]), ("p_s", known["p_s"])]
+    assert identify_command(path, sets, out=out, max_seconds=2.0) == 2
+    err = capsys.readouterr().err
+    assert "ran out of its 2 s (--max-seconds)" in err and "nothing written" in err
+    assert not out.exists()
+    assert identify_command(path, sets, out=out, max_seconds=-1.0) == 2
+    assert "--max-seconds = -1.0 must be a positive number" in capsys.readouterr().err
+
+
 def test_check_log_accepts_what_a_plant_run_writes() -> None:
     _, log, _ = hidden_case(4, duration=0.6)
     again = check_log({"time": log.t + 5.0, "u": log.u, "y": log.y, "p_L": log.p_L})

@@ -18,6 +18,8 @@ import argparse
 import json
 from concurrent.futures import ProcessPoolExecutor
 
+from scipy.stats import binomtest
+
 from ehss_fmu.study.excite import hidden_case
 from ehss_fmu.study.identify import identify
 from ehss_fmu.study.tuning import parse_seeds
@@ -47,7 +49,9 @@ def table(rows: list[dict]) -> None:
         total += len(rows)
         inside += k
     median = sorted(r["seconds"] for r in rows)[len(rows) // 2]
-    print(f"all: {inside}/{total} = {inside / total:.1%} inside their 95 % interval; "
+    ci = binomtest(inside, total, 0.95).proportion_ci()  # Clopper-Pearson
+    print(f"all: {inside}/{total} = {inside / total:.1%} inside their 95 % interval "
+          f"(the coverage's own 95 % range {ci.low:.1%}-{ci.high:.1%}); "
           f"fit time median {median:.0f} s")  # fmt: skip
     bad = [r["seed"] for r in rows if r["tau"] > 10]
     print(f"seeds {[r['seed'] for r in rows]}; fits with a structured residual (tau > 10): {bad}")

@@ -204,11 +204,17 @@ def hidden_case(seed: int, duration: float = DURATION) -> tuple[dict[str, float]
     compare is the hidden beta_e / V_t times the default V_t."""
     model = hidden_plant(seed)
     result = run_core(model, RIG_SENSORS.replace(seed=seed), ExcitationParams(), duration)
+    known = {"A": model.params.A, "p_s": model.params.p_s}
+    return hidden_truth(model), check_log(log_columns(result), f"hidden plant {seed}"), known
+
+
+def hidden_truth(model: PlantModel) -> dict[str, float]:
+    """The values of ``model`` as a fit that knows A and p_s estimates them: beta_e at
+    the default V_t (the data fix beta_e / V_t)."""
     truth = {
         **dataclasses.asdict(model.params),
         **dataclasses.asdict(model.disturbance),
         **dataclasses.asdict(model.valve),
     }
     truth["beta_e"] = model.params.beta_e / model.params.V_t * PlantParams().V_t
-    known = {"A": model.params.A, "p_s": model.params.p_s}
-    return truth, check_log(log_columns(result), f"hidden plant {seed}"), known
+    return truth

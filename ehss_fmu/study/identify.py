@@ -62,7 +62,7 @@ from ..cosim.master import MasterError, read_parameter_file
 from ..fmi.plant_variables import PLANT_GROUPS
 from ..fmi.ssp import ssv
 from ..model import kernel as plant_kernel
-from ..model.hydraulics import flow_gain
+from ..model.hydraulics import flow_gain, hydraulic_natural_frequency
 from ..model.params import (
     DisturbanceParams,
     PlantParams,
@@ -117,6 +117,16 @@ COV_STEP = 1e-4
 TAU_SUSPECT = 10.0
 #: The fit is refused when the y residual's RMS exceeds this share of y's spread.
 MAX_Y_RESIDUAL = 0.2
+#: Wall time a fit may take before it gives up [s] (``--max-seconds``). The fits of
+#: tools/identify_coverage.py took 40-480 s on one loaded core.
+MAX_SECONDS = 1800.0
+#: The fastest mode a candidate may have, as a multiple of the log's Nyquist rate pi/h:
+#: the valve's omega is bounded there, and a candidate whose hydraulic natural frequency
+#: lies beyond it is refused (a huge residual). Faster modes are not seen in the data (a
+#: spool that fast is an ideal valve at this sample rate: give valve_omega = 0), and a log
+#: the model cannot explain drove the fit there (valve_omega 5e9 rad/s), where every
+#: sample of the plant needs its most substeps.
+FASTEST_MODE = 5.0
 
 
 @dataclass(frozen=True)
@@ -299,11 +309,16 @@ def spool_states(model: PlantModel, log: Log) -> np.ndarray:
 
 
 def simulate_segments(
-    model: PlantModel, log: Log, seg: Segments, initial: np.ndarray
+    model: PlantModel,
+    log: Log,
+    seg: Segments,
+    initial: np.ndarray,
+    deadline: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(y, p_L) simulated over each segment (rows) with the logged u held per sample;
     each from its row (y, v, p_L) of ``initial`` and the spool's state under the logged
-    command (:func:`spool_states`)."""
+    command (:func:`spool_states`). Raises :class:`OutOfTime` at the first segment that
+    starts after ``deadline`` (a ``time.perf_counter`` value)."""
     ys = np.empty((len(seg.starts), seg.length + 1))
     ps = np.empty_like(ys)
     spool = spool_states(model, log) if model.has_valve else None
@@ -311,6 +326,8 @@ def simulate_segments(
     h = log.h
     u = log.u.tolist()
     for i, k0 in enumerate(seg.starts):
+        if time.perf_counter() > deadline:
+            raise OutOfTime
         state: tuple[float, ...] = tuple(float(x) for x in initial[i])
         if spool is not None:
             state += (float(spool[k0, 0]), float(spool[k0, 1]))
@@ -419,6 +436,10 @@ class FitError(ValueError):
     """The fit did not converge or does not explain the data (nothing is written)."""
 
 
+class OutOfTime(Exception):  # noqa: N818 - a signal, not an error of the caller's
+    """The fit's wall time ran out inside a simulation (:func:`simulate_segments`)."""
+
+
 def resolution(x: np.ndarray) -> float:
     """The quantisation step of a logged signal: the smallest step between its distinct
     values if they lie on one grid (0 where the signal is not quantised)."""
@@ -495,6 +516,7 @@ def identify(
     max_evaluations: int = 150,
     probe: int = 3,
     hac_lag: int = HAC_LAG,
+    max_seconds: float = MAX_SECONDS,
 ) -> Fit:
     """Fit the plant's unknown parameters to ``log`` (module docstring).
 
@@ -515,14 +537,22 @@ def identify(
         Residual evaluations of the converging fit (each pass).
     probe : int
         Residual evaluations of each start before the best one goes on.
+    hac_lag : int
+        Bartlett window of the covariance's long-run score covariance [samples].
+    max_seconds : float
+        Wall time the fit may take [s].
 
     Raises
     ------
     FitError
-        If no start converged, the covariance is singular, or the fitted model leaves a
-        y residual above :data:`MAX_Y_RESIDUAL` of y's spread.
+        If no start converged, the covariance is singular, the fitted model leaves a
+        y residual above :data:`MAX_Y_RESIDUAL` of y's spread, or the fit ran out of
+        ``max_seconds``.
     """
+    if not (max_seconds > 0.0 and math.isfinite(max_seconds)):
+        raise ValueError(f"--max-seconds = {max_seconds!r} must be a positive number of seconds")
     t0 = time.perf_counter()
+    deadline = t0 + max_seconds
     if not plant_kernel.enabled():  # pragma: no cover - a machine without a compiler
         print("ehss identify: the compiled plant step is not available: the fit runs "
               "in pure Python (about 20x slower)", file=sys.stderr)  # fmt: skip
@@ -567,7 +597,16 @@ def identify(
             model = model_of(known, fitted)
         except ValueError:
             return np.full(2 * meas_y.size, 1e6)
-        ys, ps = simulate_segments(model, log, seg, initial)
+        if hydraulic_natural_frequency(model.params) > fastest:
+            return np.full(2 * meas_y.size, 1e6)
+        try:  # least_squares passes the error on
+            ys, ps = simulate_segments(model, log, seg, initial, deadline)
+        except OutOfTime:
+            raise FitError(
+                f"the fit ran out of its {max_seconds:.0f} s (--max-seconds) after "
+                f"{len(runs)} of its starts; nothing written. Check the columns' units and "
+                "the known parameters; on a slow machine give it more time"
+            ) from None
         ry = (ys[:, keep] - meas_y) / weights[0]
         rp = (ps[:, keep] - meas_p) / weights[1]
         return np.clip(np.concatenate([ry.ravel(), rp.ravel()]), -1e6, 1e6)
@@ -582,6 +621,10 @@ def identify(
             sparsity[(n_seg + i) * m_per : (n_seg + i + 1) * m_per, c] = 1
     lo = np.array([FITTED[n][0] for n in names] + [-np.inf] * n_init) / scale
     hi = np.full(n_g + n_init, np.inf)
+    fastest = FASTEST_MODE * math.pi / log.h  # [rad/s]
+    if "valve_omega" in names:
+        i = names.index("valve_omega")
+        hi[i] = fastest / scale[i]
 
     def solve(x0: np.ndarray, evaluations: int) -> Any:
         return least_squares(
@@ -855,13 +898,14 @@ def identify_command(
     known: Path | None = None,
     out: Path = Path("results/identify"),
     segment: float = 0.5,
+    max_seconds: float = MAX_SECONDS,
 ) -> int:
     """``ehss identify``: 0 on success; 2 on bad input or a failed fit (named), nothing
     written then."""
     try:
         log = read_log(data)
         values = known_values(sets, known)
-        fit = identify(log, values, segment=segment)
+        fit = identify(log, values, segment=segment, max_seconds=max_seconds)
     except ValueError as exc:
         print(f"ehss identify: {exc}", file=sys.stderr)
         return 2
