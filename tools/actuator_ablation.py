@@ -8,7 +8,7 @@ with each change of :data:`VARIANTS`, and prints per variant and real valve the 
 max|x|/c over the runs and the median mean error [mm] (``DIV``: a run left 1.5x a bound):
 
 - ``half``: the declared valve at half the real one's bandwidth (the rig set), where the
-  map's NDO-ANC diverges;
+  single compensator diverges and the bank holds;
 - ``nothing``: nothing declared (the default set), where the lag mode acts.
 """
 
@@ -26,9 +26,14 @@ VARIANTS = {
     "half": (
         (300.0, 200.0, 100.0, 64.0, 30.0),
         {
-            "the rig set": [],
+            "the rig set (the bank, the NDO on alpha_3)": [],
+            "no bank (valve_bank = 0)": ["valve_bank=0"],
+            "the bank, the NDO on the spool mean (valve_spool_input = 1)": ["valve_spool_input=1"],
+            "the single compensator (valve_bank = 0, valve_spool_input = 1)": [
+                "valve_bank=0",
+                "valve_spool_input=1",
+            ],
             "no valve model (valve_omega = 0)": ["valve_omega=0"],
-            "NDO on the step's command (valve_spool_input = 0)": ["valve_spool_input=0"],
             "no one-sample barriers (rho_i = 0)": ["rho_1=0", "rho_2=0", "rho_3=0"],
             "no governor (omega_g = 0)": ["omega_g=0"],
             "no miss margin": ["miss_margin=0"],

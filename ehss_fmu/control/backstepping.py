@@ -131,6 +131,7 @@ from .blocks import (
     SecondOrderFilter,
     ValveCompensator,
     ValveGainEstimator,
+    ValveModelBank,
 )
 from .gains import BOUND_NAMES, ANCGains, BCGains, Bounds, NDOANCGains
 from .governor import ZONE_REACH, ReferenceGovernor, stoppable_speed
@@ -179,6 +180,21 @@ def ndo_lag_gain(kappa: float, h: float, sample_delay: int) -> float:
 _ACT1 = KERNEL_STATE.index("act1")
 _NEEDS_U = KERNEL_STATE.index("needs_u")
 _U1 = KERNEL_STATE.index("u1")
+_U2 = KERNEL_STATE.index("u2")
+#: The bank's spool models (valve_bank = 1), in multiples of the declared valve's omega:
+#: 2^(k/4), k = -4..4 (0.5-2x, neighbours 1.19x apart: with valve_spool_input = 0 a model
+#: 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x apart,
+#: diverged on 4 of 1152 runs between them; docs/actuator.md).
+VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-4, 5))
+#: The bank's scores' forgetting time [s] (20 ms switched up to 40 times a run, 0.1 s at
+#: most 6), its switching hysteresis [1] and each model's disturbance-estimate bandwidth
+#: [rad/s]: design constants, not tuned (docs/design.md, "The valve bank").
+VALVE_BANK_TAU = 0.1
+#: How long the bank must act with one of its end models (0.5x or 2x) before the law
+#: reports the declared valve as off by that much or more [s] (:meth:`Backstepping.valve_misfit`).
+VALVE_BANK_EDGE_TIME = 0.05
+VALVE_BANK_HYSTERESIS = 0.2
+VALVE_BANK_KAPPA = 100.0
 _MODE = KERNEL_STATE.index("mode")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
 _OUT0 = OUT_U + 1
@@ -376,12 +392,21 @@ class Backstepping(Controller):
         # The valve's spool inverted on the command (ndo_anc with valve_omega > 0).
         self.valve = None
         self.valve_input = False
+        self.bank = False
         if getattr(g, "valve_omega", 0.0) > 0.0:
             assert isinstance(g, NDOANCGains)
-            self.valve = ValveCompensator(
-                g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h
-            )
+            if g.valve_bank:
+                self.valve = ValveModelBank(
+                    g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h,
+                    VALVE_BANK_FACTORS, self.model, self.sample_delay, VALVE_BANK_TAU,
+                    VALVE_BANK_KAPPA, VALVE_BANK_HYSTERESIS,
+                )  # fmt: skip
+            else:
+                self.valve = ValveCompensator(
+                    g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h
+                )
             self.valve_input = bool(g.valve_spool_input)
+            self.bank = bool(g.valve_bank)
         self._samples = 0
         self._trust = (0.0, 0.0, 0.0)
         self._shaped: tuple[str, ...] = ()
@@ -662,15 +687,25 @@ class Backstepping(Controller):
             st[_IN_R0], st[_IN_R1], st[_IN_R2], st[_IN_R3] = reference
             u = fn(const, view)
             if self.valve is not None:
-                u = self.valve.command(u, *self._valve_range)
+                valve = self.valve
+                if self.bank:
+                    switched = valve.observe(measurements[1], self.model.p_to_x3 * measurements[2])
+                    if switched and self.valve_input:
+                        st[_U2] = valve.applied(0)  # the new model's spool, last sample
+                u = valve.command(u, *self._valve_range)
                 if self.valve_input:
-                    st[_U1] = self.valve.mean
+                    st[_U1] = valve.mean
             return u
         u = self._step_python(measurements, reference)
         if self.valve is not None:
-            u = self.valve.command(u, *self._valve_range)
+            valve = self.valve
+            if self.bank:
+                switched = valve.observe(measurements[1], self.model.p_to_x3 * measurements[2])
+                if switched and self.valve_input:
+                    self.u_history[1] = valve.applied(0)
+            u = valve.command(u, *self._valve_range)
             if self.valve_input:
-                self.u_history[0] = self.valve.mean
+                self.u_history[0] = valve.mean
         return u
 
     def _step_python(self, measurements: Measurements, reference: Jet) -> float:
@@ -932,6 +967,15 @@ class Backstepping(Controller):
                 laws[2].theta,
             )
         return u
+
+    def valve_misfit(self) -> float:
+        """The bank's acting model over the declared valve (0.5 or 2) once it has acted with
+        that end model for :data:`VALVE_BANK_EDGE_TIME`: the real valve is that much slower
+        or faster than declared, or more; else 0 (also without a bank)."""
+        bank = self.valve
+        if not self.bank or bank.edge_samples * self.h < VALVE_BANK_EDGE_TIME:
+            return 0.0
+        return bank.factor
 
     def lag_mode(self) -> bool:
         """Whether the law has latched its lag mode (module docstring)."""

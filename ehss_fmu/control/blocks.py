@@ -30,6 +30,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -558,4 +559,122 @@ class ValveCompensator:
         p, g = self._phi, self._gamma
         self.xi = p[0] * xi + p[1] * rate + g[0] * u
         self.rate = p[2] * xi + p[3] * rate + g[1] * u
+        return u
+
+    def follow(self, u: float) -> None:
+        """Advance the spool estimate under the command ``u`` [V] that another model set
+        (a bank's inactive member): ``mean`` and the state as :meth:`command` leaves them."""
+        xi, rate = self.xi, self.rate
+        m0, m1, m2 = self._mean
+        self.mean = m0 * xi + m1 * rate + m2 * u
+        p, g = self._phi, self._gamma
+        self.xi = p[0] * xi + p[1] * rate + g[0] * u
+        self.rate = p[2] * xi + p[3] * rate + g[1] * u
+
+
+class ValveModelBank:
+    """Multiple-model spool estimate: compensators for valves at ``factors`` x the declared
+    omega, all driven by the same command; the one whose spool mean best predicts the
+    pressure's increments acts (docs/actuator.md, "The valve bank").
+
+    Each sample, model j's one-sample pressure miss is
+    ``e_j = (x3_k - x3_k-1)/h - mean(f3) - mean(g3(x3, m_j)) m_j`` with m_j its spool mean
+    over the last sample (the command of ``delay`` samples before it); each model keeps its
+    own disturbance estimate d_j (a first-order low-pass of e_j at ``kappa`` [rad/s]), and
+    its score is the exponentially forgotten sum (time constant ``tau`` [s]) of
+    (e_j - d_j)^2. The active model changes to the best one when the best's score is below
+    ``1 - hysteresis`` times the active one's, after ``warmup`` [s].
+
+    ``command`` keeps the :class:`ValveCompensator` interface (``mean``, ``k_r``).
+    """
+
+    def __init__(
+        self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float,
+        factors: tuple[float, ...], model: Any, delay: int, tau: float = 0.1,
+        kappa: float = 100.0, hysteresis: float = 0.2, warmup: float = 0.01,
+    ):  # fmt: skip
+        self.models = [ValveCompensator(f * omega_v, zeta_v, omega_f, zeta_f, h) for f in factors]
+        self.factors = tuple(factors)
+        # Start on the fastest model: a declared valve faster than the real one is benign.
+        self.start = max(range(len(factors)), key=factors.__getitem__)
+        self._declared = min(range(len(factors)), key=lambda j: abs(math.log(factors[j])))
+        self.h, self.model, self.delay = h, model, delay
+        self._forget = math.exp(-h / tau)
+        self._a = -math.expm1(-kappa * h)
+        self._keep = 1.0 - hysteresis
+        self._warmup = round(warmup / h)
+        self.reset()
+
+    def reset(self) -> None:
+        for m in self.models:
+            m.reset()
+        n = len(self.models)
+        self.active = self.start
+        self.scores = [0.0] * n
+        self._d = [0.0] * n
+        self._means = [[0.0] * (self.delay + 1) for _ in range(n)]  # newest first
+        self._prev: tuple[float, float] | None = None
+        self._samples = 0
+        self.mean = 0.0
+        self.switches = 0
+        self.edge_samples = 0  # samples since warm-up the active model has been an end one
+
+    @property
+    def k_r(self) -> float:
+        return self.models[self.active].k_r
+
+    def observe(self, x2: float, x3: float) -> bool:
+        """Score the models on this sample's measured (x2, x3); True if the active changed."""
+        prev = self._prev
+        self._prev = (x2, x3)
+        if prev is None:
+            return False
+        model, h = self.model, self.h
+        x2p, x3p = prev
+        q = (x3 - x3p) / h - 0.5 * (model.f3(x2p, x3p) + model.f3(x2, x3))
+        lam, a = self._forget, self._a
+        for j in range(len(self.models)):
+            m = self._means[j][self.delay]
+            e = q - 0.5 * (model.g3(x3p, m) + model.g3(x3, m)) * m
+            r = e - self._d[j]
+            self.scores[j] = lam * self.scores[j] + r * r
+            self._d[j] += a * r
+        self._samples += 1
+        if self._samples < self._warmup:
+            return False
+        best = min(range(len(self.models)), key=self.scores.__getitem__)
+        switched = False
+        if best != self.active and self.scores[best] < self._keep * self.scores[self.active]:
+            self.active = best
+            self.switches += 1
+            switched = True
+        # An end model acting, the best of all and clearly better than the declared one
+        # (where the models hardly differ, e.g. a spool much faster than the sample rate,
+        # the start model stays on without evidence against the declared one).
+        act = self.active
+        end = self.factors[act] in (min(self.factors), max(self.factors))
+        evident = act == best and self.scores[act] < self._keep * self.scores[self._declared]
+        self.edge_samples = self.edge_samples + 1 if end and evident else 0
+        return switched
+
+    @property
+    def factor(self) -> float:
+        """The acting model's omega over the declared one [1]."""
+        return self.factors[self.active]
+
+    def applied(self, lag: int) -> float:
+        """The active model's spool mean ``lag`` commands ago (0: the newest)."""
+        return self._means[self.active][lag]
+
+    def command(self, alpha: float, lo: float, hi: float) -> float:
+        """The active model's command; every model follows it."""
+        act = self.active
+        u = self.models[act].command(alpha, lo, hi)
+        for j, m in enumerate(self.models):
+            if j != act:
+                m.follow(u)
+            hist = self._means[j]
+            hist.pop()
+            hist.insert(0, m.mean)
+        self.mean = self.models[act].mean
         return u

@@ -494,6 +494,15 @@ class NDOANCGains(ANCGains):
         lo=0,
         hi=1,
     )
+    valve_bank: int = param(
+        0,
+        "",
+        "",
+        "1: a bank of spool models at 0.5-2x valve_omega, the one whose spool best "
+        "predicts the measured pressure acts; 0: the declared model alone",
+        lo=0,
+        hi=1,
+    )
 
 
 @dataclass(frozen=True)
@@ -529,7 +538,7 @@ _CONSTRAINT_LAYER = (
 )  # fmt: skip
 _ACTUATOR = (
     "valve_omega", "valve_zeta", "valve_omega_f", "valve_zeta_f", "valve_spool_input",
-    "lag_detect",
+    "valve_bank", "lag_detect",
 )  # fmt: skip
 
 #: NDO-ANC's parameters in the four groups of docs/variables.md (every field of
@@ -678,6 +687,13 @@ RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
         "k_2": 150.0,
         "k_3": 375.0,
         "valve_omega_f": 6000.0,
+        # Set on the tuned gains, not tuned (docs/actuator.md, the map): the bank of spool
+        # models at 0.5-2x the declared valve, and the NDO and the delay predictor on the
+        # step's command. Together: on the map's declared half, truth and double (30-500 Hz,
+        # zeta 0.5-1, 4 references, draws 3000-3011) no run past 0.99 of a bound, none
+        # diverged, the lowest median mean error on every (case, reference).
+        "valve_bank": 1,
+        "valve_spool_input": 0,
     },
     # ANC: the least-excess gains of the budget (none inside every bound on the training
     # draws); on the test draws they reach a bound on arctan_sine only.

@@ -53,6 +53,7 @@ class ControllerSlave(EhssSlave):
         "bound_inputs",
         "warned",
         "lag_warned",
+        "valve_warned",
         "cut_warned",
         "uses_v",
     )
@@ -74,6 +75,7 @@ class ControllerSlave(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.lag_warned = False  # the law's lag mode reported
+        self.valve_warned = False  # the valve bank's end model reported
         self.cut_warned = False  # the experiment's cut excitation reported
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
         # (names, store): values[name] = ... for the controller's internals, made for the
@@ -104,6 +106,7 @@ class ControllerSlave(EhssSlave):
             self.bound_inputs = None
             self.warned = set()
             self.lag_warned = False
+            self.valve_warned = False
             self.cut_warned = False
             self.controller = None  # built at the first do_step, with its step size
             self.jet_block = None
@@ -285,13 +288,17 @@ class ControllerSlave(EhssSlave):
         shaped = controller.shaped()
         if shaped:
             self._warn_shaped(shaped, current_time)
-        if not self.lag_warned and isinstance(controller, Backstepping) and controller.lag_mode():
-            self.lag_warned = True
-            self._warn_lag(current_time)
+        law = getattr(controller, "law", controller)  # under a velocity estimate
+        if isinstance(law, Backstepping):
+            if not self.lag_warned and law.lag_mode():
+                self.lag_warned = True
+                self._warn_lag(current_time)
+            if not self.valve_warned and law.valve_misfit():
+                self.valve_warned = True
+                self._warn_valve(current_time, law.valve_misfit())
         if not isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
-        law = getattr(controller, "law", controller)  # under a velocity estimate
         if isinstance(law, Excitation):  # y_d, e: of the held point
             jet = nxt = (law.internals()["excite.y_hold"], 0.0, 0.0, 0.0)
             if law.cut and not self.cut_warned:
@@ -327,7 +334,7 @@ class ControllerSlave(EhssSlave):
 
     def _warn_lag(self, t: float) -> None:
         """Once: the law found a valve lag it does not model and took its lag mode."""
-        c = self.controller
+        c = getattr(self.controller, "law", self.controller)  # under a velocity estimate
         g = c.gains
         declared = (
             f"a {g.valve_omega / (2 * math.pi):.4g} Hz valve" if g.valve_omega > 0 else "none"
@@ -340,6 +347,19 @@ class ControllerSlave(EhssSlave):
             f"mode for the rest of the run (output mode = 1: no gain correction, step gains "
             f"halved). Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the real "
             f"valve's datasheet (docs/actuator.md)"
+        )
+
+    def _warn_valve(self, t: float, factor: float) -> None:
+        """Once: the valve bank acts with an end model (the declared valve off towards it)."""
+        g = getattr(self.controller, "law", self.controller).gains
+        side = "faster" if factor > 1.0 else "slower"
+        self.log_warning(
+            f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
+            f"valve {side} than the declared one ({g.valve_omega / (2 * math.pi):.4g} Hz) "
+            f"would: the bank of spool models acts with its {factor:g}x model, the end of "
+            f"its 0.5-2x range, and the real valve may be {factor:g}x the declared one or "
+            f"further off. Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the "
+            f"real valve's datasheet (docs/actuator.md)"
         )
 
     # --------------------------------------------- compiled steps (fast_step.py)

@@ -14,7 +14,8 @@ rating c_p, valve input range c_u) make a scenario of :mod:`.tuning`:
   inverse dynamics of :func:`ehss_fmu.model.plant.inverse_dynamics`);
 - where the set has a servo valve, every controller's tuning starts from its rig set
   (:data:`~ehss_fmu.control.gains.RIG_GAIN_CHANGES`, tuned on a plant with a servo valve),
-  NDO-ANC with the set's valve declared (``valve_omega``, ``valve_zeta``) and its
+  NDO-ANC with the set's valve declared (``valve_omega``, ``valve_zeta``; the single
+  compensator, ``valve_bank = 0``, with the NDO on its spool estimate) and its
   compensator target ``valve_omega_f`` searched after k_3; without one, from the defaults.
 
 :data:`EXAMPLES` are two actuators unlike the paper's, for trying the path end to end
@@ -224,9 +225,14 @@ def machine_scenario(
     extra: dict[str, dict[str, str]] = {}
     if model.valve.valve_omega > 0.0:  # start from the rig's sets: tuned with a servo valve
         design = {alg: dict(RIG_GAIN_CHANGES.get(alg, {})) for alg in ALGORITHMS}
+        # The identified valve is known to a few per cent (its interval): the declared
+        # model alone with the NDO on its spool estimate, not the rig set's bank for a
+        # valve known to 2x (docs/own-actuator.md's figures are with this start; on
+        # large_cylinder's tuned gains the NDO on the step's command left the bounds).
         design["ndo_anc"].update(
-            valve_omega=model.valve.valve_omega, valve_zeta=model.valve.valve_zeta
-        )
+            valve_omega=model.valve.valve_omega, valve_zeta=model.valve.valve_zeta,
+            valve_bank=0, valve_spool_input=1,
+        )  # fmt: skip
         extra["ndo_anc"] = {"valve_omega_f": "k_3"}
     return Scenario(
         "machine",
