@@ -34,7 +34,13 @@ from ehss_fmu.study.identify import (
     known_values,
     read_log,
 )
-from ehss_fmu.study.machine import EXAMPLES, FILL, reference_scale, scaled_reference
+from ehss_fmu.study.machine import (
+    EXAMPLES,
+    FILL,
+    machine_scenario,
+    reference_scale,
+    scaled_reference,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -276,6 +282,19 @@ def test_check_log_accepts_what_a_plant_run_writes() -> None:
 
 
 # ------------------------------------------------------------------ the machine scenario
+def test_machine_start_takes_the_single_compensator_and_the_ndo_input_by_the_valve() -> None:
+    """The identified valve declared with the single compensator; the NDO on the spool
+    mean for the large cylinder's 80 Hz valve (omega h 0.50), on the step's command for
+    the small fast one's 250 Hz (1.57); the other controllers' rig sets untouched."""
+    flags = {}
+    for name in ("large_cylinder", "small_fast"):
+        machine = EXAMPLES[name]
+        start = machine_scenario(machine, 0.1).start("ndo_anc")
+        assert start.valve_omega == machine.model.valve.valve_omega and start.valve_bank == 0
+        flags[name] = start.valve_spool_input
+    assert flags == {"large_cylinder": 1, "small_fast": 0}
+
+
 @pytest.mark.parametrize("name", sorted(EXAMPLES))
 def test_references_are_sized_to_the_machine(name: str) -> None:
     """Scaled down (never up) until the nominal plant needs at most FILL of each bound."""

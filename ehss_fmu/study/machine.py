@@ -15,8 +15,13 @@ rating c_p, valve input range c_u) make a scenario of :mod:`.tuning`:
 - where the set has a servo valve, every controller's tuning starts from its rig set
   (:data:`~ehss_fmu.control.gains.RIG_GAIN_CHANGES`, tuned on a plant with a servo valve),
   NDO-ANC with the set's valve declared (``valve_omega``, ``valve_zeta``; the single
-  compensator, ``valve_bank = 0``, with the NDO on its spool estimate) and its
-  compensator target ``valve_omega_f`` searched after k_3; without one, from the defaults.
+  compensator, ``valve_bank = 0``) and its compensator target ``valve_omega_f`` searched
+  after k_3; without one, from the defaults. NDO-ANC's NDO and delay predictor take the
+  spool estimate's mean (``valve_spool_input = 1``) where omega_v h < :data:`SPOOL_INPUT_BELOW`,
+  the step's command where the valve settles within about a sample: on the small fast
+  example (omega_v h = 1.64) the spool mean cost NDO-ANC 4.7x its training cost (0.0526
+  against 0.0112 with the command, the same gains), on the large cylinder (0.50) the
+  command put 13 of its 24 training runs past a bound (its tuned gains).
 
 :data:`EXAMPLES` are two actuators unlike the paper's, for trying the path end to end
 (``ssp/plant_<name>.ssv``, generated from them).
@@ -40,6 +45,7 @@ import numpy as np
 from ..control.factory import default_gains
 from ..control.gains import ALGORITHMS, RIG_GAIN_CHANGES, Bounds
 from ..cosim.master import MasterError, read_parameter_file, run_ssp
+from ..experiment import STEP_SIZE
 from ..fmi.build import ensure_built
 from ..fmi.plant_variables import PLANT_GROUPS
 from ..fmi.ssp import ssv
@@ -72,6 +78,9 @@ from .tuning import (
 
 #: The references scale until the nominal plant needs at most this share of every bound.
 FILL = 0.7
+#: omega_v h [1] from which NDO-ANC's machine start takes the step's command, not the
+#: spool mean, in its NDO (module docstring; between the two examples' 0.50 and 1.64).
+SPOOL_INPUT_BELOW = 1.0
 #: The machine scenario's references (the rig's four).
 REFERENCES = ("sine", "multisine", "quasi_sine", "arctan_sine")
 #: Where tune --plant writes the scenario that compare --plant re-reads.
@@ -226,12 +235,13 @@ def machine_scenario(
     if model.valve.valve_omega > 0.0:  # start from the rig's sets: tuned with a servo valve
         design = {alg: dict(RIG_GAIN_CHANGES.get(alg, {})) for alg in ALGORITHMS}
         # The identified valve is known to a few per cent (its interval): the declared
-        # model alone with the NDO on its spool estimate, not the rig set's bank for a
-        # valve known to 2x (docs/own-actuator.md's figures are with this start; on
-        # large_cylinder's tuned gains the NDO on the step's command left the bounds).
+        # model alone, not the rig set's bank for a valve known to 2x. The NDO on the
+        # spool estimate for a valve slower than the sample rate, on the step's command
+        # for one that settles within about a sample (SPOOL_INPUT_BELOW; module docstring).
         design["ndo_anc"].update(
             valve_omega=model.valve.valve_omega, valve_zeta=model.valve.valve_zeta,
-            valve_bank=0, valve_spool_input=1,
+            valve_bank=0,
+            valve_spool_input=int(model.valve.valve_omega * STEP_SIZE < SPOOL_INPUT_BELOW),
         )  # fmt: skip
         extra["ndo_anc"] = {"valve_omega_f": "k_3"}
     return Scenario(
