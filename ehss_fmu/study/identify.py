@@ -121,8 +121,8 @@ MAX_Y_RESIDUAL = 0.2
 #: tools/identify_coverage.py took 40-480 s on one loaded core.
 MAX_SECONDS = 1800.0
 #: The fastest mode a candidate may have, as a multiple of the log's Nyquist rate pi/h:
-#: the valve's omega is bounded there, and a candidate whose hydraulic natural frequency
-#: lies beyond it is refused (a huge residual). Faster modes are not seen in the data (a
+#: a candidate whose valve omega or hydraulic natural frequency lies beyond it is refused
+#: (a huge residual). Faster modes are not seen in the data (a
 #: spool that fast is an ideal valve at this sample rate: give valve_omega = 0), and a log
 #: the model cannot explain drove the fit there (valve_omega 5e9 rad/s), where every
 #: sample of the plant needs its most substeps.
@@ -597,7 +597,9 @@ def identify(
             model = model_of(known, fitted)
         except ValueError:
             return np.full(2 * meas_y.size, 1e6)
-        if hydraulic_natural_frequency(model.params) > fastest:
+        if hydraulic_natural_frequency(model.params) > fastest or (
+            model.has_valve and model.valve.valve_omega > fastest
+        ):
             return np.full(2 * meas_y.size, 1e6)
         try:  # least_squares passes the error on
             ys, ps = simulate_segments(model, log, seg, initial, deadline)
@@ -621,10 +623,9 @@ def identify(
             sparsity[(n_seg + i) * m_per : (n_seg + i + 1) * m_per, c] = 1
     lo = np.array([FITTED[n][0] for n in names] + [-np.inf] * n_init) / scale
     hi = np.full(n_g + n_init, np.inf)
+    # Refused, not bounded: a finite bound changes the trust region's scaling, and with
+    # it the path of every fit that never comes near it.
     fastest = FASTEST_MODE * math.pi / log.h  # [rad/s]
-    if "valve_omega" in names:
-        i = names.index("valve_omega")
-        hi[i] = fastest / scale[i]
 
     def solve(x0: np.ndarray, evaluations: int) -> Any:
         return least_squares(
