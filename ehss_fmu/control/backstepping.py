@@ -190,11 +190,11 @@ VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-4, 5))
 #: most 6), its switching hysteresis [1] and each model's disturbance-estimate bandwidth
 #: [rad/s]: design constants, not tuned (docs/design.md, "The valve bank").
 VALVE_BANK_TAU = 0.1
+VALVE_BANK_HYSTERESIS = 0.2
+VALVE_BANK_KAPPA = 100.0
 #: How long the bank must act with one of its end models (0.5x or 2x) before the law
 #: reports the declared valve as off by that much or more [s] (:meth:`Backstepping.valve_misfit`).
 VALVE_BANK_EDGE_TIME = 0.05
-VALVE_BANK_HYSTERESIS = 0.2
-VALVE_BANK_KAPPA = 100.0
 _MODE = KERNEL_STATE.index("mode")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
 _OUT0 = OUT_U + 1
@@ -686,26 +686,20 @@ class Backstepping(Controller):
             st[_IN_Y], st[_IN_V], st[_IN_P] = measurements
             st[_IN_R0], st[_IN_R1], st[_IN_R2], st[_IN_R3] = reference
             u = fn(const, view)
-            if self.valve is not None:
-                valve = self.valve
-                if self.bank:
-                    switched = valve.observe(measurements[1], self.model.p_to_x3 * measurements[2])
-                    if switched and self.valve_input:
-                        st[_U2] = valve.applied(0)  # the new model's spool, last sample
-                u = valve.command(u, *self._valve_range)
-                if self.valve_input:
-                    st[_U1] = valve.mean
+        else:
+            u = self._step_python(measurements, reference)
+        valve = self.valve
+        if valve is None:
             return u
-        u = self._step_python(measurements, reference)
-        if self.valve is not None:
-            valve = self.valve
-            if self.bank:
-                switched = valve.observe(measurements[1], self.model.p_to_x3 * measurements[2])
-                if switched and self.valve_input:
-                    self.u_history[1] = valve.applied(0)
-            u = valve.command(u, *self._valve_range)
-            if self.valve_input:
-                self.u_history[0] = valve.mean
+        # The applied commands the NDO and the predictor read next (valve_spool_input): the
+        # kernel's u1, u2, or the Python step's history.
+        applied = (self._kstate, _U1, _U2) if self._compiled else (self.u_history, 0, 1)
+        if self.bank and valve.observe(measurements[1], self.model.p_to_x3 * measurements[2]):
+            if self.valve_input:  # switched: the new model's spool over the last sample
+                applied[0][applied[2]] = valve.applied(0)
+        u = valve.command(u, *self._valve_range)
+        if self.valve_input:
+            applied[0][applied[1]] = valve.mean
         return u
 
     def _step_python(self, measurements: Measurements, reference: Jet) -> float:

@@ -554,16 +554,13 @@ class ValveCompensator:
             u = hi
         elif u < lo:
             u = lo
-        m0, m1, m2 = self._mean
-        self.mean = m0 * xi + m1 * rate + m2 * u
-        p, g = self._phi, self._gamma
-        self.xi = p[0] * xi + p[1] * rate + g[0] * u
-        self.rate = p[2] * xi + p[3] * rate + g[1] * u
+        self.follow(u)
         return u
 
     def follow(self, u: float) -> None:
-        """Advance the spool estimate under the command ``u`` [V] that another model set
-        (a bank's inactive member): ``mean`` and the state as :meth:`command` leaves them."""
+        """Advance the spool estimate under the held command ``u`` [V]: ``mean`` over the
+        sample and the state at its end (:meth:`command`'s, or another model's command for
+        a bank's inactive member)."""
         xi, rate = self.xi, self.rate
         m0, m1, m2 = self._mean
         self.mean = m0 * xi + m1 * rate + m2 * u
@@ -597,6 +594,7 @@ class ValveModelBank:
         self.factors = tuple(factors)
         # Start on the fastest model: a declared valve faster than the real one is benign.
         self.start = max(range(len(factors)), key=factors.__getitem__)
+        self._ends = (min(range(len(factors)), key=factors.__getitem__), self.start)
         self._declared = min(range(len(factors)), key=lambda j: abs(math.log(factors[j])))
         self.h, self.model, self.delay = h, model, delay
         self._forget = math.exp(-h / tau)
@@ -632,10 +630,13 @@ class ValveModelBank:
         model, h = self.model, self.h
         x2p, x3p = prev
         q = (x3 - x3p) / h - 0.5 * (model.f3(x2p, x3p) + model.f3(x2, x3))
+        # The input gain depends on the command's sign only: once per sign, not per model.
+        g_pos = 0.5 * (model.g3(x3p, 1.0) + model.g3(x3, 1.0))
+        g_neg = 0.5 * (model.g3(x3p, -1.0) + model.g3(x3, -1.0))
         lam, a = self._forget, self._a
         for j in range(len(self.models)):
             m = self._means[j][self.delay]
-            e = q - 0.5 * (model.g3(x3p, m) + model.g3(x3, m)) * m
+            e = q - (g_pos if m >= 0.0 else g_neg) * m
             r = e - self._d[j]
             self.scores[j] = lam * self.scores[j] + r * r
             self._d[j] += a * r
@@ -652,7 +653,7 @@ class ValveModelBank:
         # (where the models hardly differ, e.g. a spool much faster than the sample rate,
         # the start model stays on without evidence against the declared one).
         act = self.active
-        end = self.factors[act] in (min(self.factors), max(self.factors))
+        end = act in self._ends
         evident = act == best and self.scores[act] < self._keep * self.scores[self._declared]
         self.edge_samples = self.edge_samples + 1 if end and evident else 0
         return switched

@@ -292,10 +292,12 @@ class ControllerSlave(EhssSlave):
         if isinstance(law, Backstepping):
             if not self.lag_warned and law.lag_mode():
                 self.lag_warned = True
-                self._warn_lag(current_time)
-            if not self.valve_warned and law.valve_misfit():
-                self.valve_warned = True
-                self._warn_valve(current_time, law.valve_misfit())
+                self._warn_lag(current_time, law)
+            if not self.valve_warned:
+                factor = law.valve_misfit()
+                if factor:
+                    self.valve_warned = True
+                    self._warn_valve(current_time, law, factor)
         if not isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
@@ -332,9 +334,8 @@ class ControllerSlave(EhssSlave):
                     f"{self.controller.name} tracks the feasible part (docs/constraints.md)"
                 )
 
-    def _warn_lag(self, t: float) -> None:
-        """Once: the law found a valve lag it does not model and took its lag mode."""
-        c = getattr(self.controller, "law", self.controller)  # under a velocity estimate
+    def _warn_lag(self, t: float, c: Backstepping) -> None:
+        """Once: the law ``c`` found a valve lag it does not model and took its lag mode."""
         g = c.gains
         declared = (
             f"a {g.valve_omega / (2 * math.pi):.4g} Hz valve" if g.valve_omega > 0 else "none"
@@ -349,9 +350,9 @@ class ControllerSlave(EhssSlave):
             f"valve's datasheet (docs/actuator.md)"
         )
 
-    def _warn_valve(self, t: float, factor: float) -> None:
+    def _warn_valve(self, t: float, law: Backstepping, factor: float) -> None:
         """Once: the valve bank acts with an end model (the declared valve off towards it)."""
-        g = getattr(self.controller, "law", self.controller).gains
+        g = law.gains
         side = "faster" if factor > 1.0 else "slower"
         self.log_warning(
             f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
