@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .control import make_controller
+from .control import default_gains, make_controller
 from .control.base import Controller
 from .control.gains import BOUND_NAMES, Bounds, bound_margins
 from .experiment import ORDERS, STEP_SIZE, STOP_TIME, check_order, sample_delay
@@ -280,6 +280,7 @@ def constraint_sweep(
     orders: tuple[str, ...] = ("jacobi", "gauss_seidel"),
     t_end: float = 1.0,
     steady: float = 0.5,
+    changes: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
     """Bound factor against max|x|/c and mean error: one row per case and plant.
 
@@ -287,17 +288,40 @@ def constraint_sweep(
     +-10 % plant ``seed`` with disturbances (:func:`reference_needs`); ``worst`` is the
     largest x / bound over y, v, p_L and u; ``ratio`` the steady mean error over the
     same controller's slack-bound one.
+
+    Parameters
+    ----------
+    changes : dict of str to float, optional
+        Fields of each algorithm's default gains to change (``{"omega_g": 0.0}``, applied
+        with the gains' ``replace``; every name must be a field of every algorithm's
+        gains): the slack-bound and the bounded runs use the changed gains, while the
+        bounds stay "factor x what the default set needs" (:func:`reference_needs` runs
+        the default NDO-ANC), the same for every change. None (the default) or an empty
+        dict: the default gains.
+
+    The other parameters span the grid: the references, the bounds set alone (a name
+    of :data:`BOUND_NAMES`) or together (``all``), their factors, the plant seeds, the
+    master orders, the run's length ``t_end`` [s] and the start [s] of the steady part
+    the mean error is taken over.
     """
     rows = []
     for reference, seed, order in itertools.product(references, seeds, orders):
         plant = paper_plant(seed)
         needs = reference_needs(reference, plant, order, t_end)
         for algorithm in algorithms:
-            base = simulate(algorithm, reference, t_end, plant=plant, order=order)
+            gains = _changed_gains(algorithm, changes)
+            slack = make_controller(algorithm, gains, sample_delay=sample_delay(order))
+            base = simulate(slack, reference, t_end, plant=plant, order=order)
             mu_slack = base.indices(steady).mu_e
             for bound, factor in itertools.product(bounds, factors):
                 r, margins = _bounded_run(
-                    algorithm, reference, plant, order, tightened(needs, bound, factor), t_end
+                    algorithm,
+                    reference,
+                    plant,
+                    order,
+                    tightened(needs, bound, factor),
+                    t_end,
+                    gains,
                 )
                 mu = r.indices(steady).mu_e if r.error is None else math.nan
                 rows.append(
@@ -318,11 +342,25 @@ def constraint_sweep(
     return rows
 
 
+def _changed_gains(algorithm: str, changes: dict[str, float] | None) -> Any:
+    """``algorithm``'s default gains with ``changes``, or None (the defaults) without any."""
+    if not changes:
+        return None
+    return default_gains(algorithm).replace(**changes)
+
+
 def _bounded_run(
-    algorithm: str, reference: str, plant: PlantModel, order: str, bounds: Bounds, t_end: float
+    algorithm: str,
+    reference: str,
+    plant: PlantModel,
+    order: str,
+    bounds: Bounds,
+    t_end: float,
+    gains: Any = None,
 ) -> tuple[RunResult, dict[str, float]]:
-    """One run of ``algorithm`` under ``bounds`` and its x / bound per state (y, v, p_L, u)."""
-    c = make_controller(algorithm, bounds=bounds, sample_delay=sample_delay(order))
+    """One run of ``algorithm`` (with ``gains``, default: its defaults) under ``bounds`` and
+    its x / bound per state (y, v, p_L, u)."""
+    c = make_controller(algorithm, gains, bounds=bounds, sample_delay=sample_delay(order))
     r = simulate(c, reference, t_end, plant=plant, order=order, bounds=bounds)
     return r, bound_margins(r.y, r.v, r.p_L, r.u, bounds)
 

@@ -1,6 +1,7 @@
 """What each NDO-ANC mechanism does on the actuator map: one parameter change at a time.
 
     PYTHONPATH=. python3 tools/actuator_ablation.py            # about 1 min on 2 cores
+    PYTHONPATH=. python3 tools/actuator_ablation.py --workers 1   # 35 s on one core
 
 Runs NDO-ANC on cuts of the actuator map (:mod:`ehss_fmu.study.actuator`, zeta 0.7, draws
 3000-3001, ``sine`` and ``arctan_sine``) with its parameter set as the map gives it and
@@ -10,10 +11,16 @@ max|x|/c over the runs and the median mean error [mm] (``DIV``: a run left 1.5x 
 - ``half``: the declared valve at half the real one's bandwidth (the rig set), where the
   single compensator diverges and the bank holds;
 - ``nothing``: nothing declared (the default set), where the lag mode acts.
+
+The rig set already has the lead's signed share and its delay weighting off
+(``lead_trust`` = ``lead_move`` = 0) and no valve-gain estimate, so the spread does
+nothing there: ``half`` tries the default set's lead shares instead, and the lead and
+spread variants proper are in ``nothing``.
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import sys
 
@@ -38,6 +45,12 @@ VARIANTS = {
             "no governor (omega_g = 0)": ["omega_g=0"],
             "no miss margin": ["miss_margin=0"],
             "Euler pressure prediction (curvature = 0)": ["curvature=0"],
+            "the default set's lead shares (lead_trust = 0.7, lead_move = 0.1)": [
+                "lead_trust=0.7",
+                "lead_move=0.1",
+            ],
+            "no braking envelope (tau_b = -1)": ["tau_b=-1"],
+            "hard position clip (clip_zone = 0)": ["clip_zone=0"],
         },
     ),
     "nothing": (
@@ -46,6 +59,16 @@ VARIANTS = {
             "the default set": [],
             "no lag mode (lag_detect = 0)": ["lag_detect=0"],
             "no valve-gain estimate (valve_gain_prior = 0)": ["valve_gain_prior=0"],
+            "no valve-gain spread (valve_gain_spread = 0)": ["valve_gain_spread=0"],
+            "no one-sample barriers (rho_i = 0)": ["rho_1=0", "rho_2=0", "rho_3=0"],
+            "no governor (omega_g = 0)": ["omega_g=0"],
+            "no miss margin": ["miss_margin=0"],
+            "Euler pressure prediction (curvature = 0)": ["curvature=0"],
+            "no signed lead share (lead_trust = 0)": ["lead_trust=0"],
+            "the lead's delay share in full (lead_move = 0)": ["lead_move=0"],
+            "the rig's lead (lead_trust = 0, lead_move = 0)": ["lead_trust=0", "lead_move=0"],
+            "no braking envelope (tau_b = -1)": ["tau_b=-1"],
+            "hard position clip (clip_zone = 0)": ["clip_zone=0"],
         },
     ),
 }
@@ -63,7 +86,10 @@ def cell(rows: list[dict]) -> str:
 
 
 def main() -> int:
-    with engine.connect(workers=2) as client:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=2, help="local worker processes")
+    args = ap.parse_args()
+    with engine.connect(workers=args.workers) as client:
         for declared, (valves, variants) in VARIANTS.items():
             table = []
             for name, items in variants.items():
