@@ -325,6 +325,12 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         help=f"cost over the training draws: {_names(RULES)} (default: %(default)s)",
     )  # fmt: skip
     p.add_argument(
+        "--refine", type=Path, default=None, metavar="DIR",
+        help="a second stage: start every controller from DIR/gains.json (an earlier tune "
+        "of the same scenario, or with --plant of the same plant, uncertainty and bounds) "
+        "and scale by the fine factors 1.25 and 1.1 only (default: none)",
+    )  # fmt: skip
+    p.add_argument(
         "--plant", type=Path, default=None, metavar="PLANT.ssv",
         help="tune for your machine instead of --scenario: draws about this plant set "
         "(ehss identify's plant_identified.ssv; docs/own-actuator.md) (default: none)",
@@ -517,6 +523,7 @@ def main(argv: list[str] | None = None) -> int:
         return tune_plant_command(
             args.out, args.plant, args.bound, args.uncertainty, args.controllers.split(","),
             args.train, args.test, args.budget, args.workers, args.scheduler, args.rule,
+            args.refine,
         )  # fmt: skip
     if args.command == "tune":
         if args.bound or args.uncertainty != 0.1:
@@ -531,6 +538,7 @@ def main(argv: list[str] | None = None) -> int:
             args.workers,
             args.scheduler,
             args.rule,
+            args.refine,
         )
     if args.command == "excite":
         sets = [parse_assignment(text) for text in args.set]

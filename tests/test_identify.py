@@ -7,6 +7,7 @@ judged against hidden plants' values (never against a stored fit).
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -326,6 +327,23 @@ def test_tune_plant_and_compare_plant_agree_through_the_fmus(fmu_dir: Path, tmp_
     assert code == 0
     for name in ("report.md", "controller_ndo_anc.ssv", "controller_pid.ssv", "scenario.json"):
         assert (tune / name).is_file()
+    # A refinement starts from the tuned gains: its start cost is the first stage's cost.
+    refined = tmp_path / "refine"
+    code = main(["tune", "--plant", str(plant), *bounds, "--controllers", "ndo_anc,pid",
+                 "--train", "100", "--test", "1000", "--budget", "2", "--workers", "1",
+                 "--refine", str(tune), "--out", str(refined)])  # fmt: skip
+    assert code == 0
+
+    def tuning_rows(path: Path) -> dict[str, list[str]]:
+        lines = path.read_text().split("## Tuning", 1)[1].split("## Test draws", 1)[0]
+        cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines.splitlines()
+                 if ln.startswith("| ") and not ln.startswith("| controller")]  # fmt: skip
+        return {c[0]: c for c in cells}
+
+    first, second = tuning_rows(tune / "report.md"), tuning_rows(refined / "report.md")
+    assert "a refinement" in (refined / "report.md").read_text()
+    for label in ("NDO-ANC", "PID"):
+        assert float(second[label][1]) == pytest.approx(float(first[label][2]), rel=1e-3)
     out = tmp_path / "compare"
     code = main(["compare", "--plant", str(plant), "--params", str(tune), "--workers", "1",
                  "--build", str(fmu_dir), "--out", str(out)])  # fmt: skip
@@ -353,6 +371,18 @@ def test_tune_and_compare_plant_refuse_bad_input(tmp_path: Path, capsys) -> None
     assert "c_v = -1.0 m/s is outside the allowed range (0, inf)" in capsys.readouterr().err
     assert main(["tune", "--plant", str(plant), "--bound", "stroke=1", "--out", str(out)]) == 2
     assert "NAME one of" in capsys.readouterr().err
+    earlier = tmp_path / "earlier"
+    assert main(["tune", "--plant", str(plant), "--refine", str(earlier), "--out", str(out)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    earlier.mkdir()
+    (earlier / "scenario.json").write_text(
+        json.dumps({"plant": str(plant), "uncertainty": 0.1, "bounds": {"c_y": 1.0}})
+    )
+    assert main(["tune", "--plant", str(plant), "--refine", str(earlier), "--out", str(out)]) == 2
+    assert "it was tuned with the bounds" in capsys.readouterr().err
+    assert main(["tune", "--plant", str(plant), "--uncertainty", "0.2", "--refine", str(earlier),
+                 "--out", str(out)]) == 2  # fmt: skip
+    assert "it was tuned with --uncertainty 0.1, not 0.2" in capsys.readouterr().err
     assert not out.exists()
     with pytest.raises(SystemExit):
         main(["compare", "--plant", str(plant)])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -10,6 +11,7 @@ from ehss_fmu.control.factory import default_gains
 from ehss_fmu.model.plant import paper_plant
 from ehss_fmu.study.tuning import (
     FACTORS,
+    REFINE_FACTORS,
     SEARCH,
     SEARCH_EXTRA,
     Run,
@@ -20,6 +22,7 @@ from ehss_fmu.study.tuning import (
     format_seeds,
     inert,
     parse_seeds,
+    read_tuned_gains,
     run_indices,
     searched,
     summary,
@@ -178,3 +181,48 @@ def test_descent_skips_the_gains_that_cannot_act() -> None:
     descend("ndo_anc", cost, 1000, lambda _: None, with_nn)
     moved = {n for g in tried for n in SEARCH["ndo_anc"] if getattr(g, n) != getattr(with_nn, n)}
     assert moved == set(SEARCH["ndo_anc"])
+
+
+def test_refinement_starts_where_it_is_told_and_scales_by_the_fine_factors_only() -> None:
+    """descend with REFINE_FACTORS from given gains: every candidate is the best so far
+    with one gain scaled by 1.25 or 1.1 either way; a cost that nothing lowers takes two
+    candidates per fine factor and gain, plus the start. No simulation."""
+    start = default_gains("bc").replace(k_1=300.0, k_2=500.0, k_3=700.0)
+    tried: list = []
+
+    def flat(g):
+        tried.append(g)
+        return 0.0, 1.0
+
+    out = descend("bc", flat, 1000, lambda _: None, start, factors=REFINE_FACTORS)
+    assert REFINE_FACTORS == (1.25, 1.1) and tried[0] == start
+    assert out.evaluations == 1 + 2 * len(REFINE_FACTORS) * len(SEARCH["bc"])
+    seen = set()
+    for g in tried[1:]:
+        ratios = [getattr(g, n) / getattr(start, n) for n in SEARCH["bc"]]
+        moved = [r for r in ratios if r != 1.0]
+        assert len(moved) == 1
+        seen.add(round(max(moved[0], 1.0 / moved[0]), 12))
+    assert seen == set(REFINE_FACTORS)
+
+    def bowl(g):  # lowest at k_2 = 500 * 1.25^2 * 1.1
+        return 0.0, abs(math.log(g.k_2 / (500.0 * 1.25**2 * 1.1)))
+
+    out = descend("bc", bowl, 1000, lambda _: None, start, factors=REFINE_FACTORS)
+    assert out.gains.k_2 == pytest.approx(500.0 * 1.25**2 * 1.1, rel=1e-12)
+    assert (out.gains.k_1, out.gains.k_3) == (300.0, 700.0) and out.cost < 1e-12
+
+
+def test_a_refinement_needs_every_controllers_gains_in_range(tmp_path) -> None:
+    with pytest.raises(ValueError, match=r"cannot read .*gains\.json"):
+        read_tuned_gains(tmp_path, ["bc"])
+    (tmp_path / "gains.json").write_text(json.dumps({"bc": {"k_1": 10.0}}))
+    assert read_tuned_gains(tmp_path, ["bc"])["bc"] == default_gains("bc").replace(k_1=10.0)
+    with pytest.raises(ValueError, match="has no gains of 'pid'"):
+        read_tuned_gains(tmp_path, ["bc", "pid"])
+    (tmp_path / "gains.json").write_text(json.dumps({"bc": {"k_9": 10.0}}))
+    with pytest.raises(ValueError, match="bc has no gain 'k_9'"):
+        read_tuned_gains(tmp_path, ["bc"])
+    (tmp_path / "gains.json").write_text(json.dumps({"bc": {"k_1": -10.0}}))
+    with pytest.raises(ValueError, match=r"bc\.k_1 = -10\.0"):
+        read_tuned_gains(tmp_path, ["bc"])

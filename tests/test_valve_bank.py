@@ -74,14 +74,15 @@ def test_bank_off_is_the_single_compensator() -> None:
 
 
 def test_bank_reports_a_declared_valve_2x_off_and_only_then() -> None:
-    """valve_misfit: 2 (the real valve faster) on half, 0 on the truth, within 60 ms."""
+    """valve_misfit: 2 (the real valve faster) on half, 0 on the truth, within 65 ms (the
+    10 ms warm-up, the switch from the fastest model to the 2x one, 50 ms of evidence)."""
     seen = {}
     for declared in ("half", "truth"):
         with misfits() as seen[declared]:
             row = run_case(Case("ndo_anc", "multisine", 3001, 100.0, 0.7, declared))
         assert not row["diverged"] and row["worst"] <= 0.99 + 1e-9
     half = [(t, f) for t, f in seen["half"] if f]
-    assert half and half[0][0] <= 0.06 and {f for _, f in half} == {2.0}
+    assert half and half[0][0] <= 0.065 and {f for _, f in half} == {2.0}
     assert not any(f for _, f in seen["truth"])
 
 
@@ -90,7 +91,9 @@ def test_bank_warns_once_through_the_fmus(fmu_dir) -> None:
     """The rig SSP (its NDO-ANC set declares the rig's 64 Hz valve) on a plant whose valve
     is twice as fast: inside every bound, and the controller FMU says once, with
     fmi2Warning, that the valve answers as one 2x the declared or faster, naming the
-    parameter; with the declared valve the run says nothing."""
+    parameter; with the declared valve the run says nothing. The output valve_model shows
+    the acting model: 2 (the bank's fastest) on the fast plant from the warning on, within
+    1.2x of 1 on the declared one from 50 ms on."""
     from ehss_fmu.control.gains import Bounds
     from ehss_fmu.cosim.master import run_ssp
     from ehss_fmu.model.params import RIG_VALVE
@@ -111,6 +114,14 @@ def test_bank_warns_once_through_the_fmus(fmu_dir) -> None:
     text = warnings["fast"][0]
     assert "faster than the declared one" in text and "its 2x model" in text
     assert "ndo_anc.valve_omega" in text and "at t = 0.05" in text
+    for name, run in runs.items():
+        late = run.t >= 0.05
+        model = run["controller.valve_model"]
+        assert model[0] == 0.0 and np.all(model[1:] > 0.0)  # 0 before the first step
+        if name == "fast":
+            assert np.all(model[late] == 2.0)
+        else:
+            assert np.all(np.abs(np.log(model[late])) <= np.log(1.2))
 
 
 @pytest.mark.fmu

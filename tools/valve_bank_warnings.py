@@ -4,7 +4,7 @@ Runs NDO-ANC on the actuator map's declared ``half``, ``truth`` and ``double`` r
 (:mod:`ehss_fmu.study.actuator`, the rig set with its bank; zeta 0.5/0.7/1.0, draws
 3000-3001) and prints per row and real valve on how many runs
 :meth:`~ehss_fmu.control.backstepping.Backstepping.valve_misfit` became non-zero (the
-controller FMU's warning), with which end model and when first::
+controller FMU's warning), with which model (2x off or further) and when first::
 
     PYTHONPATH=. python3 tools/valve_bank_warnings.py sine,arctan_sine,multisine,quasi_sine
 """
@@ -45,7 +45,7 @@ def main() -> None:
                         warned += list(seen.values())
             first = min((t for t, _ in warned), default=float("nan"))
             models = sorted({f for _, f in warned})
-            print(f"{declared:6s} {f_real:5.0f} Hz: {len(warned)}/{runs} warned, end models "
+            print(f"{declared:6s} {f_real:5.0f} Hz: {len(warned)}/{runs} warned, models "
                   f"{models}, first at t = {first:.3f} s", flush=True)  # fmt: skip
 
 

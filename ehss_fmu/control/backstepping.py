@@ -182,18 +182,23 @@ _NEEDS_U = KERNEL_STATE.index("needs_u")
 _U1 = KERNEL_STATE.index("u1")
 _U2 = KERNEL_STATE.index("u2")
 #: The bank's spool models (valve_bank = 1), in multiples of the declared valve's omega:
-#: 2^(k/4), k = -4..4 (0.5-2x, neighbours 1.19x apart: with valve_spool_input = 0 a model
-#: 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x apart,
-#: diverged on 4 of 1152 runs between them; docs/actuator.md).
-VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-4, 5))
+#: 2^(k/4), k = -6..6 (0.35-2.8x, neighbours 1.19x apart: with valve_spool_input = 0 a
+#: model 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x
+#: apart, diverged on 4 of 1152 runs between them; the range reaches past the 2x the
+#: declared valve is trusted to, so that a valve 3-4x off stays bounded; docs/actuator.md).
+VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-6, 7))
+#: The bank's models this far off the declared one, or further, make the law report the
+#: declared valve as off (:meth:`Backstepping.valve_misfit`) [1].
+VALVE_BANK_FAR = 2.0
 #: The bank's scores' forgetting time [s] (20 ms switched up to 40 times a run, 0.1 s at
 #: most 6), its switching hysteresis [1] and each model's disturbance-estimate bandwidth
 #: [rad/s]: design constants, not tuned (docs/design.md, "The valve bank").
 VALVE_BANK_TAU = 0.1
 VALVE_BANK_HYSTERESIS = 0.2
 VALVE_BANK_KAPPA = 100.0
-#: How long the bank must act with one of its end models (0.5x or 2x) before the law
-#: reports the declared valve as off by that much or more [s] (:meth:`Backstepping.valve_misfit`).
+#: How long the bank must act with a model VALVE_BANK_FAR or further off (<= 0.5x or >= 2x)
+#: before the law reports the declared valve as off by that much [s]
+#: (:meth:`Backstepping.valve_misfit`).
 VALVE_BANK_EDGE_TIME = 0.05
 _MODE = KERNEL_STATE.index("mode")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
@@ -399,7 +404,7 @@ class Backstepping(Controller):
                 self.valve = ValveModelBank(
                     g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h,
                     VALVE_BANK_FACTORS, self.model, self.sample_delay, VALVE_BANK_TAU,
-                    VALVE_BANK_KAPPA, VALVE_BANK_HYSTERESIS,
+                    VALVE_BANK_KAPPA, VALVE_BANK_HYSTERESIS, far=VALVE_BANK_FAR,
                 )  # fmt: skip
             else:
                 self.valve = ValveCompensator(
@@ -963,13 +968,21 @@ class Backstepping(Controller):
         return u
 
     def valve_misfit(self) -> float:
-        """The bank's acting model over the declared valve (0.5 or 2) once it has acted with
-        that end model for :data:`VALVE_BANK_EDGE_TIME`: the real valve is that much slower
-        or faster than declared, or more; else 0 (also without a bank)."""
+        """The bank's acting model over the declared valve (<= 0.5 or >= 2) once models
+        :data:`VALVE_BANK_FAR` or further off have acted for :data:`VALVE_BANK_EDGE_TIME`:
+        the real valve is about that much slower or faster than declared, or more; else 0
+        (also without a bank)."""
         bank = self.valve
         if not self.bank or bank.edge_samples * self.h < VALVE_BANK_EDGE_TIME:
             return 0.0
         return bank.factor
+
+    def valve_model(self) -> float:
+        """The acting spool model's omega over the declared ``valve_omega`` [1]: the bank's
+        0.35-2.8, 1 for the single compensator, 0 without a valve model."""
+        if self.valve is None:
+            return 0.0
+        return self.valve.factor if self.bank else 1.0
 
     def lag_mode(self) -> bool:
         """Whether the law has latched its lag mode (module docstring)."""

@@ -589,12 +589,16 @@ class ValveModelBank:
         self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float,
         factors: tuple[float, ...], model: Any, delay: int, tau: float = 0.1,
         kappa: float = 100.0, hysteresis: float = 0.2, warmup: float = 0.01,
+        far: float = 2.0,
     ):  # fmt: skip
         self.models = [ValveCompensator(f * omega_v, zeta_v, omega_f, zeta_f, h) for f in factors]
         self.factors = tuple(factors)
-        # Start on the fastest model: a declared valve faster than the real one is benign.
+        # Start on the fastest model: a declared valve faster than the real one is benign
+        # (started on the 2x one, a valve 4x faster than declared diverged at 30 Hz).
         self.start = max(range(len(factors)), key=factors.__getitem__)
-        self._ends = (min(range(len(factors)), key=factors.__getitem__), self.start)
+        # The models ``far`` or further off the declared one (valve_misfit's evidence).
+        reach = math.log(far) - 1e-9
+        self._far = frozenset(j for j, f in enumerate(factors) if abs(math.log(f)) >= reach)
         self._declared = min(range(len(factors)), key=lambda j: abs(math.log(factors[j])))
         self.h, self.model, self.delay = h, model, delay
         self._forget = math.exp(-h / tau)
@@ -615,7 +619,7 @@ class ValveModelBank:
         self._samples = 0
         self.mean = 0.0
         self.switches = 0
-        self.edge_samples = 0  # samples since warm-up the active model has been an end one
+        self.edge_samples = 0  # samples the active model has been a far one, evidently
 
     @property
     def k_r(self) -> float:
@@ -649,13 +653,13 @@ class ValveModelBank:
             self.active = best
             self.switches += 1
             switched = True
-        # An end model acting, the best of all and clearly better than the declared one
+        # A far model acting, the best of all and clearly better than the declared one
         # (where the models hardly differ, e.g. a spool much faster than the sample rate,
         # the start model stays on without evidence against the declared one).
         act = self.active
-        end = act in self._ends
+        far = act in self._far
         evident = act == best and self.scores[act] < self._keep * self.scores[self._declared]
-        self.edge_samples = self.edge_samples + 1 if end and evident else 0
+        self.edge_samples = self.edge_samples + 1 if far and evident else 0
         return switched
 
     @property

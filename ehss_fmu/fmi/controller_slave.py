@@ -17,7 +17,7 @@ import numpy as np
 
 from ..control import kernel as control_kernel
 from ..control import make_controller
-from ..control.backstepping import Backstepping
+from ..control.backstepping import VALVE_BANK_FACTORS, Backstepping
 from ..control.excitation import Excitation
 from ..control.gains import BOUND_NAMES, GAINS
 from ..control.step_range import check_step
@@ -75,7 +75,7 @@ class ControllerSlave(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.lag_warned = False  # the law's lag mode reported
-        self.valve_warned = False  # the valve bank's end model reported
+        self.valve_warned = False  # the valve bank's misfit reported
         self.cut_warned = False  # the experiment's cut excitation reported
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
         # (names, store): values[name] = ... for the controller's internals, made for the
@@ -110,7 +110,7 @@ class ControllerSlave(EhssSlave):
             self.cut_warned = False
             self.controller = None  # built at the first do_step, with its step size
             self.jet_block = None
-            self.values["u"] = 0.0
+            self.values["u"] = self.values["valve_model"] = 0.0
             ref = self.reference
             jet = ref(self.start_time) if ref is not None else self._external_jet(None)
             self.values["y_d"], self.values["dy_d"] = jet[0], jet[1]
@@ -293,6 +293,7 @@ class ControllerSlave(EhssSlave):
             if not self.lag_warned and law.lag_mode():
                 self.lag_warned = True
                 self._warn_lag(current_time, law)
+            values["valve_model"] = law.valve_model()
             if not self.valve_warned:
                 factor = law.valve_misfit()
                 if factor:
@@ -351,16 +352,17 @@ class ControllerSlave(EhssSlave):
         )
 
     def _warn_valve(self, t: float, law: Backstepping, factor: float) -> None:
-        """Once: the valve bank acts with an end model (the declared valve off towards it)."""
+        """Once: the valve bank acts with a model 2x or further off the declared valve."""
         g = law.gains
         side = "faster" if factor > 1.0 else "slower"
+        low, high = min(VALVE_BANK_FACTORS), max(VALVE_BANK_FACTORS)
         self.log_warning(
             f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
             f"valve {side} than the declared one ({g.valve_omega / (2 * math.pi):.4g} Hz) "
-            f"would: the bank of spool models acts with its {factor:g}x model, the end of "
-            f"its 0.5-2x range, and the real valve may be {factor:g}x the declared one or "
-            f"further off. Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the "
-            f"real valve's datasheet (docs/actuator.md)"
+            f"would: the bank of spool models ({low:.2g}-{high:.2g}x) acts with its "
+            f"{factor:.3g}x model, and the real valve may be about {factor:.3g}x the declared "
+            f"one or further off. Check ndo_anc.valve_omega and ndo_anc.valve_zeta against "
+            f"the real valve's datasheet (docs/actuator.md)"
         )
 
     # --------------------------------------------- compiled steps (fast_step.py)

@@ -126,6 +126,14 @@ CONTROLLER_OUTPUTS = [
     io_variable("y_d", "output", "m", "reference position the controller tracks"),
     io_variable("dy_d", "output", "m/s", "its first derivative"),
     io_variable("e", "output", "m", "tracking error y - y_d at the last sample"),
+    io_variable(
+        "valve_model",
+        "output",
+        "1",
+        "ndo_anc's acting servo-valve model: its omega over the declared ndo_anc.valve_omega "
+        "(the valve bank's 0.35-2.8, 1 for the single compensator; 0 without a valve model or "
+        "for another algorithm)",
+    ),
 ] + [io_variable(name, "output", *INTERNAL_DOC[name]) for name in INTERNALS]
 
 

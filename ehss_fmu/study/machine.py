@@ -300,17 +300,15 @@ def controller_set(tuned_gains: Any, algorithm: str, scenario: Scenario) -> dict
     return values
 
 
-def gain_changes(tuned: dict[str, Tuned], scenario: Scenario) -> list[dict[str, Any]]:
+def gain_changes(tuned: dict[str, Tuned]) -> list[dict[str, Any]]:
     """Per controller and searched gain: its default, start and tuned value."""
     rows = []
-    starts = dict(scenario.design)
     for alg, t in tuned.items():
         defaults = default_gains(alg)
         for name in t.searched:
-            start = dict(starts.get(alg, ())).get(name, getattr(defaults, name))
             rows.append({
                 "controller": LABELS[alg], "gain": name, "default": getattr(defaults, name),
-                "start": start, "tuned": getattr(t.gains, name),
+                "start": getattr(t.start, name), "tuned": getattr(t.gains, name),
             })  # fmt: skip
     return rows
 
@@ -327,21 +325,27 @@ def tune_plant_command(
     workers: int | None = None,
     scheduler: str | None = None,
     rule: str = "worst",
+    refine: Path | None = None,
 ) -> int:
-    """``ehss tune --plant``: 0 on success, 2 on bad input (named; nothing written)."""
+    """``ehss tune --plant``: 0 on success, 2 on bad input (named; nothing written).
+    ``refine``: a previous ``tune --plant`` folder of the same plant set, uncertainty and
+    bounds (its scenario file, checked), whose gains the descent refines
+    (:func:`.tuning.tune_study`)."""
     try:
         model, sensors = read_plant_set(plant)
         machine = Machine(model, sensors, parse_bounds(bounds))
         scenario = machine_scenario(machine, uncertainty)
         train_seeds, test_seeds = parse_seeds(train), parse_seeds(test)
         check_selection(scenario.references, controllers)
+        if refine is not None:
+            check_refined(refine, plant, uncertainty, machine.bounds)
     except ValueError as exc:
         print(f"ehss tune --plant: {exc}", file=sys.stderr)
         return 2
     try:
         table, tuned = tune_study(
             out, scenario, controllers, train_seeds, test_seeds, budget, workers, scheduler,
-            rule=rule, extra_sections=lambda t: _machine_sections(t, scenario),
+            rule=rule, extra_sections=lambda t: _machine_sections(t, scenario), refine=refine,
         )  # fmt: skip
     except ValueError as exc:
         print(f"ehss tune --plant: {exc}", file=sys.stderr)
@@ -369,6 +373,33 @@ def tune_plant_command(
     return 0
 
 
+def check_refined(folder: Path, plant: Path, uncertainty: float, bounds: Bounds) -> None:
+    """A ``--refine`` folder must come from ``tune --plant`` on the same plant set (by
+    content), uncertainty and bounds: else ``ValueError`` naming what differs."""
+    path = Path(folder) / SCENARIO_FILE
+    try:
+        earlier = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--refine {folder}: cannot read {path}: {exc}") from None
+    before = Path(earlier.get("plant", ""))
+    same_plant = before.is_file() and before.read_bytes() == Path(plant).read_bytes()
+    if not same_plant:
+        raise ValueError(
+            f"--refine {folder}: it was tuned for the plant set {str(before)!r}, which is "
+            f"not (or no longer) the same file as {str(plant)!r}"
+        )
+    if earlier.get("uncertainty") != uncertainty:
+        raise ValueError(
+            f"--refine {folder}: it was tuned with --uncertainty {earlier.get('uncertainty')}"
+            f", not {uncertainty:g}"
+        )
+    if earlier.get("bounds") != dataclasses.asdict(bounds):
+        raise ValueError(
+            f"--refine {folder}: it was tuned with the bounds {earlier.get('bounds')}, not "
+            f"{dataclasses.asdict(bounds)}"
+        )
+
+
 def _machine_sections(tuned: dict[str, Tuned], scenario: Scenario) -> list[str]:
     refs = [
         {
@@ -388,7 +419,7 @@ def _machine_sections(tuned: dict[str, Tuned], scenario: Scenario) -> list[str]:
         "",
         "## What each gain became",
         "",
-        format_rows(gain_changes(tuned, scenario)),
+        format_rows(gain_changes(tuned)),
         "",
         "Each controller's parameter set: `controller_<algorithm>.ssv` (the controller FMU's "
         "names: gains, bounds, nominal model, reference sizes, estimated velocity).",

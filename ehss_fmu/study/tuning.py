@@ -13,6 +13,10 @@ Tuning (:func:`tune`) is coordinate descent in log space from the algorithm's de
 each searched gain (:data:`SEARCH`, plus the scenario's :data:`SEARCH_EXTRA`) is scaled by
 f and 1/f (f = 4, 1.6, 1.25, 1.1) while that lowers the cost, until ``budget`` candidates
 have been evaluated. Every algorithm gets the same budget and the same training draws.
+A refinement (``refine``: ``ehss tune --refine DIR``) starts every algorithm from a
+previous tuning's gains (``DIR/gains.json``) and scales by the fine factors only
+(:data:`REFINE_FACTORS`): a second stage with the same budget for all, for where the
+first stage's budget ended in its coarse round (many searched gains).
 The cost of gains g is::
 
     J(g) = mean over references r of  max over training draws k of
@@ -91,6 +95,8 @@ SEARCH_EXTRA: dict[str, dict[str, dict[str, str]]] = {
 }
 #: Scale factors of the descent, coarse to fine.
 FACTORS = (4.0, 1.6, 1.25, 1.1)
+#: Scale factors of a refinement (``refine``): the descent's fine end.
+REFINE_FACTORS = FACTORS[2:]
 INDICES = ("Me", "mu_e", "sigma_e")
 
 
@@ -318,6 +324,8 @@ class Tuned:
     changes: list[str]
     #: The gains the descent scaled (its names less the :func:`inert` ones).
     searched: tuple[str, ...] = ()
+    #: The gains it started from.
+    start: Any = None
 
 
 def tune(
@@ -328,6 +336,8 @@ def tune(
     budget: int,
     log: Callable[[str], None] = print,
     rule: str = "worst",
+    start: Any = None,
+    factors: Sequence[float] = FACTORS,
 ) -> Tuned:
     """Coordinate descent from the defaults of ``algorithm`` (module docstring).
 
@@ -345,6 +355,10 @@ def tune(
         Candidate evaluations allowed, the defaults' included (>= 1).
     rule : {'worst', 'mean'}
         How the runs make the cost (:func:`cost_of`).
+    start : gains, optional
+        Where the descent starts (default: the scenario's start, :meth:`Scenario.start`).
+    factors : sequence of float
+        The scale factors, coarse to fine (default :data:`FACTORS`).
     """
     if budget < 1:
         raise ValueError(f"budget = {budget!r} candidate evaluations must be >= 1")
@@ -359,7 +373,8 @@ def tune(
         return sum(x["excess"] for x in results), cost_of(tagged, rule)
 
     names = searched(scenario.name, algorithm, scenario.extra(algorithm))
-    return descend(algorithm, cost, budget, log, scenario.start(algorithm), names)
+    first = scenario.start(algorithm) if start is None else start
+    return descend(algorithm, cost, budget, log, first, names, factors)
 
 
 def searched(scenario: str, algorithm: str, extra: dict[str, str] | None = None) -> tuple[str, ...]:
@@ -400,12 +415,13 @@ def descend(
     log: Callable[[str], None] = print,
     start: Any = None,
     names: Sequence[str] | None = None,
+    factors: Sequence[float] = FACTORS,
 ) -> Tuned:
     """Coordinate descent in log space from ``start`` (default: the defaults of ``algorithm``).
 
     Each gain of ``names`` (default: :data:`SEARCH` of ``algorithm``) that is not
     :func:`inert` at the start is scaled by f and 1/f
-    for f in :data:`FACTORS` while that :func:`improves` the candidate's
+    for f in ``factors`` (default :data:`FACTORS`) while that :func:`improves` the candidate's
     ``cost(gains) = (excess over the bounds, J)``; after an improvement the sweep starts
     again; it stops after ``budget`` evaluations.
     """
@@ -425,7 +441,7 @@ def descend(
     log(f"{algorithm}: start excess {best_key[0]:.4g}, cost {best_key[1]:.5g}")
     if skipped:
         log(f"  {algorithm}: not searched (no effect at the start): {', '.join(skipped)}")
-    for factor in FACTORS:
+    for factor in factors:
         improved = True
         while improved and evaluations < budget:
             improved = False
@@ -447,7 +463,8 @@ def descend(
                     break
     start_cost, best_cost = start_key[1], best_key[1]
     log(f"{algorithm}: cost {start_cost:.5g} -> {best_cost:.5g} in {evaluations} evaluations")
-    return Tuned(algorithm, best, start_cost, best_cost, evaluations, changes, tuple(names))
+    first = default_gains(algorithm) if start is None else start
+    return Tuned(algorithm, best, start_cost, best_cost, evaluations, changes, tuple(names), first)
 
 
 def judge(
@@ -566,6 +583,7 @@ def tune_study(
     log: Callable[[str], None] = print,
     rule: str = "worst",
     extra_sections: Callable[[dict[str, Tuned]], list[str]] | None = None,
+    refine: Path | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, Tuned]]:
     """Tune every algorithm on ``train``, judge all on ``test``.
 
@@ -587,6 +605,9 @@ def tune_study(
         How the training runs make the cost (:func:`cost_of`).
     extra_sections : callable, optional
         Lines for the report after its tables, from the tuned controllers.
+    refine : Path, optional
+        A previous tuning's folder: every algorithm starts from its ``gains.json``
+        (:func:`read_tuned_gains`) and the descent scales by :data:`REFINE_FACTORS` only.
 
     Returns
     -------
@@ -601,10 +622,15 @@ def tune_study(
         raise ValueError(f"budget = {budget!r} candidate evaluations must be >= 1")
     if rule not in RULES:
         raise ValueError(f"rule = {rule!r} is unknown; allowed: {', '.join(RULES)}")
+    starts = read_tuned_gains(refine, algorithms) if refine is not None else {}
+    factors = REFINE_FACTORS if refine is not None else FACTORS
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with engine.connect(scheduler=scheduler, workers=workers) as client:
-        tuned = {alg: tune(client, alg, sc, train, budget, log, rule) for alg in algorithms}
+        tuned = {
+            alg: tune(client, alg, sc, train, budget, log, rule, starts.get(alg), factors)
+            for alg in algorithms
+        }
         t_tune = time.perf_counter() - t0
         rows = judge(client, {a: t.gains for a, t in tuned.items()}, sc, test)
     t_all = time.perf_counter() - t0
@@ -619,8 +645,13 @@ def tune_study(
         f"{sc.t_end:g} s runs, 1 ms Jacobi, indices over t >= {sc.steady_from:g} s.",
         f"Training draws (seeds): {format_seeds(train)}. Test draws (seeds): "
         f"{format_seeds(test)}. Budget: {budget} candidate evaluations per algorithm "
-        f"(coordinate descent from the defaults, cost J with rule '{rule}', "
-        "ehss_fmu/study/tuning.py).",
+        + (
+            f"(coordinate descent from the gains of {refine}/gains.json at factors "
+            f"{', '.join(f'{f:g}' for f in factors)}, a refinement, "
+            if refine is not None
+            else "(coordinate descent from the defaults, "
+        )
+        + f"cost J with rule '{rule}', ehss_fmu/study/tuning.py).",
         f"Tuning {t_tune:.0f} s, all {t_all:.0f} s. Indices in mm over the test draws; "
         "'lowest': on how many test draws the controller's index is below every other "
         "controller's (with its own tuned gains each).",
@@ -631,7 +662,7 @@ def tune_study(
             [
                 {
                     "controller": LABELS[a],
-                    "J defaults": t.start_cost,
+                    "J start" if refine is not None else "J defaults": t.start_cost,
                     "J tuned": t.cost,
                     "evaluations": t.evaluations,
                     "searched": ", ".join(t.searched),
@@ -651,6 +682,33 @@ def tune_study(
     (out / "report.md").write_text("\n".join(lines))
     log(f"wrote {out / 'report.md'}, runs.csv, gains.json ({t_all:.0f} s)")
     return table, tuned
+
+
+def read_tuned_gains(folder: Path, algorithms: Sequence[str]) -> dict[str, Any]:
+    """The gains a previous tuning wrote to ``folder/gains.json``, per algorithm, checked.
+
+    Raises ``ValueError`` naming the file, a missing algorithm, an unknown gain or a value
+    outside its range.
+    """
+    path = Path(folder) / "gains.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--refine {folder}: cannot read {path}: {exc}") from None
+    starts = {}
+    for alg in algorithms:
+        values = data.get(alg) if isinstance(data, dict) else None
+        if not isinstance(values, dict):
+            raise ValueError(f"--refine {folder}: {path} has no gains of {alg!r}")
+        defaults = default_gains(alg)
+        names = {f.name for f in dataclasses.fields(defaults)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"--refine {folder}: {path}: {alg} has no gain {unknown[0]!r}")
+        gains = defaults.replace(**values)
+        gains.validate(prefix=f"{alg}.")
+        starts[alg] = gains
+    return starts
 
 
 def format_seeds(seeds: Sequence[int]) -> str:
@@ -677,13 +735,14 @@ def tune_command(
     workers: int | None = None,
     scheduler: str | None = None,
     rule: str = "worst",
+    refine: Path | None = None,
 ) -> int:
     """``ehss tune``: :func:`tune_study` with its inputs checked; 0 on success, 2 on bad
     input (the message names it)."""
     try:
         table, _ = tune_study(
             out, scenario, controllers, parse_seeds(train), parse_seeds(test), budget,
-            workers, scheduler, rule=rule,
+            workers, scheduler, rule=rule, refine=refine,
         )  # fmt: skip
     except ValueError as exc:
         print(f"ehss tune: {exc}", file=sys.stderr)
