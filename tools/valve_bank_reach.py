@@ -1,6 +1,6 @@
 """How far off a declared valve the rig set's bank of spool models still holds the loop.
 
-    PYTHONPATH=. python3 tools/valve_bank_reach.py            # about 1 min on one core
+    PYTHONPATH=. python3 tools/valve_bank_reach.py            # about 10 s on one core
 
 Runs NDO-ANC with its rig set (the bank, ``ehss_fmu.control.backstepping.VALVE_BANK_FACTORS``)
 on the actuator map's conditions (:mod:`ehss_fmu.study.actuator`, zeta 0.7, draws 3000-3001,
@@ -18,8 +18,9 @@ import sys
 from ehss_fmu.markdown import markdown_table
 from ehss_fmu.study.actuator import Case, run_case
 
-#: Declared omega over the real one: the real valve 4x and 3x faster, 3x and 4x slower.
-DECLARED = (0.25, 1.0 / 3.0, 3.0, 4.0)
+#: Declared omega over the real one: the real valve 8x, 4x and 3x faster, 3x, 4x, 6x and
+#: 8x slower.
+DECLARED = (0.125, 0.25, 1.0 / 3.0, 3.0, 4.0, 6.0, 8.0)
 VALVES = (300.0, 150.0, 100.0, 64.0, 30.0)
 REFERENCES = ("sine", "arctan_sine")
 SEEDS = (3000, 3001)

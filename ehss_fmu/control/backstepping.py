@@ -182,11 +182,13 @@ _NEEDS_U = KERNEL_STATE.index("needs_u")
 _U1 = KERNEL_STATE.index("u1")
 _U2 = KERNEL_STATE.index("u2")
 #: The bank's spool models (valve_bank = 1), in multiples of the declared valve's omega:
-#: 2^(k/4), k = -6..6 (0.35-2.8x, neighbours 1.19x apart: with valve_spool_input = 0 a
+#: 2^(k/4), k = -8..6 (0.25-2.8x, neighbours 1.19x apart: with valve_spool_input = 0 a
 #: model 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x
-#: apart, diverged on 4 of 1152 runs between them; the range reaches past the 2x the
-#: declared valve is trusted to, so that a valve 3-4x off stays bounded; docs/actuator.md).
-VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-6, 7))
+#: apart, diverged on 4 of 1152 runs between them). The range reaches past the 2x the
+#: declared valve is trusted to, so that a valve 3-4x off either side stays inside; on the
+#: fast side 2.8x suffices, a model faster than the real valve being benign
+#: (docs/actuator.md).
+VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-8, 7))
 #: The bank's models this far off the declared one, or further, make the law report the
 #: declared valve as off (:meth:`Backstepping.valve_misfit`) [1].
 VALVE_BANK_FAR = 2.0
@@ -979,7 +981,7 @@ class Backstepping(Controller):
 
     def valve_model(self) -> float:
         """The acting spool model's omega over the declared ``valve_omega`` [1]: the bank's
-        0.35-2.8, 1 for the single compensator, 0 without a valve model."""
+        0.25-2.8, 1 for the single compensator, 0 without a valve model."""
         if self.valve is None:
             return 0.0
         return self.valve.factor if self.bank else 1.0

@@ -498,7 +498,7 @@ class NDOANCGains(ANCGains):
         0,
         "",
         "",
-        "1: a bank of spool models at 0.35-2.8x valve_omega, the one whose spool best "
+        "1: a bank of spool models at 0.25-2.8x valve_omega, the one whose spool best "
         "predicts the measured pressure acts; 0: the declared model alone",
         lo=0,
         hi=1,
@@ -688,7 +688,7 @@ RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
         "k_3": 375.0,
         "valve_omega_f": 6000.0,
         # Set on the tuned gains, not tuned (docs/actuator.md, the map): the bank of spool
-        # models at 0.35-2.8x the declared valve, and the NDO and the delay predictor on the
+        # models at 0.25-2.8x the declared valve, and the NDO and the delay predictor on the
         # step's command. Together: on the map's declared half, truth and double (30-500 Hz,
         # zeta 0.5-1, 4 references, draws 3000-3011) no run past 0.99 of a bound, none
         # diverged, the lowest median mean error on every (case, reference).

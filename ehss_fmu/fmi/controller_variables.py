@@ -131,7 +131,7 @@ CONTROLLER_OUTPUTS = [
         "output",
         "1",
         "ndo_anc's acting servo-valve model: its omega over the declared ndo_anc.valve_omega "
-        "(the valve bank's 0.35-2.8, 1 for the single compensator; 0 without a valve model or "
+        "(the valve bank's 0.25-2.8, 1 for the single compensator; 0 without a valve model or "
         "for another algorithm)",
     ),
 ] + [io_variable(name, "output", *INTERNAL_DOC[name]) for name in INTERNALS]
