@@ -21,12 +21,11 @@ spread variants proper are in ``nothing``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 
 from ehss_fmu.markdown import markdown_table
 from ehss_fmu.study import engine
-from ehss_fmu.study.actuator import cases, parse_changes, run_case
+from ehss_fmu.study.actuator import cases, cut_cell, parse_changes, run_case
 
 #: (declared model, real valves [Hz], {variant: NDO-ANC changes}).
 VARIANTS = {
@@ -76,15 +75,6 @@ REFERENCES = ("sine", "arctan_sine")
 SEEDS = (3000, 3001)
 
 
-def cell(rows: list[dict]) -> str:
-    """'max x/c / median mu_e' of a variant's runs on one valve, or DIV."""
-    worst = max(r["worst"] for r in rows)
-    if any(r["diverged"] for r in rows):
-        return f"DIV ({sum(r['diverged'] for r in rows)}/{len(rows)})"
-    mu = statistics.median(r["mu_e"] for r in rows)
-    return f"{worst:.2f} / {mu:.3g}"
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="local worker processes")
@@ -97,7 +87,7 @@ def main() -> int:
                              parse_changes(items))  # fmt: skip
                 rows = engine.map_ordered(client, run_case, todo)
                 table.append([name] + [
-                    cell([r for r in rows if r["f_real"] == f]) for f in valves
+                    cut_cell([r for r in rows if r["f_real"] == f]) for f in valves
                 ])  # fmt: skip
             header = [f"declared {declared}: NDO-ANC"] + [
                 "ideal" if f == 0.0 else f"{f:g} Hz" for f in valves

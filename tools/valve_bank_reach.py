@@ -12,11 +12,10 @@ max|x|/c over the runs and the median mean error [mm] (``DIV``: a run left 1.5x 
 from __future__ import annotations
 
 import math
-import statistics
 import sys
 
 from ehss_fmu.markdown import markdown_table
-from ehss_fmu.study.actuator import Case, run_case
+from ehss_fmu.study.actuator import Case, cut_cell, run_case
 
 #: Declared omega over the real one: the real valve 8x, 4x and 3x faster, 3x, 4x, 6x and
 #: 8x slower.
@@ -24,14 +23,6 @@ DECLARED = (0.125, 0.25, 1.0 / 3.0, 3.0, 4.0, 6.0, 8.0)
 VALVES = (300.0, 150.0, 100.0, 64.0, 30.0)
 REFERENCES = ("sine", "arctan_sine")
 SEEDS = (3000, 3001)
-
-
-def cell(rows: list[dict]) -> str:
-    """'max x/c / median mu_e' of one declared factor's runs on one valve, or DIV."""
-    diverged = sum(r["diverged"] for r in rows)
-    if diverged:
-        return f"DIV ({diverged}/{len(rows)})"
-    return f"{max(r['worst'] for r in rows):.2f} / {statistics.median(r['mu_e'] for r in rows):.3g}"
 
 
 def main() -> int:
@@ -46,7 +37,7 @@ def main() -> int:
                 for ref in REFERENCES
                 for seed in SEEDS
             ]
-            cells.append(cell(rows))
+            cells.append(cut_cell(rows))
         table.append([f"{factor:.3g}x", *cells])
     header = ["declared / real", *(f"{f:g} Hz" for f in VALVES)]
     print(markdown_table(header, table))

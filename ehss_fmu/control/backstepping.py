@@ -198,6 +198,8 @@ VALVE_BANK_FAR = 2.0
 VALVE_BANK_TAU = 0.1
 VALVE_BANK_HYSTERESIS = 0.2
 VALVE_BANK_KAPPA = 100.0
+#: How long the bank scores its models before it may switch [s].
+VALVE_BANK_WARMUP = 0.01
 #: How long the bank must act with a model VALVE_BANK_FAR or further off (<= 0.5x or >= 2x)
 #: before the law reports the declared valve as off by that much [s]
 #: (:meth:`Backstepping.valve_misfit`).
@@ -405,8 +407,9 @@ class Backstepping(Controller):
             if g.valve_bank:
                 self.valve = ValveModelBank(
                     g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h,
-                    VALVE_BANK_FACTORS, self.model, self.sample_delay, VALVE_BANK_TAU,
-                    VALVE_BANK_KAPPA, VALVE_BANK_HYSTERESIS, far=VALVE_BANK_FAR,
+                    VALVE_BANK_FACTORS, self.model, self.sample_delay, tau=VALVE_BANK_TAU,
+                    kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS,
+                    warmup=VALVE_BANK_WARMUP, far=VALVE_BANK_FAR,
                 )  # fmt: skip
             else:
                 self.valve = ValveCompensator(

@@ -587,9 +587,8 @@ class ValveModelBank:
 
     def __init__(
         self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float,
-        factors: tuple[float, ...], model: Any, delay: int, tau: float = 0.1,
-        kappa: float = 100.0, hysteresis: float = 0.2, warmup: float = 0.01,
-        far: float = 2.0,
+        factors: tuple[float, ...], model: Any, delay: int, *, tau: float, kappa: float,
+        hysteresis: float, warmup: float, far: float,
     ):  # fmt: skip
         self.models = [ValveCompensator(f * omega_v, zeta_v, omega_f, zeta_f, h) for f in factors]
         self.factors = tuple(factors)
@@ -617,13 +616,17 @@ class ValveModelBank:
         self._means = [[0.0] * (self.delay + 1) for _ in range(n)]  # newest first
         self._prev: tuple[float, float] | None = None
         self._samples = 0
-        self.mean = 0.0
         self.switches = 0
         self.edge_samples = 0  # samples the active model has been a far one, evidently
 
     @property
     def k_r(self) -> float:
         return self.models[self.active].k_r
+
+    @property
+    def mean(self) -> float:
+        """The acting model's spool mean over the last sample [V]."""
+        return self.models[self.active].mean
 
     def observe(self, x2: float, x3: float) -> bool:
         """Score the models on this sample's measured (x2, x3); True if the active changed."""
@@ -681,5 +684,4 @@ class ValveModelBank:
             hist = self._means[j]
             hist.pop()
             hist.insert(0, m.mean)
-        self.mean = self.models[act].mean
         return u

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..control import kernel as control_kernel
 from ..control import make_controller
-from ..control.backstepping import VALVE_BANK_FACTORS, Backstepping
+from ..control.backstepping import Backstepping
 from ..control.excitation import Excitation
 from ..control.gains import BOUND_NAMES, GAINS
 from ..control.step_range import check_step
@@ -355,7 +355,7 @@ class ControllerSlave(EhssSlave):
         """Once: the valve bank acts with a model 2x or further off the declared valve."""
         g = law.gains
         side = "faster" if factor > 1.0 else "slower"
-        low, high = min(VALVE_BANK_FACTORS), max(VALVE_BANK_FACTORS)
+        low, high = min(law.valve.factors), max(law.valve.factors)
         self.log_warning(
             f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
             f"valve {side} than the declared one ({g.valve_omega / (2 * math.pi):.4g} Hz) "

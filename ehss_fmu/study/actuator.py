@@ -227,6 +227,15 @@ def _median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else math.nan
 
 
+def cut_cell(rows: list[dict[str, Any]]) -> str:
+    """'largest max x/c / median mu_e [mm]' of runs on one cut of the map, or 'DIV (n/N)'
+    with the diverged runs (the ablation tools' cells)."""
+    diverged = sum(r["diverged"] for r in rows)
+    if diverged:
+        return f"DIV ({diverged}/{len(rows)})"
+    return f"{max(r['worst'] for r in rows):.2f} / {_median([r['mu_e'] for r in rows]):.3g}"
+
+
 def _valve_label(f_real: float) -> str:
     return "ideal" if f_real == 0.0 else f"{f_real:g}"
 

@@ -97,6 +97,8 @@ SEARCH_EXTRA: dict[str, dict[str, dict[str, str]]] = {
 FACTORS = (4.0, 1.6, 1.25, 1.1)
 #: Scale factors of a refinement (``refine``): the descent's fine end.
 REFINE_FACTORS = FACTORS[2:]
+#: The tuned gains a tuning writes in its folder, and a refinement reads.
+GAINS_FILE = "gains.json"
 INDICES = ("Me", "mu_e", "sigma_e")
 
 
@@ -426,7 +428,7 @@ def descend(
     again; it stops after ``budget`` evaluations.
     """
     names = SEARCH[algorithm] if names is None else names
-    best = default_gains(algorithm) if start is None else start
+    first = best = default_gains(algorithm) if start is None else start
     skipped = [name for name in names if inert(best, name)]
     names = [name for name in names if name not in skipped]
     evaluations = 0
@@ -463,7 +465,6 @@ def descend(
                     break
     start_cost, best_cost = start_key[1], best_key[1]
     log(f"{algorithm}: cost {start_cost:.5g} -> {best_cost:.5g} in {evaluations} evaluations")
-    first = default_gains(algorithm) if start is None else start
     return Tuned(algorithm, best, start_cost, best_cost, evaluations, changes, tuple(names), first)
 
 
@@ -635,7 +636,7 @@ def tune_study(
         rows = judge(client, {a: t.gains for a, t in tuned.items()}, sc, test)
     t_all = time.perf_counter() - t0
     table = summary(rows, sc.references)
-    (out / "gains.json").write_text(json.dumps(gains_json(tuned), indent=1) + "\n")
+    (out / GAINS_FILE).write_text(json.dumps(gains_json(tuned), indent=1) + "\n")
     keys = ["algorithm", "reference", "seed", *INDICES, "amplitude", "diverged", "inside"]
     write_csv([{k: r[k] for k in [*keys, "message"]} for r in rows], out / "runs.csv")
     lines = [
@@ -646,7 +647,7 @@ def tune_study(
         f"Training draws (seeds): {format_seeds(train)}. Test draws (seeds): "
         f"{format_seeds(test)}. Budget: {budget} candidate evaluations per algorithm "
         + (
-            f"(coordinate descent from the gains of {refine}/gains.json at factors "
+            f"(coordinate descent from the gains of {refine}/{GAINS_FILE} at factors "
             f"{', '.join(f'{f:g}' for f in factors)}, a refinement, "
             if refine is not None
             else "(coordinate descent from the defaults, "
@@ -690,7 +691,7 @@ def read_tuned_gains(folder: Path, algorithms: Sequence[str]) -> dict[str, Any]:
     Raises ``ValueError`` naming the file, a missing algorithm, an unknown gain or a value
     outside its range.
     """
-    path = Path(folder) / "gains.json"
+    path = Path(folder) / GAINS_FILE
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
