@@ -39,7 +39,9 @@ set-up. The floors run in the ``[C]`` and the ``[py]`` process alike (the null F
 not depend on that switch), beside the rows they bound.
 
 Then the mean and p99 cost of one controller step (every algorithm, measurements of the
-closed loop) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
+closed loop; and NDO-ANC's valve models on closed loops with a servo valve: the rig set's
+bank and its single compensator on the rig's plant, the default set's lag bank on a 64 Hz
+valve it is not told of) and of one 1 ms plant step (best of ``--repeat`` passes), and the plant's
 accuracy: the closed loop's plant trajectory on every reference and in the constraint
 stress scenario against scipy's Radau (rtol 1e-10) driven by the same commands, as max
 error / range over (y, v, p_L). Prints the table and the ratios. No targets: it measures.
@@ -65,6 +67,7 @@ named: ``steps`` (the step costs), ``py`` (the pure-Python child), ``accuracy``.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import subprocess
@@ -443,39 +446,59 @@ def _best(passes: list[tuple[float, float]]) -> tuple[float, float]:
 def step_costs(stop: float, repeat: int) -> dict[str, tuple[float, float]]:
     """Mean and p99 [us] of one controller step per algorithm and of one plant step.
 
-    Inputs are those of the closed loop (NDO-ANC on the benchmark reference). Each
-    statistic is the smallest over ``max(repeat, 5)`` passes: on a shared machine a pass
-    that the scheduler interrupts (4 ms time slices) says nothing about the step.
+    Each controller step is timed inside its own closed loop (``loop.simulate``, NDO-ANC's
+    benchmark reference on the nominal plant, the plant's steps not counted): a replay of
+    recorded measurements would not answer the commands, which NDO-ANC's valve-gain
+    estimate reads as a lagging valve. Each statistic is the smallest over
+    ``max(repeat, 5)`` passes: on a shared machine a pass that the scheduler interrupts
+    (4 ms time slices) says nothing about the step.
     """
     from ehss_fmu.control import make_controller
-    from ehss_fmu.control.gains import ALGORITHMS
+    from ehss_fmu.control.gains import ALGORITHMS, rig_gains
     from ehss_fmu.loop import simulate
-    from ehss_fmu.model.params import RIG_VALVE, InitialState
+    from ehss_fmu.model.params import RIG_VALVE, InitialState, ValveParams
     from ehss_fmu.model.plant import Plant, PlantModel, rig_plant
     from ehss_fmu.signals import make_reference
 
     ref = make_reference(REFERENCE)
     run = simulate("ndo_anc", ref, stop)
-    n = len(run.data)
-    # Python floats, as an FMU receives them (numpy scalars would slow the arithmetic).
-    columns = (run["plant.y"].tolist(), run["plant.v"].tolist(), run["plant.p_L"].tolist())
-    meas = list(zip(*columns, strict=True))
     commands = run["plant.u"].tolist()
-    jets = [ref(k * STEP) for k in range(n)]
+    n = len(commands)
     clock = time.perf_counter
     out = {}
     repeat = max(repeat, 5)
-    for algorithm in ALGORITHMS:
+
+    def closed_loop(algorithm: str, gains, model) -> tuple[float, float]:
         passes = []
         for _ in range(repeat):
-            ctrl = make_controller(algorithm)
-            samples = []
-            for k in range(n):
+            ctrl = make_controller(algorithm, gains)
+            step, samples = ctrl.step, []
+
+            def timed(t, measurements, reference, step=step, samples=samples):
                 t0 = clock()
-                ctrl.step(k * STEP, meas[k], jets[k])
+                u = step(t, measurements, reference)
                 samples.append(clock() - t0)
+                return u
+
+            ctrl.step = timed
+            simulate(ctrl, ref, stop, plant=model)
             passes.append(_mean_p99(samples))
-        out[f"controller step {algorithm}"] = _best(passes)
+        return _best(passes)
+
+    for algorithm in ALGORITHMS:
+        out[f"controller step {algorithm}"] = closed_loop(algorithm, None, None)
+    # NDO-ANC's spool models on closed loops with a servo valve: the rig set's bank and its
+    # single compensator on the rig's plant, the default set's lag bank (nothing declared)
+    # on a 64 Hz valve.
+    rig = rig_gains("ndo_anc")
+    cases = (
+        ("controller step ndo_anc, bank", rig, rig_plant(0)),
+        ("controller step ndo_anc, one compensator", rig.replace(valve_bank=0), rig_plant(0)),
+        ("controller step ndo_anc, lag bank", None,
+         PlantModel(valve=ValveParams(2.0 * math.pi * 64.0, 0.7))),
+    )  # fmt: skip
+    for label, gains, model in cases:
+        out[label] = closed_loop("ndo_anc", gains, model)
     # The same commands on the ideal-valve plant, with the rig's valve, and on the rig's
     # plant (valve, Stribeck friction, disturbances): what the valve costs.
     models = (

@@ -127,7 +127,7 @@ def test_the_lag_mode_holds_an_unknown_fast_valve_and_leaves_the_ideal_one_alone
         run = _lag_run(f_real)
         mode = run["controller.mode"]
         assert run.error is None and max(run.margins().values()) < 1.0, f_real
-        assert mode[run["time"] <= 0.05].max() == 1.0 and mode[-1] == 1.0, f_real
+        assert mode[run["time"] <= 0.05].max() >= 1.0 and mode[-1] >= 1.0, f_real
         if f_real <= 300.0:  # without it these diverge (at 500 Hz on 4 of 24 map runs)
             assert _lag_run(f_real, lag_detect=0.0).error is not None
     ideal, without = _lag_run(0.0), _lag_run(0.0, lag_detect=0.0)
@@ -137,7 +137,7 @@ def test_the_lag_mode_holds_an_unknown_fast_valve_and_leaves_the_ideal_one_alone
 
 @pytest.mark.parametrize("reference", ["multisine", "arctan_sine"])
 def test_the_lag_mode_over_draws_and_valves(reference: str) -> None:
-    """Property over draws, real valves >= 200 Hz and dampings: inside and switched."""
+    """Property over draws, real valves >= 200 Hz: inside and switched."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
@@ -147,34 +147,171 @@ def test_the_lag_mode_over_draws_and_valves(reference: str) -> None:
         run = _lag_run(f_real, seed, reference)
         assert run.error is None, (seed, f_real, run.error)
         assert max(run.margins().values()) < 1.0, (seed, f_real)
-        assert run["controller.mode"][-1] == 1.0
+        assert run["controller.mode"][-1] == 2.0  # the lag mode with its lag bank
 
     check()
 
 
-def test_the_lag_mode_through_the_fmus_warns_once_and_shows_in_the_output(
-    fmu_dir, monkeypatch
+def test_the_lag_bank_holds_an_unknown_slow_valve_and_says_so() -> None:
+    """Nothing declared on a 64 Hz valve: the halved gains alone left a bound on the map
+    (up to 1.79x); the lag bank takes over at the latch (mode 2), every state stays
+    inside, and the run is the same through the compiled and the Python step."""
+    from ehss_fmu.control import kernel
+
+    run = _lag_run(64.0, 3001, "sine")
+    assert run.error is None and max(run.margins().values()) < 1.0
+    mode, t = run["controller.mode"], run["time"]
+    assert mode[t <= 0.003].max() == 0.0 and np.all(mode[t >= 0.01] == 2.0)
+    if not kernel.available():
+        pytest.skip("the controller kernel is not built")
+    previous = kernel.enabled()
+    try:
+        kernel.set_enabled(False)
+        python = _lag_run(64.0, 3001, "sine")
+    finally:
+        kernel.set_enabled(previous)
+    for name in run.data.dtype.names:
+        x, y = run[name], python[name]
+        scale = max(float(np.max(np.abs(y))), 1e-300)
+        assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
+
+
+def test_the_lag_bank_starts_from_the_runs_own_commands() -> None:
+    """Started at the latch, the bank's models replay the ring of the last 64 commands:
+    the spool states of models that followed every command from rest at t = 0, to the
+    last bit, in the compiled and the Python step; a copy of the law after the start
+    continues alike."""
+    import copy
+    import pickle
+
+    from ehss_fmu.control import backstepping as bs
+    from ehss_fmu.control import kernel
+
+    step, start = bs.Backstepping.step, bs.Backstepping._start_lag_bank
+    seen: list = []
+    laws: list = []
+
+    def spy_step(self, t, measurements, reference):
+        u = step(self, t, measurements, reference)
+        if not self.lag_bank:
+            seen[-1][1].append(u)  # the law's own commands before the latch step
+        return u
+
+    def spy_start(self):
+        bank = start(self)
+        laws.append(self)
+        seen[-1][2].extend((m.xi, m.rate, m.mean) for m in bank.models)
+        return bank
+
+    bs.Backstepping.step, bs.Backstepping._start_lag_bank = spy_step, spy_start
+    previous = kernel.enabled()
+    try:
+        for on in (True, False) if kernel.available() else (False,):
+            kernel.set_enabled(on)
+            seen.append((on, [], []))
+            assert _lag_run(100.0, 3002, "multisine").error is None
+    finally:
+        kernel.set_enabled(previous)
+        bs.Backstepping.step, bs.Backstepping._start_lag_bank = step, start
+    for _, commands, states in seen:
+        assert 1 < len(commands) < bs.LAG_RING and states
+        shadow = bs.lag_bank(1e-3, None, 1)
+        for u in commands:  # up to the latch step's, which the bank takes itself
+            shadow.follow(u)
+        assert states == [(m.xi, m.rate, m.mean) for m in shadow.models]
+    assert seen[0][2] == seen[-1][2]
+    law = laws[0]  # after its run, the bank on
+    twins = [copy.deepcopy(law), pickle.loads(pickle.dumps(law))]
+    inputs = [(0.001 * math.sin(0.02 * k), 0.0, 1e5 * math.sin(0.1 * k)) for k in range(50)]
+    outs = [[c.step(0.0, m, (0.0, 0.0, 0.0, 0.0)) for m in inputs] for c in [law, *twins]]
+    assert outs[0] == outs[1] == outs[2]
+
+
+@pytest.mark.parametrize(("f_hz", "seen"), [(300.0, ""), (64.0, "about 60 Hz")])
+def test_the_lag_mode_through_the_fmus_warns_and_shows_mode_2(
+    fmu_dir, monkeypatch, f_hz: float, seen: str
 ) -> None:
-    """A 300 Hz valve in the plant FMU, nothing declared: the controller FMU says once,
-    with fmi2Warning, what it saw and which parameter to check, its ``mode`` output turns
-    1, every state stays inside; the shim's compiled step hands the switching step to
-    Python and gives the same run as Python alone."""
+    """A 300 or 64 Hz valve in the plant FMU, nothing declared: the controller FMU warns of
+    the lag mode at the latch (what it saw, the parameter to check), then once, 60 ms
+    later, which valve its bank acts as; its ``mode`` output is 2 from the latch on, every
+    state stays inside; the shim's compiled step hands the switching step to Python and
+    gives the same run as Python alone."""
     from ehss_fmu.cosim.master import run_ssp
     from ehss_fmu.fmi.fast_step import NO_COMPILED_STEP
 
-    overrides = {"plant.valve_omega": 2.0 * math.pi * 300.0, "plant.valve_zeta": 0.7,
+    overrides = {"plant.valve_omega": 2.0 * math.pi * f_hz, "plant.valve_zeta": 0.7,
                  "controller.reference": "sine"}  # fmt: skip
     runs = {}
     for off in ("", "1"):
         monkeypatch.setenv(NO_COMPILED_STEP, off)
-        runs[off] = run_ssp(fmu_dir / "ehss.ssp", overrides=overrides, stop_time=0.5)
+        runs[off] = run_ssp(fmu_dir / "ehss.ssp", overrides=overrides, stop_time=0.3)
     run = runs[""]
     assert run.error is None and max(run.margins(Bounds().as_tuple()).values()) < 1.0
-    mode = run["controller.mode"]
-    assert mode[run["time"] <= 0.05].max() == 1.0 and mode[-1] == 1.0
+    mode, t = run["controller.mode"], run["time"]
+    assert mode[t <= 0.003].max() == 0.0 and np.all(mode[t >= 0.01] == 2.0)
     warnings = [m for (name, status, m) in run.log if name == "controller" and status == 1]
-    assert len(warnings) == 1, warnings
+    assert len(warnings) == 2, warnings  # the lag mode's, then the lag bank's
     assert "lag mode" in warnings[0] and "ndo_anc.valve_omega" in warnings[0]
     assert "at t = 0.00" in warnings[0] and "declared valve: none" in warnings[0]
+    assert f"valve of {seen}" in warnings[1] and "output mode = 2" in warnings[1]
+    assert "ndo_anc.valve_omega" in warnings[1] and "at t = 0.06" in warnings[1]
     for name in run.data.dtype.names:
         np.testing.assert_array_equal(run[name], runs["1"][name], err_msg=name)
+
+
+@pytest.mark.parametrize("reference", ["sine", "arctan_sine"])
+def test_the_lag_bank_over_draws_and_slow_valves(reference: str) -> None:
+    """Property over draws the map does not use, real valves of 30-190 Hz and dampings
+    0.5-1.0 with nothing declared: never diverged, inside every bound, the lag mode on."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=6, deadline=None, derandomize=True)
+    @given(st.integers(3100, 3999), st.floats(30.0, 190.0), st.floats(0.5, 1.0))
+    def check(seed: int, f_real: float, zeta: float) -> None:
+        case = actuator.Case("ndo_anc", reference, seed, f_real, zeta, "nothing")
+        run = actuator.simulate_case(case)
+        assert run.error is None, (case, run.error)
+        assert max(run.margins().values()) < 1.0, (case, run.margins())
+        assert run["controller.mode"][-1] in (1.0, 2.0)
+
+    check()
+
+
+@pytest.mark.parametrize(("f_real", "zeta"), [(500.0, 0.7), (300.0, 1.0), (200.0, 0.5)])
+def test_the_lag_modes_reference_correction_beats_smc_on_arctan_sine(f_real, zeta) -> None:
+    """On draws the map does not use (3900-3905), nothing declared on a 200-500 Hz valve:
+    NDO-ANC, its lag mode correcting the reference by c r'', has a lower median mean error
+    than SMC on the steep ``arctan_sine`` (where the halved gains alone were behind it) and
+    is lower on most single draws, inside every bound; c stays at its start for 0.1 s
+    after the latch and inside its range."""
+    from ehss_fmu.control import backstepping as bs
+
+    seeds = range(3900, 3906)
+    rows = {
+        alg: [
+            actuator.run_case(actuator.Case(alg, "arctan_sine", s, f_real, zeta, "nothing"))
+            for s in seeds
+        ]
+        for alg in ("ndo_anc", "smc")
+    }
+    assert all(not r["diverged"] and r["worst"] < 1.0 for r in rows["ndo_anc"])
+    ours, smc = ([r["mu_e"] for r in rows[a]] for a in ("ndo_anc", "smc"))
+    assert np.median(ours) < np.median(smc), (ours, smc)
+    assert sum(a < b for a, b in zip(ours, smc, strict=True)) >= 4, (ours, smc)
+    step = bs.Backstepping._lag_reference
+    seen: list = []
+
+    def spy(self, y, reference):
+        out = step(self, y, reference)
+        seen.append((self._ff_samples * self.h, self._ff_c))
+        return out
+
+    bs.Backstepping._lag_reference = spy
+    try:
+        assert _lag_run(300.0, 3003, "arctan_sine").error is None
+    finally:
+        bs.Backstepping._lag_reference = step
+    lo, hi = bs.LAG_FF_RANGE
+    assert all(c == bs.LAG_FF_START for t, c in seen if t <= bs.LAG_FF_DELAY + 1e-12)
+    assert all(lo <= c <= hi for _, c in seen) and seen[-1][1] != bs.LAG_FF_START

@@ -139,9 +139,10 @@ def test_lag_mode_warns_also_under_the_velocity_estimate(fmu_dir) -> None:
         "controller.velocity_source": "estimated",
     }
     run = run_ssp(fmu_dir / "ehss.ssp", overrides=overrides, stop_time=0.2)
-    assert run.error is None and run["controller.mode"][-1] == 1.0
+    assert run.error is None and run["controller.mode"][-1] == 2.0  # nothing declared
     warnings = [m for (who, status, m) in run.log if who == "controller" and status == 1]
-    assert len(warnings) == 1 and "lag mode" in warnings[0], warnings
+    assert len(warnings) == 2 and "lag mode" in warnings[0], warnings
+    assert "valve of about" in warnings[1]
 
 
 @pytest.mark.parametrize("reference", ["sine", "multisine", "quasi_sine", "arctan_sine"])

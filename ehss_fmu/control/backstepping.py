@@ -93,6 +93,19 @@ raise the loop gain where the lag already erodes the phase. The law then latches
 mode (the internal ``mode`` = 1, for good): r = 1 (no gain correction) and the step gains
 k_i scaled by SAFE_SCALE.
 
+The lag bank (the lag mode with no valve declared, ``valve_omega = 0``; docs/design.md,
+"The lag bank"): at the latch the law starts a :class:`~.blocks.ValveModelBank` around a
+generic valve (LAG_BANK_HZ, LAG_BANK_ZETA, compensated towards LAG_BANK_OMEGA_F), its
+models having followed the last LAG_RING commands from rest. From then on the bank
+commands, as a declared one with ``valve_spool_input = 0`` would, and the step gains take
+the shares LAG_BANK_SHARES of k_1, k_2, k_3 by the acting model (the internal ``mode`` =
+2). With lowered gains the position runs ahead of the reference by about c r'' (c of the
+order of 1e-5 s^2 on arctan_sine's flanks); from the sample after the latch the law
+tracks (r + c r'', r' + c r''', r'', r''') instead, c starting at LAG_FF_START and
+adapted from LAG_FF_DELAY after the latch so that the error keeps no share along r'':
+c <- clip(c - gamma h (y - r) r'' / (m + eps), LAG_FF_RANGE), m the mean of r''^2 over
+LAG_FF_TAU, gamma = LAG_FF_GAIN, eps = LAG_FF_FLOOR.
+
 The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
 turns it into u = sat(k_r alpha - K X_v), X_v a spool estimate (the known second-order
@@ -139,6 +152,7 @@ from .kernel import (
     IN_Y,
     KERNEL_CONSTANTS,
     KERNEL_STATE,
+    LAG_RING,
     MAP_FIELDS,
     MAX_CENTRES,
     OUT_U,
@@ -182,13 +196,16 @@ _NEEDS_U = KERNEL_STATE.index("needs_u")
 _U1 = KERNEL_STATE.index("u1")
 _U2 = KERNEL_STATE.index("u2")
 #: The bank's spool models (valve_bank = 1), in multiples of the declared valve's omega:
-#: 2^(k/4), k = -8..6 (0.25-2.8x, neighbours 1.19x apart: with valve_spool_input = 0 a
+#: 2^(k/4), k = -12..10 (0.125-5.7x, neighbours 1.19x apart: with valve_spool_input = 0 a
 #: model 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x
-#: apart, diverged on 4 of 1152 runs between them). The range reaches past the 2x the
-#: declared valve is trusted to, so that a valve 3-4x off either side stays inside; on the
-#: fast side 2.8x suffices, a model faster than the real valve being benign
-#: (docs/actuator.md).
-VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-8, 7))
+#: apart, diverged on 4 of 1152 runs between them). The range reaches well past the 2x the
+#: declared valve is trusted to, so that a valve up to 6x off either side stays inside
+#: (docs/actuator.md, "Where it ends").
+VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-12, 11))
+#: The model the bank starts on [1 of the declared omega]: a declared valve faster than the
+#: real one is benign (started on the 2x one, a valve 4x faster than declared diverged at
+#: 30 Hz; started on the fastest, 5.7x, one 8x slower than declared left a bound at 300 Hz).
+VALVE_BANK_START = 2.0 ** (6 / 4.0)
 #: The bank's models this far off the declared one, or further, make the law report the
 #: declared valve as off (:meth:`Backstepping.valve_misfit`) [1].
 VALVE_BANK_FAR = 2.0
@@ -204,7 +221,54 @@ VALVE_BANK_WARMUP = 0.01
 #: before the law reports the declared valve as off by that much [s]
 #: (:meth:`Backstepping.valve_misfit`).
 VALVE_BANK_EDGE_TIME = 0.05
+#: The lag bank's generic valve (module docstring): natural frequency [Hz] and damping [1],
+#: and the lag the compensated spool follows [rad/s], [1].
+LAG_BANK_HZ = 120.0
+LAG_BANK_ZETA = 0.7
+LAG_BANK_OMEGA_F = 6000.0
+LAG_BANK_ZETA_F = 0.9
+#: Its models, in multiples of LAG_BANK_HZ: 2^(k/4), k = -8..6, 30-340 Hz, the industrial
+#: valves' span (with the declared bank's 0.125-5.7x, 15-680 Hz, a 30 Hz valve touched
+#: 1.02 of a bound).
+LAG_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-8, 7))
+#: The step gains' shares of (k_1, k_2, k_3) with the lag bank, by the acting model's
+#: natural frequency: below the first bound [Hz], else below the second.
+LAG_BANK_SHARES = ((80.0, (0.5, 0.35, 0.35)), (math.inf, (0.5, 0.5, 0.3)))
+#: The lag mode's reference correction with nothing declared (module docstring): c at the
+#: latch [s^2], its range [s^2], the adaptation's gain [1/s], the time of the mean of r''^2
+#: it normalises by [s], that mean's floor [m^2/s^4], and its start after the latch [s]
+#: (docs/design.md, "The lag bank").
+LAG_FF_START = 6e-6
+LAG_FF_RANGE = (0.0, 2e-5)
+LAG_FF_GAIN = 5.0
+LAG_FF_TAU = 0.05
+LAG_FF_FLOOR = 1.0
+LAG_FF_DELAY = 0.1
+
+
+def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
+    """The lag bank's spool models around the generic valve, at rest (module docstring).
+
+    Parameters
+    ----------
+    h : float
+        Sample period [s].
+    model : NominalModel
+        The law's nominal model (the models' pressure misses).
+    sample_delay : int
+        Samples between computing u and its application.
+    """
+    return ValveModelBank(
+        2.0 * math.pi * LAG_BANK_HZ, LAG_BANK_ZETA, LAG_BANK_OMEGA_F, LAG_BANK_ZETA_F, h,
+        LAG_BANK_FACTORS, model, sample_delay, start=VALVE_BANK_START, tau=VALVE_BANK_TAU,
+        kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS, warmup=VALVE_BANK_WARMUP,
+        far=VALVE_BANK_FAR,
+    )  # fmt: skip
+
+
 _MODE = KERNEL_STATE.index("mode")
+_RING_AT = KERNEL_STATE.index("ring_at")
+_RING0 = KERNEL_STATE.index("ring0")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
 _OUT0 = OUT_U + 1
 
@@ -223,6 +287,7 @@ BACKSTEPPING_INTERNALS = (
     "theta_1", "theta_2", "theta_3",
     "r_hat", "mode",
 )  # fmt: skip
+_OUT_MODE = _OUT0 + BACKSTEPPING_INTERNALS.index("mode")
 
 
 class Backstepping(Controller):
@@ -407,8 +472,8 @@ class Backstepping(Controller):
             if g.valve_bank:
                 self.valve = ValveModelBank(
                     g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h,
-                    VALVE_BANK_FACTORS, self.model, self.sample_delay, tau=VALVE_BANK_TAU,
-                    kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS,
+                    VALVE_BANK_FACTORS, self.model, self.sample_delay, start=VALVE_BANK_START,
+                    tau=VALVE_BANK_TAU, kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS,
                     warmup=VALVE_BANK_WARMUP, far=VALVE_BANK_FAR,
                 )  # fmt: skip
             else:
@@ -417,6 +482,17 @@ class Backstepping(Controller):
                 )
             self.valve_input = bool(g.valve_spool_input)
             self.bank = bool(g.valve_bank)
+        # The lag bank (module docstring): due once the lag mode latches with no valve model.
+        self.lag_bank = False
+        self._lag_bank_due = self.valve is None and self.lag_detect > 0.0 and self.constrained
+        self._lag_shares = (SAFE_SCALE,) * 3
+        self._lag_k = (SAFE_SCALE * g.k_1, SAFE_SCALE * g.k_2, SAFE_SCALE * g.k_3)
+        # The lag mode's reference correction: c [s^2], the mean of r''^2, samples since.
+        self._ff_c, self._ff_r2, self._ff_samples = LAG_FF_START, 0.0, 0
+        # The last LAG_RING commands (the kernel's ring), the newest at _ring_at - 1: the
+        # lag bank's models replay them when it starts.
+        self._ring = [0.0] * LAG_RING
+        self._ring_at = 0
         self._samples = 0
         self._trust = (0.0, 0.0, 0.0)
         self._shaped: tuple[str, ...] = ()
@@ -466,7 +542,8 @@ class Backstepping(Controller):
         c["vg_spread"] = self.valve_gain_spread
         c["vg_spread_weight"] = self.valve_gain_spread_weight
         c["miss_margin"] = self.miss_margin
-        c["lag_detect"], c["safe_scale"] = self.lag_detect, SAFE_SCALE
+        c["lag_detect"] = self.lag_detect
+        c["lag_k1"], c["lag_k2"], c["lag_k3"] = self._lag_k
         c["vg_min"], c["vg_max"] = ValveGainEstimator.RANGE
         if self.use_ndo:
             for i, ndo in enumerate(self.ndos, 1):
@@ -690,6 +767,8 @@ class Backstepping(Controller):
 
     def step(self, t: float, measurements: Measurements, reference: Jet) -> float:
         """One sample of the backstepping law; returns u [V]."""
+        if self.lag_bank:  # the lag mode with nothing declared: the corrected reference
+            reference = self._lag_reference(measurements[0], reference)
         if self._compiled:
             fn, const, view = self._kview or self._kernel_view()
             st = self._kstate
@@ -700,13 +779,18 @@ class Backstepping(Controller):
             u = self._step_python(measurements, reference)
         valve = self.valve
         if valve is None:
-            return u
+            if not (self._lag_bank_due and self.lag_mode()):
+                return u
+            valve = self._start_lag_bank()
         # The applied commands the NDO and the predictor read next (valve_spool_input): the
         # kernel's u1, u2, or the Python step's history.
         applied = (self._kstate, _U1, _U2) if self._compiled else (self.u_history, 0, 1)
-        if self.bank and valve.observe(measurements[1], self.model.p_to_x3 * measurements[2]):
+        banked = self.bank or self.lag_bank
+        if banked and valve.observe(measurements[1], self.model.p_to_x3 * measurements[2]):
             if self.valve_input:  # switched: the new model's spool over the last sample
                 applied[0][applied[2]] = valve.applied(0)
+        if self.lag_bank:
+            self._lag_bank_gains(valve)
         u = valve.command(u, *self._valve_range)
         if self.valve_input:
             applied[0][applied[1]] = valve.mean
@@ -792,7 +876,7 @@ class Backstepping(Controller):
         f = (0.0, f2, f3)
         k = (g.k_1, g.k_2, g.k_3)
         if self._last["mode"] != 0.0:
-            k = (SAFE_SCALE * g.k_1, SAFE_SCALE * g.k_2, SAFE_SCALE * g.k_3)
+            k = self._lag_k
         if self.use_nn:
             c_y, c_v, c3 = self.scales
             # Phi'Phi of (x1), (x1, x2), (x1, x2, x3): the prefixes of one product.
@@ -943,6 +1027,9 @@ class Backstepping(Controller):
         self.filters[1].update(filter_in[1])
         self.u_history[1] = self.u_history[0]
         self.u_history[0] = u
+        at = self._ring_at
+        self._ring[at] = u
+        self._ring_at = 0 if at + 1 == LAG_RING else at + 1
         if self.constrained:
             self._d3_step = D[2] - self._d3_last
             self._d3_last = D[2]
@@ -972,6 +1059,58 @@ class Backstepping(Controller):
             )
         return u
 
+    def _lag_reference(self, y: float, reference: Jet) -> Jet:
+        """The reference the lag mode tracks with nothing declared (module docstring):
+        (r + c r'', r' + c r''', r'', r''') with c adapted on the error y - r [m]."""
+        r0, r1, r2, r3 = reference
+        self._ff_samples += 1
+        if self._ff_samples * self.h > LAG_FF_DELAY:
+            h = self.h
+            self._ff_r2 += (r2 * r2 - self._ff_r2) * min(1.0, h / LAG_FF_TAU)
+            change = LAG_FF_GAIN * h * (y - r0) * r2 / (self._ff_r2 + LAG_FF_FLOOR)
+            self._ff_c = clip(self._ff_c - change, *LAG_FF_RANGE)
+        c = self._ff_c
+        return (r0 + c * r2, r1 + c * r3, r2, r3)
+
+    def _start_lag_bank(self) -> ValveModelBank:
+        """The lag bank (module docstring), its models having followed the commands of the
+        last LAG_RING samples from rest (exactly the run's, for a latch within them)."""
+        bank = lag_bank(self.h, self.model, self.sample_delay)
+        if self._compiled:
+            at, ring = int(self._kstate[_RING_AT]), self._kstate[_RING0 : _RING0 + LAG_RING]
+        else:
+            at, ring = self._ring_at, self._ring
+        recent = list(ring[at:]) + list(ring[:at])  # oldest first
+        for u in recent[:-1]:  # the newest, this step's, the bank takes itself
+            bank.follow(u)
+        self.valve, self.lag_bank, self.valve_input = bank, True, False
+        return bank
+
+    def _lag_bank_gains(self, bank: ValveModelBank) -> None:
+        """The step gains' shares for the lag bank's acting model (LAG_BANK_SHARES), and
+        the internal ``mode`` 2."""
+        f_hz = bank.factor * LAG_BANK_HZ
+        shares = next(values for below, values in LAG_BANK_SHARES if f_hz < below)
+        if shares != self._lag_shares:
+            g = self.gains
+            self._lag_shares = shares
+            self._lag_k = tuple(a * k for a, k in zip(shares, (g.k_1, g.k_2, g.k_3), strict=True))
+            if self._compiled:
+                for name, k in zip(("lag_k1", "lag_k2", "lag_k3"), self._lag_k, strict=True):
+                    self._kconst[KERNEL_CONSTANTS.index(name)] = k
+        if self._compiled:  # the state and its published copy
+            self._kstate[_MODE] = self._kstate[_OUT_MODE] = 2.0
+        else:
+            self._last["mode"] = 2.0
+
+    def lag_bank_model(self) -> float:
+        """The lag bank's acting model [Hz] once it has scored its models for
+        VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME, else 0 (also without the lag bank)."""
+        bank = self.valve
+        if not self.lag_bank or bank.samples * self.h < VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME:
+            return 0.0
+        return bank.factor * LAG_BANK_HZ
+
     def valve_misfit(self) -> float:
         """The bank's acting model over the declared valve (<= 0.5 or >= 2) once models
         :data:`VALVE_BANK_FAR` or further off have acted for :data:`VALVE_BANK_EDGE_TIME`:
@@ -984,8 +1123,8 @@ class Backstepping(Controller):
 
     def valve_model(self) -> float:
         """The acting spool model's omega over the declared ``valve_omega`` [1]: the bank's
-        0.25-2.8, 1 for the single compensator, 0 without a valve model."""
-        if self.valve is None:
+        0.125-5.7, 1 for the single compensator, 0 without a declared one."""
+        if self.valve is None or self.lag_bank:
             return 0.0
         return self.valve.factor if self.bank else 1.0
 

@@ -587,14 +587,13 @@ class ValveModelBank:
 
     def __init__(
         self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float,
-        factors: tuple[float, ...], model: Any, delay: int, *, tau: float, kappa: float,
-        hysteresis: float, warmup: float, far: float,
+        factors: tuple[float, ...], model: Any, delay: int, *, start: float, tau: float,
+        kappa: float, hysteresis: float, warmup: float, far: float,
     ):  # fmt: skip
         self.models = [ValveCompensator(f * omega_v, zeta_v, omega_f, zeta_f, h) for f in factors]
         self.factors = tuple(factors)
-        # Start on the fastest model: a declared valve faster than the real one is benign
-        # (started on the 2x one, a valve 4x faster than declared diverged at 30 Hz).
-        self.start = max(range(len(factors)), key=factors.__getitem__)
+        # The model nearest ``start`` (in multiples of omega_v) acts first.
+        self.start = min(range(len(factors)), key=lambda j: abs(math.log(factors[j] / start)))
         # The models ``far`` or further off the declared one (valve_misfit's evidence).
         reach = math.log(far) - 1e-9
         self._far = frozenset(j for j, f in enumerate(factors) if abs(math.log(f)) >= reach)
@@ -618,6 +617,14 @@ class ValveModelBank:
         self._samples = 0
         self.switches = 0
         self.edge_samples = 0  # samples the active model has been a far one, evidently
+
+    def follow(self, u: float) -> None:
+        """Every model follows the command ``u`` [V] the law applies without the bank
+        (a bank that only watches)."""
+        for m, hist in zip(self.models, self._means, strict=True):
+            m.follow(u)
+            hist.pop()
+            hist.insert(0, m.mean)
 
     @property
     def k_r(self) -> float:
@@ -664,6 +671,11 @@ class ValveModelBank:
         evident = act == best and self.scores[act] < self._keep * self.scores[self._declared]
         self.edge_samples = self.edge_samples + 1 if far and evident else 0
         return switched
+
+    @property
+    def samples(self) -> int:
+        """The samples the bank has scored its models on."""
+        return self._samples
 
     @property
     def factor(self) -> float:

@@ -469,7 +469,9 @@ class NDOANCGains(ANCGains):
         "",
         "with the valve-gain estimate (valve_gain_prior > 0): r_hat below this reads as a "
         "servo-valve lag the law does not model, not a low gain; the law latches its lag "
-        "mode (output mode = 1, a warning): no gain correction, k_1-k_3 halved (0 = off)",
+        "mode (output mode = 1, a warning): no gain correction, k_1-k_3 halved; with no valve "
+        "declared (valve_omega = 0) also a bank of spool models and a reference correction "
+        "(output mode = 2; docs/design.md, 'The lag bank') (0 = off)",
         lo=0.0,
         hi=1.0,
         hi_open=True,
@@ -498,7 +500,7 @@ class NDOANCGains(ANCGains):
         0,
         "",
         "",
-        "1: a bank of spool models at 0.25-2.8x valve_omega, the one whose spool best "
+        "1: a bank of spool models at 0.125-5.7x valve_omega, the one whose spool best "
         "predicts the measured pressure acts; 0: the declared model alone",
         lo=0,
         hi=1,
@@ -688,7 +690,7 @@ RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
         "k_3": 375.0,
         "valve_omega_f": 6000.0,
         # Set on the tuned gains, not tuned (docs/actuator.md, the map): the bank of spool
-        # models at 0.25-2.8x the declared valve, and the NDO and the delay predictor on the
+        # models at 0.125-5.7x the declared valve, and the NDO and the delay predictor on the
         # step's command. Together: on the map's declared half, truth and double (30-500 Hz,
         # zeta 0.5-1, 4 references, draws 3000-3011) no run past 0.99 of a bound, none
         # diverged, the lowest median mean error on every (case, reference).

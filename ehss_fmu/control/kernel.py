@@ -48,10 +48,15 @@ KERNEL_CONSTANTS = (
     "w1", "w2", "w3", "u_lo", "u_hi", "tau_b", "lead", "lead_share", "lead_trust", "move_scale",
     "ndo_lag",
     "vg_prior", "vg_lo", "vg_hi", "vg_min", "vg_max", "predict_change", "ff_reference",
-    "vg_spread", "vg_spread_weight", "miss_margin", "lag_detect", "safe_scale",
+    "vg_spread", "vg_spread_weight", "miss_margin", "lag_detect",
+    "lag_k1", "lag_k2", "lag_k3",
     *(f"map{i}_{f}" for i in range(4) for f in MAP_FIELDS),
     *(f"centre{j}" for j in range(MAX_CENTRES)),
 )  # fmt: skip
+#: The commands the law remembers for a lag bank started during a run (LAG_RING in the C
+#: source): a run's own commands for a latch within 64 samples; at 1 ms that is 4 decay
+#: times (15 ms) of the lag bank's slowest model (15 Hz, zeta 0.7) for a later one.
+LAG_RING = 64
 #: The controller's state in the kernel's order (the second enum in the C source).
 KERNEL_STATE = (
     "est1", "est2", "est3", "xprev1", "xprev2", "xprev3", "ndo_started",
@@ -61,6 +66,7 @@ KERNEL_STATE = (
     "f1_q1", "f1_r2", "f1_started", "f2_q1", "f2_r2", "f2_started",
     "th1", "th2", "th3", "u1", "u2", "needs_u", "x3_pred", "d3_last", "d3_step", "x3_error_last",
     "vg_q1", "vg_q2", "vg_q3", "vg_p1", "vg_p2", "vg_p3", "vg_n", "vg_sxx", "vg_sxy", "mode",
+    "ring_at", *(f"ring{i}" for i in range(LAG_RING)),
     "in_y", "in_v", "in_p", "in_r0", "in_r1", "in_r2", "in_r3", "out_u",
     *(f"out{i}" for i in range(20)),
 )  # fmt: skip

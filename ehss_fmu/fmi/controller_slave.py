@@ -53,6 +53,7 @@ class ControllerSlave(EhssSlave):
         "bound_inputs",
         "warned",
         "lag_warned",
+        "lag_bank_warned",
         "valve_warned",
         "cut_warned",
         "uses_v",
@@ -75,6 +76,7 @@ class ControllerSlave(EhssSlave):
         self.bound_inputs: tuple | None = None  # the bound inputs self.bounds was made from
         self.warned: set[str] = set()  # bounds already reported as shaping the command
         self.lag_warned = False  # the law's lag mode reported
+        self.lag_bank_warned = False  # the law's lag bank commanding reported
         self.valve_warned = False  # the valve bank's misfit reported
         self.cut_warned = False  # the experiment's cut excitation reported
         self.uses_v = True  # False with velocity_source = 'estimated': v is not read
@@ -106,6 +108,7 @@ class ControllerSlave(EhssSlave):
             self.bound_inputs = None
             self.warned = set()
             self.lag_warned = False
+            self.lag_bank_warned = False
             self.valve_warned = False
             self.cut_warned = False
             self.controller = None  # built at the first do_step, with its step size
@@ -293,6 +296,11 @@ class ControllerSlave(EhssSlave):
             if not self.lag_warned and law.lag_mode():
                 self.lag_warned = True
                 self._warn_lag(current_time, law)
+            if self.lag_warned and not self.lag_bank_warned:
+                f_hz = law.lag_bank_model()
+                if f_hz:
+                    self.lag_bank_warned = True
+                    self._warn_lag_bank(current_time, law, f_hz)
             values["valve_model"] = law.valve_model()
             if not self.valve_warned:
                 factor = law.valve_misfit()
@@ -347,8 +355,20 @@ class ControllerSlave(EhssSlave):
             f"(valve-gain estimate r_hat = {c.internals()['r_hat']:.3g} < ndo_anc.lag_detect "
             f"= {g.lag_detect:g}; declared valve: {declared}). {c.name} switched to its lag "
             f"mode for the rest of the run (output mode = 1: no gain correction, step gains "
-            f"halved). Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the real "
-            f"valve's datasheet (docs/actuator.md)"
+            f"halved; with no valve declared mode = 2: a bank of spool models compensates "
+            f"the valve, the reference corrected for the lower gains). Check "
+            f"ndo_anc.valve_omega and ndo_anc.valve_zeta against the real valve's datasheet "
+            f"(docs/actuator.md)"
+        )
+
+    def _warn_lag_bank(self, t: float, c: Backstepping, f_hz: float) -> None:
+        """Once: with no valve declared, the law's lag bank names the valve it sees."""
+        self.log_warning(
+            f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
+            f"valve of about {f_hz:.3g} Hz would: {c.name}'s bank of spool models around a "
+            f"generic valve acts with that model and compensates it, with lower step gains "
+            f"(output mode = 2). If the real valve is known, declare it "
+            f"(ndo_anc.valve_omega, ndo_anc.valve_zeta; docs/actuator.md)"
         )
 
     def _warn_valve(self, t: float, law: Backstepping, factor: float) -> None:

@@ -98,7 +98,9 @@ INTERNAL_DOC: dict[str, tuple[str, str] | tuple[str, str, float]] = {
     "mode": (
         "1",
         "ndo_anc's mode: 0 normal, 1 the lag mode (a valve lag the law does not model was "
-        "detected: no gain correction, halved step gains; latched)",
+        "detected: no gain correction, halved step gains; latched), 2 the lag mode with no "
+        "valve declared (a bank of spool models around a generic valve compensates it, lower "
+        "step gains, the reference corrected for them)",
     ),
     "smc.S": ("m/s2", "sliding variable S = e'' + 2 lam e' + lam^2 e (smc)"),
     "smc.e": ("m", "predicted error e = y - y_d one sample ahead (smc)"),
@@ -131,7 +133,7 @@ CONTROLLER_OUTPUTS = [
         "output",
         "1",
         "ndo_anc's acting servo-valve model: its omega over the declared ndo_anc.valve_omega "
-        "(the valve bank's 0.25-2.8, 1 for the single compensator; 0 without a valve model or "
+        "(the valve bank's 0.125-5.7, 1 for the single compensator; 0 without a valve model or "
         "for another algorithm)",
     ),
 ] + [io_variable(name, "output", *INTERNAL_DOC[name]) for name in INTERNALS]

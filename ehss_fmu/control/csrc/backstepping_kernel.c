@@ -21,6 +21,8 @@
 #include <math.h>
 
 #define MAX_CENTRES 15
+/* The commands the law remembers for a lag bank started during a run (kernel.LAG_RING). */
+#define LAG_RING 64
 
 enum {
     C_K, C_B, C_M, C_TH1, C_TH2, C_BG, C_P_TO_X3, C_X3_TO_P, C_DP_SUPPLY, C_DP_REG, C_H,
@@ -40,7 +42,7 @@ enum {
     C_W1, C_W2, C_W3, C_U_LO, C_U_HI, C_TAU_B, C_LEAD, C_LEAD_SHARE, C_LEAD_TRUST, C_MOVE_SCALE,
     C_NDO_LAG,
     C_VG_PRIOR, C_VG_LO, C_VG_HI, C_VG_MIN, C_VG_MAX, C_PREDICT_CHANGE, C_FF_REFERENCE,
-    C_VG_SPREAD, C_VG_SPREAD_WEIGHT, C_MISS_MARGIN, C_LAG_DETECT, C_SAFE_SCALE,
+    C_VG_SPREAD, C_VG_SPREAD_WEIGHT, C_MISS_MARGIN, C_LAG_DETECT, C_LAG_K1, C_LAG_K2, C_LAG_K3,
     C_MAP0, /* 4 maps of MAP_SIZE: kind (0 identity, 1 symmetric, 2 asymmetric), c_a, c_b,
                x_hi, x_lo (to_x's limits), hi, lo (the clip's limits) */
     C_CENTRES = C_MAP0 + 4 * 7,
@@ -56,6 +58,8 @@ enum {
     S_F1_Q1, S_F1_R2, S_F1_STARTED, S_F2_Q1, S_F2_R2, S_F2_STARTED,
     S_TH1, S_TH2, S_TH3, S_U1, S_U2, S_NEEDS_U, S_X3_PRED, S_D3_LAST, S_D3_STEP, S_X3_ERROR_LAST,
     S_VG_Q1, S_VG_Q2, S_VG_Q3, S_VG_P1, S_VG_P2, S_VG_P3, S_VG_N, S_VG_SXX, S_VG_SXY, S_MODE,
+    S_RING_AT, S_RING0, /* the last LAG_RING commands, the newest at S_RING0 + ring_at - 1 */
+    S_RING_END = S_RING0 + LAG_RING - 1,
     /* the step's inputs (measurements, reference jet) and outputs (u, the internals) */
     S_IN_Y, S_IN_V, S_IN_P, S_IN_R0, S_IN_R1, S_IN_R2, S_IN_R3, S_OUT_U, S_OUT0,
     S_COUNT = S_OUT0 + 20
@@ -528,10 +532,10 @@ double ehss_ctrl_step(const double *c, double *s)
     f[1] = f2;
     f[2] = f3;
     double k[3] = {c[C_K1], c[C_K2], c[C_K3]};
-    if (s[S_MODE] != 0.0) {
-        k[0] = c[C_SAFE_SCALE] * c[C_K1];
-        k[1] = c[C_SAFE_SCALE] * c[C_K2];
-        k[2] = c[C_SAFE_SCALE] * c[C_K3];
+    if (s[S_MODE] != 0.0) { /* the lag mode's step gains (the lag bank's when it commands) */
+        k[0] = c[C_LAG_K1];
+        k[1] = c[C_LAG_K2];
+        k[2] = c[C_LAG_K3];
     }
     int use_nn = c[C_USE_NN] != 0.0;
     double phis[3] = {0.0, 0.0, 0.0};
@@ -695,6 +699,9 @@ double ehss_ctrl_step(const double *c, double *s)
     }
     s[S_U2] = s[S_U1];
     s[S_U1] = u;
+    int at = (int)s[S_RING_AT];
+    s[S_RING0 + at] = u;
+    s[S_RING_AT] = (double)(at + 1 == LAG_RING ? 0 : at + 1);
     if (constrained) {
         s[S_D3_STEP] = D[2] - s[S_D3_LAST];
         s[S_D3_LAST] = D[2];
