@@ -9,6 +9,19 @@ from ehss_fmu.model.plant import paper_plant as uncertain_plant  # noqa: F401 - 
 
 
 @pytest.fixture(scope="session")
+def controller_kernel() -> None:
+    """The compiled controller kernel beside the package (what ``ehss build`` compiles);
+    skips where no C compiler exists."""
+    from ehss_fmu.control import kernel
+    from ehss_fmu.fmi.native import compile_kernel
+
+    if not kernel.available():
+        if compile_kernel(kernel.LIBRARY.parent, kernel) is None:
+            pytest.skip("no C compiler: only the pure-Python controller step exists")
+    assert kernel.available()
+
+
+@pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory: pytest.TempPathFactory):
     """Build what ``ehss build`` builds once per test session: plant.fmu, controller.fmu,
     ehss.ssp and the cross-check files beside each FMU."""

@@ -152,7 +152,7 @@ def test_the_lag_mode_over_draws_and_valves(reference: str) -> None:
     check()
 
 
-def test_the_lag_bank_holds_an_unknown_slow_valve_and_says_so() -> None:
+def test_the_lag_bank_holds_an_unknown_slow_valve_and_says_so(controller_kernel) -> None:
     """Nothing declared on a 64 Hz valve: the halved gains alone left a bound on the map
     (up to 1.79x); the lag bank takes over at the latch (mode 2), every state stays
     inside, and the run is the same through the compiled and the Python step."""
@@ -162,8 +162,7 @@ def test_the_lag_bank_holds_an_unknown_slow_valve_and_says_so() -> None:
     assert run.error is None and max(run.margins().values()) < 1.0
     mode, t = run["controller.mode"], run["time"]
     assert mode[t <= 0.003].max() == 0.0 and np.all(mode[t >= 0.01] == 2.0)
-    if not kernel.available():
-        pytest.skip("the controller kernel is not built")
+    assert kernel.enabled()
     previous = kernel.enabled()
     try:
         kernel.set_enabled(False)
@@ -176,7 +175,7 @@ def test_the_lag_bank_holds_an_unknown_slow_valve_and_says_so() -> None:
         assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
 
 
-def test_the_lag_bank_starts_from_the_runs_own_commands() -> None:
+def test_the_lag_bank_starts_from_the_runs_own_commands(controller_kernel) -> None:
     """Started at the latch, the bank's models replay the ring of the last 64 commands:
     the spool states of models that followed every command from rest at t = 0, to the
     last bit, in the compiled and the Python step; a copy of the law after the start
@@ -206,7 +205,7 @@ def test_the_lag_bank_starts_from_the_runs_own_commands() -> None:
     bs.Backstepping.step, bs.Backstepping._start_lag_bank = spy_step, spy_start
     previous = kernel.enabled()
     try:
-        for on in (True, False) if kernel.available() else (False,):
+        for on in (True, False):
             kernel.set_enabled(on)
             seen.append((on, [], []))
             assert _lag_run(100.0, 3002, "multisine").error is None

@@ -28,13 +28,9 @@ FAMILY = ("bc", "anc", "ndo_anc")
 RTOL = 1e-12
 
 
-@pytest.fixture(scope="module")
-def built() -> None:
-    """The kernel beside the package (what ``ehss build`` does)."""
-    if not kernel.available():
-        if compile_kernel(kernel.LIBRARY.parent, kernel) is None:
-            pytest.skip("no C compiler: only the pure-Python controller step exists")
-    assert kernel.available()
+@pytest.fixture
+def built(controller_kernel) -> None:
+    """The kernel beside the package (conftest's ``controller_kernel``)."""
 
 
 def _pair(algorithm: str, **kwargs):

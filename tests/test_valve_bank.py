@@ -177,3 +177,18 @@ def test_bank_over_real_and_declared_valves(reference: str) -> None:
             assert log2_ratio > -0.1, (case, factors)
 
     check()
+
+
+def test_a_declared_valve_far_above_the_sample_rate_is_the_fastest_modelled() -> None:
+    """A declared valve of 5 kHz (its bank's models up to 28 kHz, omega h 180): the
+    compensators take every spool beyond omega_v h = 20 as that one (the pole placement
+    was singular there), and the rig set holds the map's ideal valve with it."""
+    import math
+
+    h = 1e-3
+    fastest = blocks.ValveCompensator(blocks.ValveCompensator.FASTEST / h, 0.7, 6000.0, 0.9, h)
+    beyond = blocks.ValveCompensator(1e5, 0.7, 6000.0, 0.9, h)
+    assert (beyond.k_r, beyond._k, beyond._phi) == (fastest.k_r, fastest._k, fastest._phi)
+    change = (("valve_omega", 2.0 * math.pi * 5000.0),)
+    row = run_case(Case("ndo_anc", "sine", 3000, 0.0, 0.7, "truth", change))
+    assert not row["diverged"] and row["worst"] < 1.0

@@ -17,9 +17,9 @@ import sys
 from ehss_fmu.markdown import markdown_table
 from ehss_fmu.study.actuator import Case, cut_cell, run_case
 
-#: Declared omega over the real one: the real valve 8x, 4x and 3x faster, 3x, 4x, 6x and
-#: 8x slower.
-DECLARED = (0.125, 0.25, 1.0 / 3.0, 3.0, 4.0, 6.0, 8.0)
+#: Declared omega over the real one: the real valve 8x, 5.7x (the bank's fastest model),
+#: 4x and 3x faster, 3x, 4x, 6x and 8x slower.
+DECLARED = (0.125, 2.0**-2.5, 0.25, 1.0 / 3.0, 3.0, 4.0, 6.0, 8.0)
 VALVES = (300.0, 150.0, 100.0, 64.0, 30.0)
 REFERENCES = ("sine", "arctan_sine")
 SEEDS = (3000, 3001)

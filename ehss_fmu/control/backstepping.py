@@ -199,7 +199,7 @@ _U2 = KERNEL_STATE.index("u2")
 #: 2^(k/4), k = -12..10 (0.125-5.7x, neighbours 1.19x apart: with valve_spool_input = 0 a
 #: model 1.2x off already touches a bound on a 30 Hz valve, and a bank of five, 1.41x
 #: apart, diverged on 4 of 1152 runs between them). The range reaches well past the 2x the
-#: declared valve is trusted to, so that a valve up to 6x off either side stays inside
+#: declared valve is trusted to, so that one from 8x too fast to 5.7x too slow stays inside
 #: (docs/actuator.md, "Where it ends").
 VALVE_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-12, 11))
 #: The model the bank starts on [1 of the declared omega]: a declared valve faster than the

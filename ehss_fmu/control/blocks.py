@@ -506,7 +506,14 @@ class ValveCompensator:
 
     __slots__ = ("_gamma", "_k", "_mean", "_phi", "k_r", "mean", "rate", "xi")
 
+    #: The fastest spool the compensator models, omega_v h [1]: beyond it the sampled pole
+    #: placement is ill-conditioned (K grows by orders of magnitude from omega_v h = 30 on,
+    #: singular near 100), while such a spool answers within the sample; a faster one is
+    #: taken as this one.
+    FASTEST = 20.0
+
     def __init__(self, omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float):
+        omega_v = min(omega_v, self.FASTEST / h)
         valve = SecondOrderFilter(omega_v, zeta_v, h)  # its exact ZOH form is the spool's
         target = SecondOrderFilter(omega_f, zeta_f, h)
         phi = np.array(valve._phi).reshape(2, 2)
