@@ -789,8 +789,8 @@ class Backstepping(Controller):
         if banked and valve.observe(measurements[1], self.model.p_to_x3 * measurements[2]):
             if self.valve_input:  # switched: the new model's spool over the last sample
                 applied[0][applied[2]] = valve.applied(0)
-        if self.lag_bank:
-            self._lag_bank_gains(valve)
+            if self.lag_bank:  # the next step's gains, for the new acting model
+                self._lag_bank_gains(valve)
         u = valve.command(u, *self._valve_range)
         if self.valve_input:
             applied[0][applied[1]] = valve.mean
@@ -829,7 +829,9 @@ class Backstepping(Controller):
         r = r_hat / clip(r_hat, lo, hi)
         last = self._last
         if self.lag_detect > 0.0:
-            if r_hat < self.lag_detect:  # a lag the model lacks (module docstring)
+            # A lag the model lacks (module docstring); latched from 0 only: the lag bank's
+            # mode 2 stays.
+            if r_hat < self.lag_detect and last["mode"] == 0.0:
                 last["mode"] = 1.0
             if last["mode"] != 0.0:
                 r = 1.0
@@ -1084,11 +1086,15 @@ class Backstepping(Controller):
         for u in recent[:-1]:  # the newest, this step's, the bank takes itself
             bank.follow(u)
         self.valve, self.lag_bank, self.valve_input = bank, True, False
+        self._lag_bank_gains(bank)
+        if self._compiled:  # the state and its published copy (the kernel keeps a mode != 0)
+            self._kstate[_MODE] = self._kstate[_OUT_MODE] = 2.0
+        else:
+            self._last["mode"] = 2.0
         return bank
 
     def _lag_bank_gains(self, bank: ValveModelBank) -> None:
-        """The step gains' shares for the lag bank's acting model (LAG_BANK_SHARES), and
-        the internal ``mode`` 2."""
+        """The step gains' shares for the lag bank's acting model (LAG_BANK_SHARES)."""
         f_hz = bank.factor * LAG_BANK_HZ
         shares = next(values for below, values in LAG_BANK_SHARES if f_hz < below)
         if shares != self._lag_shares:
@@ -1098,10 +1104,6 @@ class Backstepping(Controller):
             if self._compiled:
                 for name, k in zip(("lag_k1", "lag_k2", "lag_k3"), self._lag_k, strict=True):
                     self._kconst[KERNEL_CONSTANTS.index(name)] = k
-        if self._compiled:  # the state and its published copy
-            self._kstate[_MODE] = self._kstate[_OUT_MODE] = 2.0
-        else:
-            self._last["mode"] = 2.0
 
     def lag_bank_model(self) -> float:
         """The lag bank's acting model [Hz] once it has scored its models for

@@ -626,10 +626,15 @@ class ValveModelBank:
         self.edge_samples = 0  # samples the active model has been a far one, evidently
 
     def follow(self, u: float) -> None:
-        """Every model follows the command ``u`` [V] the law applies without the bank
-        (a bank that only watches)."""
-        for m, hist in zip(self.models, self._means, strict=True):
+        """Every model follows the command ``u`` [V] (a bank started during a run replays
+        the commands before it)."""
+        for m in self.models:
             m.follow(u)
+        self._record()
+
+    def _record(self) -> None:
+        """Each model's spool mean over the sample just commanded, newest first."""
+        for m, hist in zip(self.models, self._means, strict=True):
             hist.pop()
             hist.insert(0, m.mean)
 
@@ -700,7 +705,5 @@ class ValveModelBank:
         for j, m in enumerate(self.models):
             if j != act:
                 m.follow(u)
-            hist = self._means[j]
-            hist.pop()
-            hist.insert(0, m.mean)
+        self._record()
         return u

@@ -453,7 +453,8 @@ double ehss_ctrl_step(const double *c, double *s)
     double r = r_hat / r_edge;
     /* the lag mode: r_hat this low is a lag the model lacks, not a low gain (latched) */
     if (c[C_LAG_DETECT] > 0.0) { /* 0 without the estimate */
-        if (r_hat < c[C_LAG_DETECT]) s[S_MODE] = 1.0;
+        /* latched from 0 only: the lag bank's mode 2 stays */
+        if (r_hat < c[C_LAG_DETECT] && s[S_MODE] == 0.0) s[S_MODE] = 1.0;
         if (s[S_MODE] != 0.0) r = 1.0;
     }
     double ru_app = r * u_app;
