@@ -454,7 +454,7 @@ def step_costs(stop: float, repeat: int) -> dict[str, tuple[float, float]]:
     (4 ms time slices) says nothing about the step.
     """
     from ehss_fmu.control import make_controller
-    from ehss_fmu.control.gains import ALGORITHMS, rig_gains
+    from ehss_fmu.control.gains import ALGORITHMS, valve_design_gains
     from ehss_fmu.loop import simulate
     from ehss_fmu.model.params import RIG_VALVE, InitialState, ValveParams
     from ehss_fmu.model.plant import Plant, PlantModel, rig_plant
@@ -487,10 +487,10 @@ def step_costs(stop: float, repeat: int) -> dict[str, tuple[float, float]]:
 
     for algorithm in ALGORITHMS:
         out[f"controller step {algorithm}"] = closed_loop(algorithm, None, None)
-    # NDO-ANC's spool models on closed loops with a servo valve: the rig set's bank and its
-    # single compensator on the rig's plant, the default set's lag bank (nothing declared)
-    # on a 64 Hz valve.
-    rig = rig_gains("ndo_anc")
+    # NDO-ANC's spool models on closed loops with a servo valve: the valve design's bank and
+    # its single compensator on the rig's plant, the default set's lag bank (nothing
+    # declared) on a 64 Hz valve.
+    rig = valve_design_gains()
     cases = (
         ("controller step ndo_anc, bank", rig, rig_plant(0)),
         ("controller step ndo_anc, one compensator", rig.replace(valve_bank=0), rig_plant(0)),

@@ -226,6 +226,45 @@ def test_the_lag_bank_starts_from_the_runs_own_commands(controller_kernel) -> No
     assert outs[0] == outs[1] == outs[2]
 
 
+@pytest.mark.parametrize("f_hz", [200.0, 120.0, 64.0, 30.0])
+def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
+    controller_kernel, f_hz: float
+) -> None:
+    """The tuner's stress run (c_v = 0.5 m/s, the plant started 5 mm off the reference)
+    on an unknown valve: inside every bound, in the compiled and the Python step alike;
+    the step-3 NDO, which read the lag as a disturbance before the latch, is 0 for the
+    bank's 10 ms warm-up after it and then runs again. Without the hold v reached
+    1.06-1.23 c_v on these valves."""
+    from ehss_fmu.control import kernel, make_controller
+    from ehss_fmu.control.gains import NDOANCGains
+    from ehss_fmu.loop import STRESS_BOUNDS, STRESS_OFFSET, STRESS_REFERENCE
+    from ehss_fmu.model.params import PAPER_DISTURBANCE, InitialState, ValveParams
+    from ehss_fmu.model.plant import PlantModel
+    from ehss_fmu.signals import make_reference
+
+    ref = make_reference(STRESS_REFERENCE)
+    plant = PlantModel(disturbance=PAPER_DISTURBANCE, valve=ValveParams(2 * math.pi * f_hz, 0.7))
+    runs = []
+    previous = kernel.enabled()
+    try:
+        for on in (True, False):
+            kernel.set_enabled(on)
+            runs.append(simulate(
+                make_controller("ndo_anc", NDOANCGains(), bounds=STRESS_BOUNDS), ref, 0.3,
+                plant=plant, initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
+                bounds=STRESS_BOUNDS,
+            ))  # fmt: skip
+    finally:
+        kernel.set_enabled(previous)
+    for run in runs:
+        assert run.error is None and max(run.margins().values()) <= 0.99 + 1e-9, run.margins()
+        mode, d3 = np.asarray(run["controller.mode"]), np.asarray(run["controller.Dhat_3"])
+        latch = int(np.argmax(mode == 2.0))
+        assert 0 < latch < 10 and np.all(d3[latch + 1 : latch + 11] == 0.0)
+        assert np.all(d3[latch + 12 : latch + 40] != 0.0)
+    np.testing.assert_allclose(runs[0]["plant.y"], runs[1]["plant.y"], rtol=1e-12, atol=0)
+
+
 @pytest.mark.parametrize(("f_hz", "seen"), [(300.0, ""), (64.0, "about 60 Hz")])
 def test_the_lag_mode_through_the_fmus_warns_and_shows_mode_2(
     fmu_dir, monkeypatch, f_hz: float, seen: str
@@ -251,7 +290,7 @@ def test_the_lag_mode_through_the_fmus_warns_and_shows_mode_2(
     warnings = [m for (name, status, m) in run.log if name == "controller" and status == 1]
     assert len(warnings) == 2, warnings  # the lag mode's, then the lag bank's
     assert "lag mode" in warnings[0] and "ndo_anc.valve_omega" in warnings[0]
-    assert "at t = 0.00" in warnings[0] and "declared valve: none" in warnings[0]
+    assert "at t = 0.00" in warnings[0] and "no valve declared" in warnings[0]
     assert f"valve of {seen}" in warnings[1] and "output mode = 2" in warnings[1]
     assert "ndo_anc.valve_omega" in warnings[1] and "at t = 0.06" in warnings[1]
     for name in run.data.dtype.names:

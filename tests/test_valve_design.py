@@ -15,7 +15,7 @@ import pytest
 
 from ehss_fmu.control import kernel, make_controller
 from ehss_fmu.control.blocks import SecondOrderFilter, ValveCompensator, expm
-from ehss_fmu.control.gains import RIG_DESIGN, NDOANCGains, rig_gains
+from ehss_fmu.control.gains import RIG_DESIGN, NDOANCGains, rig_gains, valve_design_gains
 from ehss_fmu.loop import (
     STRESS_BOUNDS,
     STRESS_OFFSET,
@@ -33,10 +33,12 @@ VALVE = {"valve_omega": W_V, "valve_zeta": Z_V}
 
 
 def test_rig_design_is_the_rig_valve() -> None:
-    """The rig's NDO-ANC carries the rig's valve (one source: RIG_VALVE)."""
+    """The rig's NDO-ANC and its valve design carry the rig's valve (one source:
+    RIG_VALVE); the rig set is the default set with it declared."""
     assert {k: RIG_DESIGN["ndo_anc"][k] for k in VALVE} == VALVE
-    g = rig_gains("ndo_anc")
-    assert (g.valve_omega, g.valve_zeta) == (W_V, Z_V)
+    for g in (rig_gains("ndo_anc"), valve_design_gains()):
+        assert (g.valve_omega, g.valve_zeta) == (W_V, Z_V)
+    assert rig_gains("ndo_anc") == NDOANCGains().replace(**VALVE)
 
 
 def test_spool_estimate_is_the_rig_plants_spool() -> None:
@@ -146,7 +148,7 @@ def test_compiled_and_python_steps_agree_with_the_valve_on() -> None:
     mid-run agree (every column to 1e-12 relative; copies exactly)."""
     if not kernel.available():
         pytest.skip("the controller kernel is not built")
-    g = rig_gains("ndo_anc")
+    g = valve_design_gains()
     assert g.valve_omega > 0.0
     previous = kernel.enabled()
     runs = []
@@ -177,7 +179,7 @@ def test_compiled_and_python_steps_agree_with_the_valve_on() -> None:
 def test_stress_run_carries_the_valve_the_gains_are_designed_for() -> None:
     """The tuner's stress run: the plant has the spool of the gains' valve model (the
     ideal valve for gains without one), and the rig's NDO-ANC stays inside the bounds."""
-    g = rig_gains("ndo_anc")
+    g = valve_design_gains()
     r = constraint_stress("ndo_anc", 0.3, gains=g)
     ref = make_reference(STRESS_REFERENCE)
     by_hand = simulate(
@@ -224,7 +226,7 @@ def test_the_rig_gains_need_their_valve_model_to_keep_the_bounds() -> None:
     without it they reach a bound on 6 of the 20 (up to 1.196; 18 of 20 without the
     miss margin, which holds the pressure's swings on the others; on the slow
     references they track better without it: docs/rig.md)."""
-    g = rig_gains("ndo_anc")
+    g = valve_design_gains()
     seeds = range(2000, 2020)
     with_model = [_rig_draw(g, "arctan_sine", k) for k in seeds]
     without = [_rig_draw(g.replace(valve_omega=0.0), "arctan_sine", k) for k in seeds]

@@ -8,11 +8,14 @@ Runs NDO-ANC on cuts of the actuator map (:mod:`ehss_fmu.study.actuator`, zeta 0
 with each change of :data:`VARIANTS`, and prints per variant and real valve the largest
 max|x|/c over the runs and the median mean error [mm] (``DIV``: a run left 1.5x a bound):
 
-- ``half``: the declared valve at half the real one's bandwidth (the rig set), where the
-  single compensator diverges and the bank holds;
-- ``nothing``: nothing declared (the default set), where the lag mode acts.
+- ``half``: the declared valve at half the real one's bandwidth: the rig set (the lag
+  bank, the declared valve only checked) and the valve design without the valve-gain
+  estimate (:data:`~ehss_fmu.control.gains.VALVE_DESIGN`), where the single compensator
+  diverges and the declared valve's bank holds, with its variants;
+- ``nothing``: nothing declared (the default set), where the lag mode acts; the rig set's
+  mechanisms are the same (it is the default set with the rig's valve declared).
 
-The rig set already has the lead's signed share and its delay weighting off
+The valve design already has the lead's signed share and its delay weighting off
 (``lead_trust`` = ``lead_move`` = 0) and no valve-gain estimate, so the spread does
 nothing there: ``half`` tries the default set's lead shares instead, and the lead and
 spread variants proper are in ``nothing``.
@@ -23,33 +26,42 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ehss_fmu.control.gains import VALVE_DESIGN
 from ehss_fmu.markdown import markdown_table
 from ehss_fmu.study import engine
 from ehss_fmu.study.actuator import cases, cut_cell, parse_changes, run_case
 
+#: The valve design's fields on top of the map's declared model (which sets the valve).
+DESIGN = [f"{k}={v}" for k, v in VALVE_DESIGN.items() if k not in ("valve_omega", "valve_zeta")]
 #: (declared model, real valves [Hz], {variant: NDO-ANC changes}).
 VARIANTS = {
     "half": (
         (300.0, 200.0, 100.0, 64.0, 30.0),
         {
-            "the rig set (the bank, the NDO on alpha_3)": [],
-            "no bank (valve_bank = 0)": ["valve_bank=0"],
-            "the bank, the NDO on the spool mean (valve_spool_input = 1)": ["valve_spool_input=1"],
-            "the single compensator (valve_bank = 0, valve_spool_input = 1)": [
+            "the rig set (the lag bank)": [],
+            "the valve design (its bank, the NDO on alpha_3)": DESIGN,
+            "its single compensator (valve_bank = 0)": [*DESIGN, "valve_bank=0"],
+            "its bank, the NDO on the spool mean (valve_spool_input = 1)": [
+                *DESIGN,
+                "valve_spool_input=1",
+            ],
+            "its single compensator, the NDO on the spool mean": [
+                *DESIGN,
                 "valve_bank=0",
                 "valve_spool_input=1",
             ],
-            "no valve model (valve_omega = 0)": ["valve_omega=0"],
-            "no one-sample barriers (rho_i = 0)": ["rho_1=0", "rho_2=0", "rho_3=0"],
-            "no governor (omega_g = 0)": ["omega_g=0"],
-            "no miss margin": ["miss_margin=0"],
-            "Euler pressure prediction (curvature = 0)": ["curvature=0"],
+            "its gains without a valve model (valve_omega = 0)": [*DESIGN, "valve_omega=0"],
+            "no one-sample barriers (rho_i = 0)": [*DESIGN, "rho_1=0", "rho_2=0", "rho_3=0"],
+            "no governor (omega_g = 0)": [*DESIGN, "omega_g=0"],
+            "no miss margin": [*DESIGN, "miss_margin=0"],
+            "Euler pressure prediction (curvature = 0)": [*DESIGN, "curvature=0"],
             "the default set's lead shares (lead_trust = 0.7, lead_move = 0.1)": [
+                *DESIGN,
                 "lead_trust=0.7",
                 "lead_move=0.1",
             ],
-            "no braking envelope (tau_b = -1)": ["tau_b=-1"],
-            "hard position clip (clip_zone = 0)": ["clip_zone=0"],
+            "no braking envelope (tau_b = -1)": [*DESIGN, "tau_b=-1"],
+            "hard position clip (clip_zone = 0)": [*DESIGN, "clip_zone=0"],
         },
     ),
     "nothing": (

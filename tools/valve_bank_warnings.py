@@ -1,16 +1,19 @@
-"""When does NDO-ANC's valve bank report a declared valve 2x off? (docs/actuator.md)
+"""When does NDO-ANC report a declared valve 2x off? (docs/actuator.md)
 
 Runs NDO-ANC on the actuator map's declared ``half``, ``truth`` and ``double`` rows
-(:mod:`ehss_fmu.study.actuator`, the rig set with its bank; zeta 0.5/0.7/1.0, draws
-3000-3001) and prints per row and real valve on how many runs
-:meth:`~ehss_fmu.control.backstepping.Backstepping.valve_misfit` became non-zero (the
-controller FMU's warning), with which model (2x off or further) and when first::
+(:mod:`ehss_fmu.study.actuator`, the rig set: its lag bank checked against the declared
+valve; zeta 0.5/0.7/1.0, draws 3000-3001) and prints per row and real valve on how many
+runs :meth:`~ehss_fmu.control.backstepping.Backstepping.valve_misfit` became non-zero or
+:meth:`~ehss_fmu.control.backstepping.Backstepping.declared_unseen` true (the controller
+FMU's warning), with which acting model over the declared (2x off or further) and when
+first::
 
     PYTHONPATH=. python3 tools/valve_bank_warnings.py sine,arctan_sine,multisine,quasi_sine
 """
 
 from __future__ import annotations
 
+import math
 import sys
 
 from ehss_fmu.control import backstepping
@@ -26,7 +29,7 @@ def main() -> None:
 
     def spy(self, t, measurements, reference):  # the first misfit of each controller
         u = step(self, t, measurements, reference)
-        factor = self.valve_misfit()
+        factor = self.valve_misfit() or (self.declared_unseen(t) and math.inf)
         if factor and id(self) not in seen:
             seen[id(self)] = (t, factor)
         return u
@@ -44,7 +47,7 @@ def main() -> None:
                         runs += 1
                         warned += list(seen.values())
             first = min((t for t, _ in warned), default=float("nan"))
-            models = sorted({f for _, f in warned})
+            models = sorted({round(f, 3) for _, f in warned})  # inf: unseen
             print(f"{declared:6s} {f_real:5.0f} Hz: {len(warned)}/{runs} warned, models "
                   f"{models}, first at t = {first:.3f} s", flush=True)  # fmt: skip
 

@@ -93,20 +93,27 @@ raise the loop gain where the lag already erodes the phase. The law then latches
 mode (the internal ``mode`` = 1, for good): r = 1 (no gain correction) and the step gains
 k_i scaled by SAFE_SCALE.
 
-The lag bank (the lag mode with no valve declared, ``valve_omega = 0``; docs/design.md,
-"The lag bank"): at the latch the law starts a :class:`~.blocks.ValveModelBank` around a
+The lag bank (the lag mode on a constrained law; docs/design.md, "The lag bank"): at the
+latch the law starts a :class:`~.blocks.ValveModelBank` around a
 generic valve (LAG_BANK_HZ, LAG_BANK_ZETA, compensated towards LAG_BANK_OMEGA_F), its
 models having followed the last LAG_RING commands from rest. From then on the bank
 commands, as a declared one with ``valve_spool_input = 0`` would, and the step gains take
 the shares LAG_BANK_SHARES of k_1, k_2, k_3 by the acting model (the internal ``mode`` =
-2). With lowered gains the position runs ahead of the reference by about c r'' (c of the
-order of 1e-5 s^2 on arctan_sine's flanks); from the sample after the latch the law
-tracks (r + c r'', r' + c r''', r'', r''') instead, c starting at LAG_FF_START and
-adapted from LAG_FF_DELAY after the latch so that the error keeps no share along r'':
+2). The step-3 NDO, which has read the lag as a disturbance until the latch, is zeroed and
+held at 0 (its decay set to 1) over the VALVE_BANK_WARMUP / h samples after it, while
+the bank still acts with its fastest model; without it a 5 mm start-up step drove v to
+1.06-1.23 of a tight c_v on 200-30 Hz valves. With lowered gains the position runs ahead
+of the reference by about c r'' (c of the order of 1e-5 s^2 on arctan_sine's flanks);
+from the sample after the latch the law tracks (r + c r'', r' + c r''', r'', r''')
+instead, c starting at LAG_FF_START and adapted from LAG_FF_DELAY after the latch so that
+the error keeps no share along r'':
 c <- clip(c - gamma h (y - r) r'' / (m + eps), LAG_FF_RANGE), m the mean of r''^2 over
-LAG_FF_TAU, gamma = LAG_FF_GAIN, eps = LAG_FF_FLOOR.
+LAG_FF_TAU, gamma = LAG_FF_GAIN, eps = LAG_FF_FLOOR. A declared valve (``valve_omega > 0``)
+changes none of this: it is what the bank's acting model is checked against
+(:meth:`Backstepping.valve_misfit`, :meth:`Backstepping.declared_unseen`).
 
-The servo valve in the design (``ndo_anc`` with ``valve_omega > 0``; docs/rig.md): the
+The servo valve in the design (``ndo_anc`` with ``valve_omega > 0`` and no lag mode, i.e.
+without the valve-gain estimate, ``valve_gain_prior = 0``: the valve design, docs/rig.md): the
 step's command alpha is the spool position the law wants; :class:`~.blocks.ValveCompensator`
 turns it into u = sat(k_r alpha - K X_v), X_v a spool estimate (the known second-order
 valve driven by u), K placing the spool's poles at a faster lag (``valve_omega_f``,
@@ -227,10 +234,14 @@ LAG_BANK_HZ = 120.0
 LAG_BANK_ZETA = 0.7
 LAG_BANK_OMEGA_F = 6000.0
 LAG_BANK_ZETA_F = 0.9
-#: Its models, in multiples of LAG_BANK_HZ: 2^(k/4), k = -8..6, 30-340 Hz, the industrial
-#: valves' span (with the declared bank's 0.125-5.7x, 15-680 Hz, a 30 Hz valve touched
-#: 1.02 of a bound).
-LAG_BANK_FACTORS = tuple(2.0 ** (k / 4.0) for k in range(-8, 7))
+#: Its models, in multiples of LAG_BANK_HZ: 2^(k LAG_BANK_STEP) [octaves], k = -8..6,
+#: 30-340 Hz, the industrial valves' span (with the declared bank's 0.125-5.7x, 15-680 Hz,
+#: a 30 Hz valve touched 1.02 of a bound). A declared valve neither moves nor widens them:
+#: models down to a quarter of it let 43 of the map's 1168 declared runs on draws 3012-3015
+#: diverge (half the real valve declared, 30-100 Hz), and started on the declared model
+#: instead of the fastest the bank diverged wherever the declared valve is the slower.
+LAG_BANK_STEP = 0.25
+LAG_BANK_FACTORS = tuple(2.0 ** (k * LAG_BANK_STEP) for k in range(-8, 7))
 #: The step gains' shares of (k_1, k_2, k_3) with the lag bank, by the acting model's
 #: natural frequency: below the first bound [Hz], else below the second.
 LAG_BANK_SHARES = ((80.0, (0.5, 0.35, 0.35)), (math.inf, (0.5, 0.5, 0.3)))
@@ -267,6 +278,8 @@ def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
 
 
 _MODE = KERNEL_STATE.index("mode")
+_EST3 = KERNEL_STATE.index("est3")
+_NDO_DECAY3 = KERNEL_CONSTANTS.index("ndo_decay3")
 _RING_AT = KERNEL_STATE.index("ring_at")
 _RING0 = KERNEL_STATE.index("ring0")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
@@ -467,7 +480,12 @@ class Backstepping(Controller):
         self.valve = None
         self.valve_input = False
         self.bank = False
-        if getattr(g, "valve_omega", 0.0) > 0.0:
+        # With the lag mode (the valve-gain estimate on) the lag bank covers any valve, a
+        # declared one too: the declaration only names the valve the bank is checked
+        # against (docs/design.md, "The lag bank"). Without it, the declared valve's model.
+        lag_design = self.lag_detect > 0.0 and self.constrained
+        self.declared_hz = getattr(g, "valve_omega", 0.0) / (2.0 * math.pi)
+        if self.declared_hz > 0.0 and not lag_design:
             assert isinstance(g, NDOANCGains)
             if g.valve_bank:
                 self.valve = ValveModelBank(
@@ -482,9 +500,10 @@ class Backstepping(Controller):
                 )
             self.valve_input = bool(g.valve_spool_input)
             self.bank = bool(g.valve_bank)
-        # The lag bank (module docstring): due once the lag mode latches with no valve model.
+        # The lag bank (module docstring): due once the lag mode latches.
         self.lag_bank = False
-        self._lag_bank_due = self.valve is None and self.lag_detect > 0.0 and self.constrained
+        self._lag_bank_due = lag_design
+        self._ndo_hold = 0  # samples the step-3 NDO stays held at 0 after the latch
         self._lag_shares = (SAFE_SCALE,) * 3
         self._lag_k = (SAFE_SCALE * g.k_1, SAFE_SCALE * g.k_2, SAFE_SCALE * g.k_3)
         # The lag mode's reference correction: c [s^2], the mean of r''^2, samples since.
@@ -794,6 +813,10 @@ class Backstepping(Controller):
         u = valve.command(u, *self._valve_range)
         if self.valve_input:
             applied[0][applied[1]] = valve.mean
+        if self._ndo_hold:
+            self._ndo_hold -= 1
+            if not self._ndo_hold:
+                self._hold_ndo3(False)
         return u
 
     def _step_python(self, measurements: Measurements, reference: Jet) -> float:
@@ -1087,11 +1110,27 @@ class Backstepping(Controller):
             bank.follow(u)
         self.valve, self.lag_bank, self.valve_input = bank, True, False
         self._lag_bank_gains(bank)
+        # The step-3 NDO read the lag as a disturbance: forget it, and hold it at 0 while
+        # the bank warms up on its fastest model (module docstring).
+        self._hold_ndo3(True)
+        self._ndo_hold = round(VALVE_BANK_WARMUP / self.h) + 1  # counted down from this step
         if self._compiled:  # the state and its published copy (the kernel keeps a mode != 0)
             self._kstate[_MODE] = self._kstate[_OUT_MODE] = 2.0
         else:
             self._last["mode"] = 2.0
         return bank
+
+    def _hold_ndo3(self, hold: bool) -> None:
+        """Zero the step-3 NDO's estimate and hold it (decay 1), or release it (its own
+        decay), in the Python observer and the kernel's state and constants alike."""
+        ndo = self.ndos[2]
+        if hold:
+            self._ndo3_decay, ndo.estimate = ndo._decay, 0.0
+        decay = ndo._decay = 1.0 if hold else self._ndo3_decay
+        if self._compiled:
+            self._kconst[_NDO_DECAY3] = decay
+            if hold:
+                self._kstate[_EST3] = 0.0
 
     def _lag_bank_gains(self, bank: ValveModelBank) -> None:
         """The step gains' shares for the lag bank's acting model (LAG_BANK_SHARES)."""
@@ -1113,21 +1152,46 @@ class Backstepping(Controller):
             return 0.0
         return bank.factor * LAG_BANK_HZ
 
+    def declared_unseen(self, elapsed: float) -> bool:
+        """Whether a valve is declared to the lag design and ``elapsed`` [s] into the run
+        (at least VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME) the lag mode has not latched:
+        the plant has answered every command within the sample, as a valve much faster than
+        the declared one (or none) would."""
+        if not (self._lag_bank_due and self.declared_hz > 0.0):
+            return False
+        return elapsed >= VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME and not self.lag_mode()
+
     def valve_misfit(self) -> float:
-        """The bank's acting model over the declared valve (<= 0.5 or >= 2) once models
-        :data:`VALVE_BANK_FAR` or further off have acted for :data:`VALVE_BANK_EDGE_TIME`:
-        the real valve is about that much slower or faster than declared, or more; else 0
-        (also without a bank)."""
+        """The acting spool model over the declared valve where it is VALVE_BANK_FAR off
+        or further, else 0 (also without a bank or a declared valve): the real valve is
+        about that much slower or faster than declared, or more.
+
+        The declared valve's bank: once such models have acted for VALVE_BANK_EDGE_TIME.
+        The lag bank: once it reports its acting model (:meth:`lag_bank_model`), its Hz over
+        the declared, the factor 2 read on the bank's grid (to within half its 2^(1/4)
+        step); its fastest model says nothing against a faster declared valve, its slowest
+        nothing against a slower one.
+        """
         bank = self.valve
+        if self.lag_bank:
+            ratio = self.lag_bank_model() / self.declared_hz if self.declared_hz > 0.0 else 0.0
+            far = math.log2(VALVE_BANK_FAR) - LAG_BANK_STEP / 2.0
+            # Its fastest (slowest) model stands for that valve or a faster (slower) one.
+            edge = bank.factor == max(bank.factors) and ratio < 1.0
+            edge = edge or (bank.factor == min(bank.factors) and ratio > 1.0)
+            return ratio if ratio > 0.0 and not edge and abs(math.log2(ratio)) >= far else 0.0
         if not self.bank or bank.edge_samples * self.h < VALVE_BANK_EDGE_TIME:
             return 0.0
         return bank.factor
 
     def valve_model(self) -> float:
         """The acting spool model's omega over the declared ``valve_omega`` [1]: the bank's
-        0.125-5.7, 1 for the single compensator, 0 without a declared one."""
-        if self.valve is None or self.lag_bank:
+        0.125-5.7, 1 for the single compensator, the lag bank's acting model over the
+        declared valve; 0 without a declared one or before the lag bank acts."""
+        if self.valve is None or (self.lag_bank and self.declared_hz <= 0.0):
             return 0.0
+        if self.lag_bank:
+            return self.valve.factor * LAG_BANK_HZ / self.declared_hz
         return self.valve.factor if self.bank else 1.0
 
     def lag_mode(self) -> bool:

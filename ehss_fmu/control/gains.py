@@ -469,9 +469,10 @@ class NDOANCGains(ANCGains):
         "",
         "with the valve-gain estimate (valve_gain_prior > 0): r_hat below this reads as a "
         "servo-valve lag the law does not model, not a low gain; the law latches its lag "
-        "mode (output mode = 1, a warning): no gain correction, k_1-k_3 halved; with no valve "
-        "declared (valve_omega = 0) also a bank of spool models and a reference correction "
-        "(output mode = 2; docs/design.md, 'The lag bank') (0 = off)",
+        "mode: no gain correction and, on the constrained law, a bank of spool models "
+        "with lower step gains and a reference correction (output mode = 2; docs/design.md, "
+        "'The lag bank'; unconstrained: k_1-k_3 halved, mode = 1); a declared valve is then "
+        "only checked against the bank (0 = off)",
         lo=0.0,
         hi=1.0,
         hi_open=True,
@@ -484,7 +485,8 @@ class NDOANCGains(ANCGains):
         1000.0,
         "rad/s",
         "omega_f",
-        "natural frequency of the lag the compensated spool follows (valve_omega > 0)",
+        "natural frequency of the lag the compensated spool follows (valve_omega > 0, "
+        "valve_gain_prior = 0)",
     )
     valve_zeta_f: float = positive(0.9, "1", "zeta_f", "damping ratio of that lag")
     valve_spool_input: int = param(
@@ -492,7 +494,8 @@ class NDOANCGains(ANCGains):
         "",
         "",
         "1: the NDO and the delay predictor take the spool estimate's mean over each sample "
-        "as the applied command; 0: the pressure step's command (valve_omega > 0)",
+        "as the applied command; 0: the pressure step's command (valve_omega > 0, "
+        "valve_gain_prior = 0)",
         lo=0,
         hi=1,
     )
@@ -501,7 +504,8 @@ class NDOANCGains(ANCGains):
         "",
         "",
         "1: a bank of spool models at 0.125-5.7x valve_omega, the one whose spool best "
-        "predicts the measured pressure acts; 0: the declared model alone",
+        "predicts the measured pressure acts; 0: the declared model alone (valve_omega > 0, "
+        "valve_gain_prior = 0)",
         lo=0,
         hi=1,
     )
@@ -569,10 +573,13 @@ NDO_ANC_GROUPS: tuple[ParameterGroup, ...] = (
     ParameterGroup(
         "actuator model",
         "The actuator model",
-        "The servo valve the law compensates. Set `valve_omega` and `valve_zeta` from the "
-        "valve's datasheet (the 90-degree phase point and its damping; `valve_omega = 0` "
-        "declares no valve model); the compensator's lag and input choice, and the lag "
-        "mode's threshold, are design constants.",
+        "The servo valve. Set `valve_omega` and `valve_zeta` from the valve's datasheet (the "
+        "90-degree phase point and its damping; `valve_omega = 0` declares none). With the "
+        "valve-gain estimate (the default) the lag bank compensates whatever valve the plant "
+        "shows and a declared one is what it is checked against (a warning when the plant "
+        "answers 2x or further off it); without it (`valve_gain_prior = 0`) the law inverts "
+        "the declared valve (`valve_bank`, the compensator's lag and input choice). These, "
+        "and the lag mode's threshold, are design constants.",
         _ACTUATOR,
         ("valve_omega", "valve_zeta"),
     ),
@@ -674,29 +681,33 @@ RIG_DESIGN: dict[str, dict[str, float]] = {
 #: NDO-ANC's pressure loop cycles; valve_omega_f searched, because at a fixed 1500 rad/s
 #: NDO-ANC falls behind PID on the low-k_v plants on arctan_sine (docs/rig.md).
 RIG_TUNING = (
-    "tuned for the rig by `ehss tune --scenario rig --train 200-211 "
+    "ANC, BC, SMC and PID tuned for the rig by `ehss tune --scenario rig --train 200-211 "
     "--test 2000-2019 --budget 40` (rule worst, the same budget and the same 12 training "
-    "draws for all five, NDO-ANC with the valve in its design, RIG_DESIGN, and its "
-    "compensator target valve_omega_f searched after k_3; docs/rig.md)"
+    "draws for each); NDO-ANC its defaults with the rig's valve declared, not tuned (the "
+    "same tuning of its design with the valve inverted, VALVE_DESIGN, is 4-10x less "
+    "accurate; docs/rig.md)"
 )
-#: Gains tuned for the virtual rig (docs/rig.md, by RIG_TUNING's command): per algorithm,
-#: the fields that differ from its defaults (the tuning's gains.json, copied).
+#: NDO-ANC with the valve in its design and without the valve-gain estimate (RIG_DESIGN),
+#: tuned for the rig by RIG_TUNING's `ehss tune` command, its spool placed at 6000 rad/s:
+#: the declared valve inverted by a bank of spool models at 0.125-5.7x it (``valve_bank``),
+#: the NDO and the delay predictor on the step's command. The default set with the rig's
+#: valve declared is 4-10x more accurate on the rig (docs/rig.md); a machine's tuning
+#: starts from this one (study/machine.py).
+VALVE_DESIGN: dict[str, float] = {
+    **RIG_DESIGN["ndo_anc"],
+    "k_1": 66.0,
+    "k_2": 150.0,
+    "k_3": 375.0,
+    "valve_omega_f": 6000.0,
+    "valve_bank": 1,
+    "valve_spool_input": 0,
+}
+#: Gains for the virtual rig (docs/rig.md): per algorithm, the fields that differ from its
+#: defaults (the four others: the tuning's gains.json, copied).
 RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
-    # NDO-ANC with the valve in its design (RIG_DESIGN), its spool placed at 6000 rad/s.
-    "ndo_anc": {
-        **RIG_DESIGN["ndo_anc"],
-        "k_1": 66.0,
-        "k_2": 150.0,
-        "k_3": 375.0,
-        "valve_omega_f": 6000.0,
-        # Set on the tuned gains, not tuned (docs/actuator.md, the map): the bank of spool
-        # models at 0.125-5.7x the declared valve, and the NDO and the delay predictor on the
-        # step's command. Together: on the map's declared half, truth and double (30-500 Hz,
-        # zeta 0.5-1, 4 references, draws 3000-3011) no run past 0.99 of a bound, none
-        # diverged, the lowest median mean error on every (case, reference).
-        "valve_bank": 1,
-        "valve_spool_input": 0,
-    },
+    # NDO-ANC: its defaults with the rig's valve declared. The lag bank covers the valve
+    # (docs/design.md, "The lag bank"); the declared one is what it is checked against.
+    "ndo_anc": {"valve_omega": RIG_VALVE.valve_omega, "valve_zeta": RIG_VALVE.valve_zeta},
     # ANC: the least-excess gains of the budget (none inside every bound on the training
     # draws); on the test draws they reach a bound on arctan_sine only.
     "anc": {"k_1": 1.03125, "k_2": 46.875, "k_3": 281.5, "a_1": 0.04},
@@ -704,6 +715,12 @@ RIG_GAIN_CHANGES: dict[str, dict[str, float]] = {
     "smc": {"lam": 50.0, "k_s": 2062.5, "eta": 140.0},
     "pid": {"k_p": 200.0, "k_i": 0.537109375, "k_d": 0.8},
 }
+
+
+def valve_design_gains() -> NDOANCGains:
+    """NDO-ANC's set with the valve in its design (:data:`VALVE_DESIGN`), the rig's valve
+    declared."""
+    return NDOANCGains().replace(**VALVE_DESIGN)
 
 
 def rig_gains(algorithm: str) -> Any:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..control import kernel as control_kernel
 from ..control import make_controller
-from ..control.backstepping import Backstepping
+from ..control.backstepping import LAG_BANK_HZ, Backstepping
 from ..control.excitation import Excitation
 from ..control.gains import BOUND_NAMES, GAINS
 from ..control.step_range import check_step
@@ -293,10 +293,12 @@ class ControllerSlave(EhssSlave):
             self._warn_shaped(shaped, current_time)
         law = getattr(controller, "law", controller)  # under a velocity estimate
         if isinstance(law, Backstepping):
+            # With a valve declared its lag is expected: only a misfit is reported.
             if not self.lag_warned and law.lag_mode():
                 self.lag_warned = True
-                self._warn_lag(current_time, law)
-            if self.lag_warned and not self.lag_bank_warned:
+                if law.declared_hz <= 0.0:
+                    self._warn_lag(current_time, law)
+            if self.lag_warned and not self.lag_bank_warned and law.declared_hz <= 0.0:
                 f_hz = law.lag_bank_model()
                 if f_hz:
                     self.lag_bank_warned = True
@@ -307,6 +309,9 @@ class ControllerSlave(EhssSlave):
                 if factor:
                     self.valve_warned = True
                     self._warn_valve(current_time, law, factor)
+                elif law.declared_unseen(current_time - self.start_time):
+                    self.valve_warned = True
+                    self._warn_unseen(current_time, law)
         if not isfinite(u):
             self.log_error(f"controller: command u = {u!r} at t = {current_time:g} s is not finite")
             return False
@@ -344,45 +349,67 @@ class ControllerSlave(EhssSlave):
                 )
 
     def _warn_lag(self, t: float, c: Backstepping) -> None:
-        """Once: the law ``c`` found a valve lag it does not model and took its lag mode."""
+        """Once, with no valve declared: the law found a valve lag and took its lag mode."""
         g = c.gains
-        declared = (
-            f"a {g.valve_omega / (2 * math.pi):.4g} Hz valve" if g.valve_omega > 0 else "none"
+        then = (
+            "output mode = 2: a bank of spool models compensates the valve, the step gains "
+            "lowered and the reference corrected for them"
+            if c.lag_bank
+            else "output mode = 1: no gain correction, step gains halved"
         )
         self.log_warning(
             f"controller: at t = {t:g} s the plant answered the command later than within "
-            f"a sample, as a servo valve slower than the one the law models would "
-            f"(valve-gain estimate r_hat = {c.internals()['r_hat']:.3g} < ndo_anc.lag_detect "
-            f"= {g.lag_detect:g}; declared valve: {declared}). {c.name} switched to its lag "
-            f"mode for the rest of the run (output mode = 1: no gain correction, step gains "
-            f"halved; with no valve declared mode = 2: a bank of spool models compensates "
-            f"the valve, the reference corrected for the lower gains). Check "
-            f"ndo_anc.valve_omega and ndo_anc.valve_zeta against the real valve's datasheet "
-            f"(docs/actuator.md)"
+            f"a sample, as a servo valve would (valve-gain estimate r_hat = "
+            f"{c.internals()['r_hat']:.3g} < ndo_anc.lag_detect = {g.lag_detect:g}; no valve "
+            f"declared). {c.name} switched to its lag mode for the rest of the run ({then}). "
+            f"If the real valve is known, declare it (ndo_anc.valve_omega, "
+            f"ndo_anc.valve_zeta; docs/actuator.md)"
         )
 
     def _warn_lag_bank(self, t: float, c: Backstepping, f_hz: float) -> None:
         """Once: with no valve declared, the law's lag bank names the valve it sees."""
         self.log_warning(
             f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
-            f"valve of about {f_hz:.3g} Hz would: {c.name}'s bank of spool models around a "
-            f"generic valve acts with that model and compensates it, with lower step gains "
-            f"(output mode = 2). If the real valve is known, declare it "
-            f"(ndo_anc.valve_omega, ndo_anc.valve_zeta; docs/actuator.md)"
+            f"valve of about {f_hz:.3g} Hz would: {c.name}'s bank of spool models acts with "
+            f"that model and compensates it, with lower step gains (output mode = 2). If "
+            f"the real valve is known, declare it (ndo_anc.valve_omega, ndo_anc.valve_zeta): "
+            f"the bank is then checked against it (docs/actuator.md)"
+        )
+
+    def _warn_unseen(self, t: float, law: Backstepping) -> None:
+        """Once: a declared valve the plant's answers do not show (much faster, or none)."""
+        self.log_warning(
+            f"controller: at t = {t:g} s the plant has answered every command within the "
+            f"sample (valve-gain estimate r_hat >= ndo_anc.lag_detect = "
+            f"{law.gains.lag_detect:g}), faster than the declared "
+            f"{law.declared_hz:.4g} Hz valve would: the real valve is much faster than "
+            f"declared, or the plant has none. {law.name} keeps its design for a valve that "
+            f"settles within the sample (output mode = 0) and starts its bank of spool "
+            f"models if a lag shows. Check ndo_anc.valve_omega against the real valve's "
+            f"datasheet (docs/actuator.md)"
         )
 
     def _warn_valve(self, t: float, law: Backstepping, factor: float) -> None:
         """Once: the valve bank acts with a model 2x or further off the declared valve."""
-        g = law.gains
         side = "faster" if factor > 1.0 else "slower"
-        low, high = min(law.valve.factors), max(law.valve.factors)
+        if law.lag_bank:
+            acting = (
+                f"the bank of spool models ({LAG_BANK_HZ * min(law.valve.factors):.3g}-"
+                f"{LAG_BANK_HZ * max(law.valve.factors):.3g} Hz) acts with its "
+                f"{factor * law.declared_hz:.3g} Hz model"
+            )
+        else:
+            low, high = min(law.valve.factors), max(law.valve.factors)
+            acting = (
+                f"the bank of spool models ({low:.2g}-{high:.2g}x) acts with its "
+                f"{factor:.3g}x model"
+            )
         self.log_warning(
             f"controller: at t = {t:g} s the plant's pressure answers the command as a servo "
-            f"valve {side} than the declared one ({g.valve_omega / (2 * math.pi):.4g} Hz) "
-            f"would: the bank of spool models ({low:.2g}-{high:.2g}x) acts with its "
-            f"{factor:.3g}x model, and the real valve may be about {factor:.3g}x the declared "
-            f"one or further off. Check ndo_anc.valve_omega and ndo_anc.valve_zeta against "
-            f"the real valve's datasheet (docs/actuator.md)"
+            f"valve {side} than the declared one ({law.declared_hz:.4g} Hz) would: {acting}, "
+            f"and the real valve may be about {factor:.3g}x the declared one or further off. "
+            f"Check ndo_anc.valve_omega and ndo_anc.valve_zeta against the real valve's "
+            f"datasheet (docs/actuator.md)"
         )
 
     # --------------------------------------------- compiled steps (fast_step.py)

@@ -14,14 +14,16 @@ rating c_p, valve input range c_u) make a scenario of :mod:`.tuning`:
   inverse dynamics of :func:`ehss_fmu.model.plant.inverse_dynamics`);
 - where the set has a servo valve, every controller's tuning starts from its rig set
   (:data:`~ehss_fmu.control.gains.RIG_GAIN_CHANGES`, tuned on a plant with a servo valve),
-  NDO-ANC with the set's valve declared (``valve_omega``, ``valve_zeta``; the single
-  compensator, ``valve_bank = 0``) and its compensator target ``valve_omega_f`` searched
-  after k_3; without one, from the defaults. NDO-ANC's NDO and delay predictor take the
-  spool estimate's mean (``valve_spool_input = 1``) where omega_v h < :data:`SPOOL_INPUT_BELOW`,
-  the step's command where the valve settles within about a sample: on the small fast
-  example (omega_v h = 1.64) the spool mean cost NDO-ANC 4.7x its training cost (0.0526
-  against 0.0112 with the command, the same gains), on the large cylinder (0.50) the
-  command put 13 of its 24 training runs past a bound (its tuned gains).
+  NDO-ANC from its valve design (:data:`~ehss_fmu.control.gains.VALVE_DESIGN`, the valve
+  inverted, no valve-gain estimate) with the set's valve declared (``valve_omega``,
+  ``valve_zeta``; the single compensator, ``valve_bank = 0``) and its compensator target
+  ``valve_omega_f`` searched after k_3; without one, from the defaults. NDO-ANC's NDO and
+  delay predictor take the spool estimate's mean (``valve_spool_input = 1``) where
+  omega_v h < :data:`SPOOL_INPUT_BELOW`, the step's command where the valve settles within
+  about a sample: on the small fast example (omega_v h = 1.64) the spool mean cost NDO-ANC
+  4.7x its training cost (0.0526 against 0.0112 with the command, the same gains), on the
+  large cylinder (0.50) the command put 13 of its 24 training runs past a bound (its tuned
+  gains).
 
 :data:`EXAMPLES` are two actuators unlike the paper's, for trying the path end to end
 (``ssp/plant_<name>.ssv``, generated from them).
@@ -43,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..control.factory import default_gains
-from ..control.gains import ALGORITHMS, RIG_GAIN_CHANGES, Bounds
+from ..control.gains import ALGORITHMS, RIG_GAIN_CHANGES, VALVE_DESIGN, Bounds
 from ..cosim.master import MasterError, read_parameter_file, run_ssp
 from ..experiment import STEP_SIZE
 from ..fmi.build import ensure_built
@@ -234,6 +236,7 @@ def machine_scenario(
     extra: dict[str, dict[str, str]] = {}
     if model.valve.valve_omega > 0.0:  # start from the rig's sets: tuned with a servo valve
         design = {alg: dict(RIG_GAIN_CHANGES.get(alg, {})) for alg in ALGORITHMS}
+        design["ndo_anc"] = dict(VALVE_DESIGN)
         # The identified valve is known to a few per cent (its interval): the declared
         # model alone, not the rig set's bank for a valve known to 2x. The NDO on the
         # spool estimate for a valve slower than the sample rate, on the step's command
