@@ -265,6 +265,37 @@ def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
     np.testing.assert_allclose(runs[0]["plant.y"], runs[1]["plant.y"], rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize(("f_hz", "reference"), [(300.0, "sine"), (64.0, "multisine")])
+def test_the_lag_mode_holds_a_tight_pressure_bound(
+    controller_kernel, f_hz: float, reference: str
+) -> None:
+    """c_p at 1.5x what the reference needs on the ideal-valve plant (the constraint grid's
+    case) with an unknown valve in the plant: p_L stays inside, compiled and Python alike.
+    With the pressure barrier's correction on the last miss alone (not the minmod of the
+    last two) p_L grew to 14x (300 Hz, sine) and 11x (64 Hz, multisine) c_p."""
+    import dataclasses
+
+    from ehss_fmu.control import kernel
+    from ehss_fmu.loop import _bounded_run, paper_plant, reference_needs, tightened
+    from ehss_fmu.model.params import ValveParams
+
+    ideal = paper_plant(0)
+    bounds = tightened(reference_needs(reference, ideal, "jacobi", 1.0), "c_p", 1.5)
+    plant = dataclasses.replace(ideal, valve=ValveParams(2 * math.pi * f_hz, 0.7))
+    runs = []
+    previous = kernel.enabled()
+    try:
+        for on in (True, False):
+            kernel.set_enabled(on)
+            runs.append(_bounded_run("ndo_anc", reference, plant, "jacobi", bounds, 1.0))
+    finally:
+        kernel.set_enabled(previous)
+    for run, margins in runs:
+        assert run.error is None and margins["p_L"] <= 0.99, margins
+        assert run["controller.mode"][-1] == 2.0
+    np.testing.assert_allclose(runs[0][0]["plant.p_L"], runs[1][0]["plant.p_L"], rtol=1e-9)
+
+
 @pytest.mark.parametrize(("f_hz", "seen"), [(300.0, ""), (64.0, "about 60 Hz")])
 def test_the_lag_mode_through_the_fmus_warns_and_shows_mode_2(
     fmu_dir, monkeypatch, f_hz: float, seen: str

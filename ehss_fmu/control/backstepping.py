@@ -1020,6 +1020,13 @@ class Backstepping(Controller):
                     under = max(last, x3_error, 0.0)
                     margin_hi = self.miss_margin * over / self.h * move
                     margin_lo = self.miss_margin * under / self.h * move
+                # In the lag mode the correction is the minmod of the last two misses: the
+                # lag the predictor lacks makes the miss alternate with the command, and a
+                # correction that follows it clamps every other sample (a period-2 mode
+                # that grows where the band is narrow against g_3 h; docs/design.md).
+                correction = x3_error
+                if self._last["mode"] != 0.0:
+                    correction = minmod(x3_error, self._x3_error_last)
                 u = self._barrier(
                     2,
                     x3,
@@ -1027,7 +1034,7 @@ class Backstepping(Controller):
                     u,
                     g_pos,
                     g_neg,
-                    x3_error,
+                    correction,
                     lead,
                     lag,
                     predictor_gap / self.h,

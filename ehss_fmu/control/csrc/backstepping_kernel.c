@@ -671,7 +671,12 @@ double ehss_ctrl_step(const double *c, double *s)
                 margin_hi = c[C_MISS_MARGIN] * over / h * move;
                 margin_lo = c[C_MISS_MARGIN] * under / h * move;
             }
-            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, x3_error, lead, lag, predictor_gap / h,
+            /* in the lag mode the correction is the minmod of the last two misses (the
+               Python step's comment) */
+            double correction = x3_error;
+            if (s[S_MODE] != 0.0)
+                correction = minmod(x3_error, s[S_X3_ERROR_LAST]);
+            u = barrier(c, s, 2, x3, drift, u, g_pos, g_neg, correction, lead, lag, predictor_gap / h,
                         u_app, gain_error, uncertainty, margin_hi, margin_lo);
             double lam_u = c[C_LAM3], lo = -lam_u * m3[M_CA], hi = lam_u * m3[M_CB];
             u = u > hi ? hi : (u < lo ? lo : u);
