@@ -11,12 +11,10 @@ import numpy as np
 import pytest
 
 from ehss_fmu.control import blocks
-from ehss_fmu.control.gains import VALVE_DESIGN, NDOANCGains, rig_gains, valve_design_gains
+from ehss_fmu.control.gains import NDOANCGains, rig_gains, valve_design_gains
 from ehss_fmu.study import actuator
+from ehss_fmu.study.actuator import VALVE_DESIGN_CHANGES as BANK
 from ehss_fmu.study.actuator import Case, run_case
-
-#: The valve design's fields on top of the map's declared model (which sets the valve).
-BANK = tuple((k, v) for k, v in VALVE_DESIGN.items() if k not in ("valve_omega", "valve_zeta"))
 
 
 @contextlib.contextmanager

@@ -26,13 +26,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ehss_fmu.control.gains import VALVE_DESIGN
 from ehss_fmu.markdown import markdown_table
 from ehss_fmu.study import engine
-from ehss_fmu.study.actuator import cases, cut_cell, parse_changes, run_case
+from ehss_fmu.study.actuator import VALVE_DESIGN_CHANGES, cases, cut_cell, parse_changes, run_case
 
 #: The valve design's fields on top of the map's declared model (which sets the valve).
-DESIGN = [f"{k}={v}" for k, v in VALVE_DESIGN.items() if k not in ("valve_omega", "valve_zeta")]
+DESIGN = [f"{k}={v}" for k, v in VALVE_DESIGN_CHANGES]
 #: (declared model, real valves [Hz], {variant: NDO-ANC changes}).
 VARIANTS = {
     "half": (

@@ -17,9 +17,8 @@ from __future__ import annotations
 import math
 import sys
 
-from ehss_fmu.control.gains import VALVE_DESIGN
 from ehss_fmu.markdown import markdown_table
-from ehss_fmu.study.actuator import Case, cut_cell, run_case
+from ehss_fmu.study.actuator import VALVE_DESIGN_CHANGES, Case, cut_cell, run_case
 
 #: Declared omega over the real one: the real valve 8x, 5.7x (the bank's fastest model),
 #: 4x and 3x faster, 3x, 4x, 6x and 8x slower.
@@ -30,9 +29,7 @@ SEEDS = (3000, 3001)
 #: Each design's fields on top of the rig set (the declared valve set per run).
 DESIGNS = {
     "the rig set (lag bank)": (),
-    "the valve design (declared valve's bank)": tuple(
-        (k, v) for k, v in VALVE_DESIGN.items() if k not in ("valve_omega", "valve_zeta")
-    ),
+    "the valve design (declared valve's bank)": VALVE_DESIGN_CHANGES,
 }
 
 

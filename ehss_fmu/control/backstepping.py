@@ -257,8 +257,13 @@ LAG_FF_FLOOR = 1.0
 LAG_FF_DELAY = 0.1
 
 
-def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
-    """The lag bank's spool models around the generic valve, at rest (module docstring).
+def valve_bank(
+    omega_v: float, zeta_v: float, omega_f: float, zeta_f: float, h: float,
+    factors: tuple[float, ...], model: Any, sample_delay: int,
+) -> ValveModelBank:  # fmt: skip
+    """A bank of spool models at ``factors`` x the valve (omega_v [rad/s], zeta_v [1]),
+    each compensated towards the lag (omega_f [rad/s], zeta_f [1]), at rest, on the
+    VALVE_BANK_* design constants: the valve design's bank and the lag bank alike.
 
     Parameters
     ----------
@@ -270,16 +275,27 @@ def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
         Samples between computing u and its application.
     """
     return ValveModelBank(
+        omega_v, zeta_v, omega_f, zeta_f, h, factors, model, sample_delay,
+        start=VALVE_BANK_START, tau=VALVE_BANK_TAU, kappa=VALVE_BANK_KAPPA,
+        hysteresis=VALVE_BANK_HYSTERESIS, warmup=VALVE_BANK_WARMUP, far=VALVE_BANK_FAR,
+    )  # fmt: skip
+
+
+def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
+    """The lag bank's spool models around the generic valve, at rest (module docstring;
+    the parameters as :func:`valve_bank`'s)."""
+    return valve_bank(
         2.0 * math.pi * LAG_BANK_HZ, LAG_BANK_ZETA, LAG_BANK_OMEGA_F, LAG_BANK_ZETA_F, h,
-        LAG_BANK_FACTORS, model, sample_delay, start=VALVE_BANK_START, tau=VALVE_BANK_TAU,
-        kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS, warmup=VALVE_BANK_WARMUP,
-        far=VALVE_BANK_FAR,
+        LAG_BANK_FACTORS, model, sample_delay,
     )  # fmt: skip
 
 
 _MODE = KERNEL_STATE.index("mode")
 _EST3 = KERNEL_STATE.index("est3")
 _NDO_DECAY3 = KERNEL_CONSTANTS.index("ndo_decay3")
+#: valve_misfit's factor 2 on the lag bank's grid, to within half a step [octaves].
+_LAG_FAR = math.log2(VALVE_BANK_FAR) - LAG_BANK_STEP / 2.0
+_LAG_K = tuple(KERNEL_CONSTANTS.index(f"lag_k{i}") for i in (1, 2, 3))
 _RING_AT = KERNEL_STATE.index("ring_at")
 _RING0 = KERNEL_STATE.index("ring0")
 _IN_Y, _IN_V, _IN_P, _IN_R0, _IN_R1, _IN_R2, _IN_R3 = range(IN_Y, IN_Y + 7)
@@ -488,11 +504,9 @@ class Backstepping(Controller):
         if self.declared_hz > 0.0 and not lag_design:
             assert isinstance(g, NDOANCGains)
             if g.valve_bank:
-                self.valve = ValveModelBank(
+                self.valve = valve_bank(
                     g.valve_omega, g.valve_zeta, g.valve_omega_f, g.valve_zeta_f, h,
-                    VALVE_BANK_FACTORS, self.model, self.sample_delay, start=VALVE_BANK_START,
-                    tau=VALVE_BANK_TAU, kappa=VALVE_BANK_KAPPA, hysteresis=VALVE_BANK_HYSTERESIS,
-                    warmup=VALVE_BANK_WARMUP, far=VALVE_BANK_FAR,
+                    VALVE_BANK_FACTORS, self.model, self.sample_delay,
                 )  # fmt: skip
             else:
                 self.valve = ValveCompensator(
@@ -1141,15 +1155,15 @@ class Backstepping(Controller):
 
     def _lag_bank_gains(self, bank: ValveModelBank) -> None:
         """The step gains' shares for the lag bank's acting model (LAG_BANK_SHARES)."""
-        f_hz = bank.factor * LAG_BANK_HZ
+        f_hz = bank.factor * LAG_BANK_HZ  # the acting model [Hz]
         shares = next(values for below, values in LAG_BANK_SHARES if f_hz < below)
         if shares != self._lag_shares:
             g = self.gains
             self._lag_shares = shares
             self._lag_k = tuple(a * k for a, k in zip(shares, (g.k_1, g.k_2, g.k_3), strict=True))
             if self._compiled:
-                for name, k in zip(("lag_k1", "lag_k2", "lag_k3"), self._lag_k, strict=True):
-                    self._kconst[KERNEL_CONSTANTS.index(name)] = k
+                for index, k in zip(_LAG_K, self._lag_k, strict=True):
+                    self._kconst[index] = k
 
     def lag_bank_model(self) -> float:
         """The lag bank's acting model [Hz] once it has scored its models for
@@ -1157,14 +1171,18 @@ class Backstepping(Controller):
         bank = self.valve
         if not self.lag_bank or bank.samples * self.h < VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME:
             return 0.0
-        return bank.factor * LAG_BANK_HZ
+        return self._lag_model_hz()
+
+    def _lag_model_hz(self) -> float:
+        """The lag bank's acting model [Hz]."""
+        return self.valve.factor * LAG_BANK_HZ
 
     def declared_unseen(self, elapsed: float) -> bool:
         """Whether a valve is declared to the lag design and ``elapsed`` [s] into the run
         (at least VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME) the lag mode has not latched:
         the plant has answered every command within the sample, as a valve much faster than
         the declared one (or none) would."""
-        if not (self._lag_bank_due and self.declared_hz > 0.0):
+        if self.lag_bank or not (self._lag_bank_due and self.declared_hz > 0.0):
             return False
         return elapsed >= VALVE_BANK_WARMUP + VALVE_BANK_EDGE_TIME and not self.lag_mode()
 
@@ -1182,11 +1200,12 @@ class Backstepping(Controller):
         bank = self.valve
         if self.lag_bank:
             ratio = self.lag_bank_model() / self.declared_hz if self.declared_hz > 0.0 else 0.0
-            far = math.log2(VALVE_BANK_FAR) - LAG_BANK_STEP / 2.0
-            # Its fastest (slowest) model stands for that valve or a faster (slower) one.
-            edge = bank.factor == max(bank.factors) and ratio < 1.0
-            edge = edge or (bank.factor == min(bank.factors) and ratio > 1.0)
-            return ratio if ratio > 0.0 and not edge and abs(math.log2(ratio)) >= far else 0.0
+            if ratio <= 0.0 or abs(math.log2(ratio)) < _LAG_FAR:
+                return 0.0
+            # Its fastest (slowest) model, LAG_BANK_FACTORS ascending, stands for that valve
+            # or a faster (slower) one.
+            top = bank.active == len(bank.factors) - 1
+            return 0.0 if (top and ratio < 1.0) or (bank.active == 0 and ratio > 1.0) else ratio
         if not self.bank or bank.edge_samples * self.h < VALVE_BANK_EDGE_TIME:
             return 0.0
         return bank.factor
@@ -1198,7 +1217,7 @@ class Backstepping(Controller):
         if self.valve is None or (self.lag_bank and self.declared_hz <= 0.0):
             return 0.0
         if self.lag_bank:
-            return self.valve.factor * LAG_BANK_HZ / self.declared_hz
+            return self._lag_model_hz() / self.declared_hz
         return self.valve.factor if self.bank else 1.0
 
     def lag_mode(self) -> bool:

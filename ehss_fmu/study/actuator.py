@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..control.factory import default_gains, make_controller
-from ..control.gains import ALGORITHMS, NDOANCGains, rig_gains
+from ..control.gains import ALGORITHMS, VALVE_DESIGN, NDOANCGains, rig_gains
 from ..loop import simulate
 from ..markdown import markdown_table
 from ..model.params import ValveParams
@@ -60,6 +60,11 @@ ZETAS: tuple[float, ...] = (0.5, 0.7, 1.0)
 #: What the controllers are told about the valve (module docstring).
 DECLARED: tuple[str, ...] = ("nothing", "truth", "half", "double")
 _DECLARED_FACTOR = {"truth": 1.0, "half": 0.5, "double": 2.0}
+#: NDO-ANC's valve design (``VALVE_DESIGN``) as a case's changes: its fields but the valve,
+#: which the declared model sets (the valve design on the map, in the tools and tests).
+VALVE_DESIGN_CHANGES: tuple[tuple[str, Any], ...] = tuple(
+    (k, v) for k, v in VALVE_DESIGN.items() if k not in ("valve_omega", "valve_zeta")
+)
 #: A run is stopped, and counted as diverged, once a state is this far past its bound.
 STOP_BEYOND = 1.5
 #: Default draws: held out from every tuning's training and test draws.
