@@ -296,6 +296,37 @@ def test_the_lag_mode_holds_a_tight_pressure_bound(
     np.testing.assert_allclose(runs[0][0]["plant.p_L"], runs[1][0]["plant.p_L"], rtol=1e-9)
 
 
+@pytest.mark.parametrize(("f_hz", "seed"), [(120.0, 1), (300.0, 1), (64.0, 0)])
+def test_the_lag_mode_holds_a_tight_velocity_bound(
+    controller_kernel, f_hz: float, seed: int
+) -> None:
+    """c_v at 1.05x what ``sine`` needs on the ideal-valve plant with an unknown valve in the
+    plant: v stays inside, compiled and Python alike. With the velocity barrier at its full
+    rate in the lag mode v cycled at about 112 Hz to 1.19 (120 Hz), 1.07 (300 Hz) and 1.06
+    (64 Hz) of c_v while the velocity demand saturated."""
+    import dataclasses
+
+    from ehss_fmu.control import kernel
+    from ehss_fmu.loop import _bounded_run, paper_plant, reference_needs, tightened
+    from ehss_fmu.model.params import ValveParams
+
+    ideal = paper_plant(seed)
+    bounds = tightened(reference_needs("sine", ideal, "jacobi", 1.0), "c_v", 1.05)
+    plant = dataclasses.replace(ideal, valve=ValveParams(2 * math.pi * f_hz, 0.7))
+    runs = []
+    previous = kernel.enabled()
+    try:
+        for on in (True, False):
+            kernel.set_enabled(on)
+            runs.append(_bounded_run("ndo_anc", "sine", plant, "jacobi", bounds, 1.0))
+    finally:
+        kernel.set_enabled(previous)
+    for run, margins in runs:
+        assert run.error is None and margins["v"] <= 0.99, margins
+        assert run["controller.mode"][-1] == 2.0
+    np.testing.assert_allclose(runs[0][0]["plant.v"], runs[1][0]["plant.v"], rtol=1e-9)
+
+
 @pytest.mark.parametrize(("f_hz", "seen"), [(300.0, ""), (64.0, "about 60 Hz")])
 def test_the_lag_mode_through_the_fmus_warns_and_shows_mode_2(
     fmu_dir, monkeypatch, f_hz: float, seen: str

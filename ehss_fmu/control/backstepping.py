@@ -94,17 +94,22 @@ mode (the internal ``mode`` = 1, for good): r = 1 (no gain correction) and the s
 k_i scaled by SAFE_SCALE.
 
 The lag bank (the lag mode on a constrained law; docs/design.md, "The lag bank"): at the
-latch the law starts a :class:`~.blocks.ValveModelBank` around a
-generic valve (LAG_BANK_HZ, LAG_BANK_ZETA, compensated towards LAG_BANK_OMEGA_F), its
-models having followed the last LAG_RING commands from rest. From then on the bank
-commands, as a declared one with ``valve_spool_input = 0`` would, and the step gains take
-the shares LAG_BANK_SHARES of k_1, k_2, k_3 by the acting model (the internal ``mode`` =
-2). The step-3 NDO, which has read the lag as a disturbance until the latch, is zeroed and
-held at 0 (its decay set to 1) over the VALVE_BANK_WARMUP / h samples after it, while
-the bank still acts with its fastest model; without it a 5 mm start-up step drove v to
-1.06-1.23 of a tight c_v on 200-30 Hz valves. With lowered gains the position runs ahead
-of the reference by about c r'' (c of the order of 1e-5 s^2 on arctan_sine's flanks);
-from the sample after the latch the law tracks (r + c r'', r' + c r''', r'', r''')
+latch the law starts a :class:`~.blocks.ValveModelBank` around a generic valve
+(LAG_BANK_HZ, LAG_BANK_ZETA, compensated towards LAG_BANK_OMEGA_F), its models having
+followed the last LAG_RING commands from rest. From then on the bank commands, as a
+declared one with ``valve_spool_input = 0`` would, and the step gains take the shares
+LAG_BANK_SHARES of k_1, k_2, k_3 by the acting model (the internal ``mode`` = 2). The
+step-3 NDO, which has read the lag as a disturbance until the latch, is zeroed and held at
+0 (its decay set to 1) over the VALVE_BANK_WARMUP / h samples after it, while the bank
+still acts with its fastest model; without it a 5 mm start-up step drove v to 1.06-1.23 of
+a tight c_v on 200-30 Hz valves. The velocity barrier's rate becomes rho_2
+max(LAG_RHO2_FLOOR, 1 / (1 + (G / LAG_RHO2_SHARE)^2)), G = b_3 h / b_2 the share of the
+velocity band b_2 that the pressure band b_3 moves v in one sample (each band's narrower
+side): its one-sample prediction assumes x_3 follows its demand within the sample, which
+under the lag it does about 3 ms late, and where G is large (a tight c_v) the barrier's
+full rate drove v round a limit cycle to 1.07-1.19 of c_v. With lowered gains the position
+runs ahead of the reference by about c r'' (c of the order of 1e-5 s^2 on arctan_sine's
+flanks); from the sample after the latch the law tracks (r + c r'', r' + c r''', r'', r''')
 instead, c starting at LAG_FF_START and adapted from LAG_FF_DELAY after the latch so that
 the error keeps no share along r'':
 c <- clip(c - gamma h (y - r) r'' / (m + eps), LAG_FF_RANGE), m the mean of r''^2 over
@@ -245,6 +250,11 @@ LAG_BANK_FACTORS = tuple(2.0 ** (k * LAG_BANK_STEP) for k in range(-8, 7))
 #: The step gains' shares of (k_1, k_2, k_3) with the lag bank, by the acting model's
 #: natural frequency: below the first bound [Hz], else below the second.
 LAG_BANK_SHARES = ((80.0, (0.5, 0.35, 0.35)), (math.inf, (0.5, 0.5, 0.3)))
+#: The velocity barrier's rate with the lag bank (module docstring): rho_2 times
+#: max(LAG_RHO2_FLOOR, 1 / (1 + (G / LAG_RHO2_SHARE)^2)), G the share of the velocity band
+#: that the whole pressure band moves v in one sample [1].
+LAG_RHO2_SHARE = 0.5
+LAG_RHO2_FLOOR = 0.2
 #: The lag mode's reference correction with nothing declared (module docstring): c at the
 #: latch [s^2], its range [s^2], the adaptation's gain [1/s], the time of the mean of r''^2
 #: it normalises by [s], that mean's floor [m^2/s^4], and its start after the latch [s]
@@ -293,6 +303,7 @@ def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
 _MODE = KERNEL_STATE.index("mode")
 _EST3 = KERNEL_STATE.index("est3")
 _NDO_DECAY3 = KERNEL_CONSTANTS.index("ndo_decay3")
+_RHO2 = KERNEL_CONSTANTS.index("rho2")
 #: valve_misfit's factor 2 on the lag bank's grid, to within half a step [octaves].
 _LAG_FAR = math.log2(VALVE_BANK_FAR) - LAG_BANK_STEP / 2.0
 _LAG_K = tuple(KERNEL_CONSTANTS.index(f"lag_k{i}") for i in (1, 2, 3))
@@ -425,6 +436,9 @@ class Backstepping(Controller):
             # The pressure move over a sample [unit of x3] from which the delay's share of
             # the lead counts in full: lead_move times half the pressure band.
             self.move_scale = gains.lead_move * (0.5 * (self._band[2][1] - self._band[2][0]))
+            self._rho_free = self.rho  # the barriers' rates without the lag bank
+            if getattr(self, "lag_bank", False):
+                self.rho = self._lag_rho()
         else:
             self.maps = tuple(IdentityMap(c) for c in uppers)
             self.lams = (1.0, 1.0, 1.0)
@@ -437,6 +451,7 @@ class Backstepping(Controller):
             self.lead_trust = 0.0
             self.move_scale = 0.0
             self.ndo_lag_gain = 0.0
+            self._rho_free = self.rho
         self.u_range = (-lowers[3], uppers[3])
         # The compensated command's range: that of the step's own command.
         if self.constrained:
@@ -516,6 +531,7 @@ class Backstepping(Controller):
             self.bank = bool(g.valve_bank)
         # The lag bank (module docstring): due once the lag mode latches.
         self.lag_bank = False
+        self.rho = self._rho_free
         self._lag_bank_due = lag_design
         self._ndo_hold = 0  # samples the step-3 NDO stays held at 0 after the latch
         self._lag_shares = (SAFE_SCALE,) * 3
@@ -1131,6 +1147,9 @@ class Backstepping(Controller):
             bank.follow(u)
         self.valve, self.lag_bank, self.valve_input = bank, True, False
         self._lag_bank_gains(bank)
+        self.rho = self._lag_rho()
+        if self._compiled:
+            self._kconst[_RHO2] = self.rho[1]
         # The step-3 NDO read the lag as a disturbance: forget it, and hold it at 0 while
         # the bank warms up on its fastest model (module docstring).
         self._hold_ndo3(True)
@@ -1140,6 +1159,16 @@ class Backstepping(Controller):
         else:
             self._last["mode"] = 2.0
         return bank
+
+    def _lag_rho(self) -> tuple[float, float, float]:
+        """The barriers' rates with the lag bank: the velocity barrier's slowed where the
+        pressure band moves v by much of the velocity band in a sample (LAG_RHO2_SHARE,
+        LAG_RHO2_FLOOR; module docstring)."""
+        rho_1, rho_2, rho_3 = self._rho_free
+        (v_lo, v_hi), (x3_lo, x3_hi) = self._band[1], self._band[2]
+        share = min(x3_hi, -x3_lo) * self.h / min(v_hi, -v_lo)
+        slow = max(LAG_RHO2_FLOOR, 1.0 / (1.0 + (share / LAG_RHO2_SHARE) ** 2))
+        return (rho_1, rho_2 * slow, rho_3)
 
     def _hold_ndo3(self, hold: bool) -> None:
         """Zero the step-3 NDO's estimate and hold it (decay 1), or release it (its own
