@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -265,22 +266,21 @@ def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
     np.testing.assert_allclose(runs[0]["plant.y"], runs[1]["plant.y"], rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize(("f_hz", "reference"), [(300.0, "sine"), (64.0, "multisine")])
-def test_the_lag_mode_holds_a_tight_pressure_bound(
-    controller_kernel, f_hz: float, reference: str
-) -> None:
-    """c_p at 1.5x what the reference needs on the ideal-valve plant (the constraint grid's
-    case) with an unknown valve in the plant: p_L stays inside, compiled and Python alike.
-    With the pressure barrier's correction on the last miss alone (not the minmod of the
-    last two) p_L grew to 14x (300 Hz, sine) and 11x (64 Hz, multisine) c_p."""
+def tight_bound_runs(
+    reference: str, seed: int, f_hz: float, bound: str, factor: float
+) -> list[tuple[Any, dict[str, float]]]:
+    """NDO-ANC with ``bound`` at ``factor`` x what ``reference`` needs on the ideal-valve
+    plant ``seed`` (the constraint grid's case), a valve of ``f_hz`` [Hz], zeta 0.7 in the
+    plant, compiled and then Python: [(run, max|x|/c per state)] (1 s, Jacobi); every run
+    checked to end in the lag bank (mode 2) and the two to agree on every state."""
     import dataclasses
 
     from ehss_fmu.control import kernel
     from ehss_fmu.loop import _bounded_run, paper_plant, reference_needs, tightened
     from ehss_fmu.model.params import ValveParams
 
-    ideal = paper_plant(0)
-    bounds = tightened(reference_needs(reference, ideal, "jacobi", 1.0), "c_p", 1.5)
+    ideal = paper_plant(seed)
+    bounds = tightened(reference_needs(reference, ideal, "jacobi", 1.0), bound, factor)
     plant = dataclasses.replace(ideal, valve=ValveParams(2 * math.pi * f_hz, 0.7))
     runs = []
     previous = kernel.enabled()
@@ -290,10 +290,23 @@ def test_the_lag_mode_holds_a_tight_pressure_bound(
             runs.append(_bounded_run("ndo_anc", reference, plant, "jacobi", bounds, 1.0))
     finally:
         kernel.set_enabled(previous)
-    for run, margins in runs:
-        assert run.error is None and margins["p_L"] <= 0.99, margins
-        assert run["controller.mode"][-1] == 2.0
-    np.testing.assert_allclose(runs[0][0]["plant.p_L"], runs[1][0]["plant.p_L"], rtol=1e-9)
+    for run, _ in runs:
+        assert run.error is None and run["controller.mode"][-1] == 2.0
+    for state in ("plant.y", "plant.v", "plant.p_L"):
+        np.testing.assert_allclose(runs[0][0][state], runs[1][0][state], rtol=1e-9)
+    return runs
+
+
+@pytest.mark.parametrize(("f_hz", "reference"), [(300.0, "sine"), (64.0, "multisine")])
+def test_the_lag_mode_holds_a_tight_pressure_bound(
+    controller_kernel, f_hz: float, reference: str
+) -> None:
+    """c_p at 1.5x what the reference needs on the ideal-valve plant with an unknown valve
+    in the plant: p_L stays inside, compiled and Python alike. With the pressure barrier's
+    correction on the last miss alone (not the minmod of the last two) p_L grew to 14x
+    (300 Hz, sine) and 11x (64 Hz, multisine) c_p."""
+    for _, margins in tight_bound_runs(reference, 0, f_hz, "c_p", 1.5):
+        assert margins["p_L"] <= 0.99, margins
 
 
 @pytest.mark.parametrize(("f_hz", "seed"), [(120.0, 1), (300.0, 1), (64.0, 0)])
@@ -304,27 +317,20 @@ def test_the_lag_mode_holds_a_tight_velocity_bound(
     plant: v stays inside, compiled and Python alike. With the velocity barrier at its full
     rate in the lag mode v cycled at about 112 Hz to 1.19 (120 Hz), 1.07 (300 Hz) and 1.06
     (64 Hz) of c_v while the velocity demand saturated."""
-    import dataclasses
+    for _, margins in tight_bound_runs("sine", seed, f_hz, "c_v", 1.05):
+        assert margins["v"] <= 0.99, margins
 
-    from ehss_fmu.control import kernel
-    from ehss_fmu.loop import _bounded_run, paper_plant, reference_needs, tightened
-    from ehss_fmu.model.params import ValveParams
 
-    ideal = paper_plant(seed)
-    bounds = tightened(reference_needs("sine", ideal, "jacobi", 1.0), "c_v", 1.05)
-    plant = dataclasses.replace(ideal, valve=ValveParams(2 * math.pi * f_hz, 0.7))
-    runs = []
-    previous = kernel.enabled()
-    try:
-        for on in (True, False):
-            kernel.set_enabled(on)
-            runs.append(_bounded_run("ndo_anc", "sine", plant, "jacobi", bounds, 1.0))
-    finally:
-        kernel.set_enabled(previous)
-    for run, margins in runs:
-        assert run.error is None and margins["v"] <= 0.99, margins
-        assert run["controller.mode"][-1] == 2.0
-    np.testing.assert_allclose(runs[0][0]["plant.v"], runs[1][0]["plant.v"], rtol=1e-9)
+@pytest.mark.parametrize("f_hz", [30.0, 45.0])
+def test_the_lag_bank_caps_its_lead_where_the_input_bound_is_tight(
+    controller_kernel, f_hz: float
+) -> None:
+    """All four bounds at 3x what ``sine`` needs on the ideal-valve plant with a slow valve
+    in the plant: every state stays inside, compiled and Python alike. With the slow
+    models' full lead (k_r 17-32) the command clipped into +-c_u bang-bang and p_L
+    limit-cycled at 4.4x (30 Hz) and 3.7x (45 Hz) c_p."""
+    for _, margins in tight_bound_runs("sine", 0, f_hz, "all", 3.0):
+        assert max(margins.values()) <= 0.99, margins
 
 
 @pytest.mark.parametrize(("f_hz", "seen"), [(300.0, ""), (64.0, "about 60 Hz")])

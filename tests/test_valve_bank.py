@@ -243,3 +243,31 @@ def test_a_declared_valve_far_above_the_sample_rate_is_the_fastest_modelled() ->
     change = (*BANK, ("valve_omega", 2.0 * math.pi * 5000.0))
     row = run_case(Case("ndo_anc", "sine", 3000, 0.0, 0.7, "truth", change))
     assert not row["diverged"] and row["worst"] < 1.0
+
+
+def test_the_lag_banks_lead_cap_holds_k_r_and_keeps_the_spool_estimates() -> None:
+    """cap_lead(k) leaves every model's lead gain at most k, the capped ones at k to the
+    bisection's resolution, every spool estimate as it was; cap_lead(inf) restores the
+    designed models."""
+    import math
+
+    from ehss_fmu.control.backstepping import lag_bank
+    from ehss_fmu.control.nominal import NominalModel
+    from ehss_fmu.model.params import PlantParams
+
+    bank = lag_bank(1e-3, NominalModel(PlantParams()), 1)
+    designed = [m.k_r for m in bank.models]
+    rng = np.random.default_rng(1)
+    for u in rng.uniform(-1.0, 1.0, 30):
+        bank.follow(float(u))
+    states = [(m.xi, m.rate, m.mean) for m in bank.models]
+    assert max(designed) > 10.0  # the slow models' lead is strong (k_r 17-32 at 30-42 Hz)
+    bank.cap_lead(4.0)
+    for k_design, m, state in zip(designed, bank.models, states, strict=True):
+        assert (m.xi, m.rate, m.mean) == state
+        if k_design > 4.0:
+            assert m.k_r == pytest.approx(4.0, rel=1e-6) and m.k_r <= 4.0
+        else:
+            assert m.k_r == k_design
+    bank.cap_lead(math.inf)
+    assert [m.k_r for m in bank.models] == designed

@@ -107,7 +107,17 @@ max(LAG_RHO2_FLOOR, 1 / (1 + (G / LAG_RHO2_SHARE)^2)), G = b_3 h / b_2 the share
 velocity band b_2 that the pressure band b_3 moves v in one sample (each band's narrower
 side): its one-sample prediction assumes x_3 follows its demand within the sample, which
 under the lag it does about 3 ms late, and where G is large (a tight c_v) the barrier's
-full rate drove v round a limit cycle to 1.07-1.19 of c_v. With lowered gains the position
+full rate drove v round a limit cycle to 1.07-1.19 of c_v. Where one volt moves x_3 by
+more than LAG_BANK_NARROW pressure bands in a sample (G = g_3 h / b_3 [1/V]: about 0.4 at
+the default c_p, 2-9 at a tight one) the bank moves one model (2^LAG_BANK_STEP) per switch
+once it has scored LAG_BANK_FREE: on a smooth command ramp the slow models' scores drift
+below the hysteresis without evidence, and a switch to a model 2-5x too slow for 2-8
+samples gave the plant, through that model's lead, a command the pressure barrier (which
+clamps the lead's input) never saw. Where besides the whole command range moves x_3 by
+less than LAG_LEAD_RANGE bands (G c_u: c_u tight against c_p), every model's lead gain k_r
+is capped at LAG_LEAD_KR (:meth:`~.blocks.ValveModelBank.cap_lead`): the 30-42 Hz models'
+k_r of 17-32 turned the barrier's small changes into commands clipped on 62-93 % of the
+samples, +-c_u bang-bang, and p_L limit-cycled at 4-10x c_p. With lowered gains the position
 runs ahead of the reference by about c r'' (c of the order of 1e-5 s^2 on arctan_sine's
 flanks); from the sample after the latch the law tracks (r + c r'', r' + c r''', r'', r''')
 instead, c starting at LAG_FF_START and adapted from LAG_FF_DELAY after the latch so that
@@ -255,6 +265,15 @@ LAG_BANK_SHARES = ((80.0, (0.5, 0.35, 0.35)), (math.inf, (0.5, 0.5, 0.3)))
 #: that the whole pressure band moves v in one sample [1].
 LAG_RHO2_SHARE = 0.5
 LAG_RHO2_FLOOR = 0.2
+#: Where one volt moves x_3 by more than LAG_BANK_NARROW pressure bands in a sample
+#: (G = g_3 h / b_3 [1/V]), the lag bank moves one model per switch once it has scored
+#: LAG_BANK_FREE [s]; where besides the whole command range moves it by less than
+#: LAG_LEAD_RANGE bands (G_u = G c_u: the input bound tight against the pressure's), each
+#: model's lead gain k_r is capped at LAG_LEAD_KR (module docstring).
+LAG_BANK_NARROW = 1.0
+LAG_BANK_FREE = 0.03
+LAG_LEAD_RANGE = 12.0
+LAG_LEAD_KR = 4.0
 #: The lag mode's reference correction with nothing declared (module docstring): c at the
 #: latch [s^2], its range [s^2], the adaptation's gain [1/s], the time of the mean of r''^2
 #: it normalises by [s], that mean's floor [m^2/s^4], and its start after the latch [s]
@@ -457,6 +476,8 @@ class Backstepping(Controller):
         if self.constrained:
             lam_u = gains.lam_u
             self._valve_range = (-lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
+            if getattr(self, "lag_bank", False):
+                self._narrow_lag_bank(self.valve)
         else:
             self._valve_range = self.u_range
         self.scales = uppers[:3]
@@ -1147,6 +1168,7 @@ class Backstepping(Controller):
             bank.follow(u)
         self.valve, self.lag_bank, self.valve_input = bank, True, False
         self._lag_bank_gains(bank)
+        self._narrow_lag_bank(bank)
         self.rho = self._lag_rho()
         if self._compiled:
             self._kconst[_RHO2] = self.rho[1]
@@ -1159,6 +1181,18 @@ class Backstepping(Controller):
         else:
             self._last["mode"] = 2.0
         return bank
+
+    def _narrow_lag_bank(self, bank: ValveModelBank) -> None:
+        """The lag bank's switches and lead where the pressure band is narrow against what
+        the command does in a sample (LAG_BANK_NARROW, LAG_LEAD_*; module docstring)."""
+        x3_lo, x3_hi = self._band[2]
+        share = self.model.g3(0.0, 1.0) * self.h / min(x3_hi, -x3_lo)  # G [1/V]
+        u_lo, u_hi = self._valve_range
+        narrow = share > LAG_BANK_NARROW
+        bank.max_step = 1 if narrow else 0
+        bank.free_samples = round(LAG_BANK_FREE / self.h)
+        tight_u = narrow and share * min(u_hi, -u_lo) < LAG_LEAD_RANGE
+        bank.cap_lead(LAG_LEAD_KR if tight_u else math.inf)
 
     def _lag_rho(self) -> tuple[float, float, float]:
         """The barriers' rates with the lag bank: the velocity barrier's slowed where the

@@ -587,7 +587,10 @@ class ValveModelBank:
     own disturbance estimate d_j (a first-order low-pass of e_j at ``kappa`` [rad/s]), and
     its score is the exponentially forgotten sum (time constant ``tau`` [s]) of
     (e_j - d_j)^2. The active model changes to the best one when the best's score is below
-    ``1 - hysteresis`` times the active one's, after ``warmup`` [s].
+    ``1 - hysteresis`` times the active one's, after ``warmup`` [s]. With ``max_step`` > 0
+    it moves at most that many models towards the best per switch once it has scored
+    ``free_samples`` samples (0: to the best at once; set by the owner). :meth:`cap_lead`
+    lowers the models' compensated lag where their lead gain would exceed a cap.
 
     ``command`` keeps the :class:`ValveCompensator` interface (``mean``, ``k_r``).
     """
@@ -598,6 +601,9 @@ class ValveModelBank:
         kappa: float, hysteresis: float, warmup: float, far: float,
     ):  # fmt: skip
         self.models = [ValveCompensator(f * omega_v, zeta_v, omega_f, zeta_f, h) for f in factors]
+        self._design = (omega_v, zeta_v, omega_f, zeta_f, h)
+        self._leads = tuple(self.models)  # as designed, before any cap
+        self.lead_cap = math.inf
         self.factors = tuple(factors)
         # The model nearest ``start`` (in multiples of omega_v) acts first.
         self.start = min(range(len(factors)), key=lambda j: abs(math.log(factors[j] / start)))
@@ -610,6 +616,8 @@ class ValveModelBank:
         self._a = -math.expm1(-kappa * h)
         self._keep = 1.0 - hysteresis
         self._warmup = round(warmup / h)
+        self.max_step = 0
+        self.free_samples = 0
         self.reset()
 
     def reset(self) -> None:
@@ -672,7 +680,10 @@ class ValveModelBank:
         best = min(range(len(self.models)), key=self.scores.__getitem__)
         switched = False
         if best != self.active and self.scores[best] < self._keep * self.scores[self.active]:
-            self.active = best
+            step = best - self.active
+            if self.max_step and self._samples >= self.free_samples:
+                step = max(-self.max_step, min(self.max_step, step))
+            self.active += step
             self.switches += 1
             switched = True
         # A far model acting, the best of all and clearly better than the declared one
@@ -683,6 +694,34 @@ class ValveModelBank:
         evident = act == best and self.scores[act] < self._keep * self.scores[self._declared]
         self.edge_samples = self.edge_samples + 1 if far and evident else 0
         return switched
+
+    def cap_lead(self, k_max: float) -> None:
+        """Each model's lead gain k_r [1] at most ``k_max`` (inf: every model as designed).
+
+        A model whose designed k_r exceeds it is rebuilt on the compensated lag omega_f in
+        [its omega_v, the designed omega_f] that gives k_r = k_max from below (bisection on
+        log omega_f, once per call; no run-time scipy), its omega_v where even that exceeds
+        it; its spool estimate is kept: the spool's model, its mean and the scores do not
+        depend on omega_f.
+        """
+        if k_max == self.lead_cap:
+            return
+        self.lead_cap = k_max
+        omega_v, zeta_v, omega_f, zeta_f, h = self._design
+        for j, (f, lead) in enumerate(zip(self.factors, self._leads, strict=True)):
+            model = lead
+            if lead.k_r > k_max:
+                w_v = min(f * omega_v, ValveCompensator.FASTEST / h)
+                lo, hi = math.log(w_v), math.log(omega_f)
+                if ValveCompensator(f * omega_v, zeta_v, w_v, zeta_f, h).k_r < k_max:
+                    for _ in range(40):
+                        mid = 0.5 * (lo + hi)
+                        k_r = ValveCompensator(f * omega_v, zeta_v, math.exp(mid), zeta_f, h).k_r
+                        lo, hi = (lo, mid) if k_r > k_max else (mid, hi)
+                model = ValveCompensator(f * omega_v, zeta_v, math.exp(lo), zeta_f, h)
+            old = self.models[j]
+            model.xi, model.rate, model.mean = old.xi, old.rate, old.mean
+            self.models[j] = model
 
     @property
     def samples(self) -> int:
