@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import csv
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ from ehss_fmu.control.base import Controller
 from ehss_fmu.control.gains import Bounds, rig_gains
 from ehss_fmu.loop import simulate
 from ehss_fmu.study import actuator
+
+T = TypeVar("T")
 
 
 class Full(Controller):
@@ -236,7 +239,7 @@ def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
     the step-3 NDO, which read the lag as a disturbance before the latch, is 0 for the
     bank's 10 ms warm-up after it and then runs again. Without the hold v reached
     1.06-1.23 c_v on these valves."""
-    from ehss_fmu.control import kernel, make_controller
+    from ehss_fmu.control import make_controller
     from ehss_fmu.control.gains import NDOANCGains
     from ehss_fmu.loop import STRESS_BOUNDS, STRESS_OFFSET, STRESS_REFERENCE
     from ehss_fmu.model.params import PAPER_DISTURBANCE, InitialState, ValveParams
@@ -245,18 +248,11 @@ def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
 
     ref = make_reference(STRESS_REFERENCE)
     plant = PlantModel(disturbance=PAPER_DISTURBANCE, valve=ValveParams(2 * math.pi * f_hz, 0.7))
-    runs = []
-    previous = kernel.enabled()
-    try:
-        for on in (True, False):
-            kernel.set_enabled(on)
-            runs.append(simulate(
-                make_controller("ndo_anc", NDOANCGains(), bounds=STRESS_BOUNDS), ref, 0.3,
-                plant=plant, initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
-                bounds=STRESS_BOUNDS,
-            ))  # fmt: skip
-    finally:
-        kernel.set_enabled(previous)
+    runs = on_both_steps(lambda: simulate(
+        make_controller("ndo_anc", NDOANCGains(), bounds=STRESS_BOUNDS), ref, 0.3,
+        plant=plant, initial=InitialState(y_0=ref(0.0)[0] - STRESS_OFFSET),
+        bounds=STRESS_BOUNDS,
+    ))  # fmt: skip
     for run in runs:
         assert run.error is None and max(run.margins().values()) <= 0.99 + 1e-9, run.margins()
         mode, d3 = np.asarray(run["controller.mode"]), np.asarray(run["controller.Dhat_3"])
@@ -264,6 +260,22 @@ def test_the_lag_bank_holds_a_tight_velocity_bound_through_its_start(
         assert 0 < latch < 10 and np.all(d3[latch + 1 : latch + 11] == 0.0)
         assert np.all(d3[latch + 12 : latch + 40] != 0.0)
     np.testing.assert_allclose(runs[0]["plant.y"], runs[1]["plant.y"], rtol=1e-12, atol=0)
+
+
+def on_both_steps(run: Callable[[], T]) -> list[T]:
+    """``run()`` through the compiled controller step, then the pure-Python one; the
+    kernel's switch restored."""
+    from ehss_fmu.control import kernel
+
+    previous = kernel.enabled()
+    out = []
+    try:
+        for on in (True, False):
+            kernel.set_enabled(on)
+            out.append(run())
+    finally:
+        kernel.set_enabled(previous)
+    return out
 
 
 def tight_bound_runs(
@@ -275,21 +287,13 @@ def tight_bound_runs(
     checked to end in the lag bank (mode 2) and the two to agree on every state."""
     import dataclasses
 
-    from ehss_fmu.control import kernel
     from ehss_fmu.loop import _bounded_run, paper_plant, reference_needs, tightened
     from ehss_fmu.model.params import ValveParams
 
     ideal = paper_plant(seed)
     bounds = tightened(reference_needs(reference, ideal, "jacobi", 1.0), bound, factor)
     plant = dataclasses.replace(ideal, valve=ValveParams(2 * math.pi * f_hz, 0.7))
-    runs = []
-    previous = kernel.enabled()
-    try:
-        for on in (True, False):
-            kernel.set_enabled(on)
-            runs.append(_bounded_run("ndo_anc", reference, plant, "jacobi", bounds, 1.0))
-    finally:
-        kernel.set_enabled(previous)
+    runs = on_both_steps(lambda: _bounded_run("ndo_anc", reference, plant, "jacobi", bounds, 1.0))
     for run, _ in runs:
         assert run.error is None and run["controller.mode"][-1] == 2.0
     for state in ("plant.y", "plant.v", "plant.p_L"):

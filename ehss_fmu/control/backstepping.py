@@ -312,11 +312,14 @@ def valve_bank(
 
 def lag_bank(h: float, model: Any, sample_delay: int) -> ValveModelBank:
     """The lag bank's spool models around the generic valve, at rest (module docstring;
-    the parameters as :func:`valve_bank`'s)."""
-    return valve_bank(
+    the parameters as :func:`valve_bank`'s); free to switch by any step for its first
+    LAG_BANK_FREE (its owner sets ``max_step``)."""
+    bank = valve_bank(
         2.0 * math.pi * LAG_BANK_HZ, LAG_BANK_ZETA, LAG_BANK_OMEGA_F, LAG_BANK_ZETA_F, h,
         LAG_BANK_FACTORS, model, sample_delay,
     )  # fmt: skip
+    bank.free_samples = round(LAG_BANK_FREE / h)
+    return bank
 
 
 _MODE = KERNEL_STATE.index("mode")
@@ -456,8 +459,6 @@ class Backstepping(Controller):
             # the lead counts in full: lead_move times half the pressure band.
             self.move_scale = gains.lead_move * (0.5 * (self._band[2][1] - self._band[2][0]))
             self._rho_free = self.rho  # the barriers' rates without the lag bank
-            if getattr(self, "lag_bank", False):
-                self.rho = self._lag_rho()
         else:
             self.maps = tuple(IdentityMap(c) for c in uppers)
             self.lams = (1.0, 1.0, 1.0)
@@ -477,7 +478,7 @@ class Backstepping(Controller):
             lam_u = gains.lam_u
             self._valve_range = (-lam_u * self.maps[3].c_a, lam_u * self.maps[3].c_b)
             if getattr(self, "lag_bank", False):
-                self._narrow_lag_bank(self.valve)
+                self._fit_lag_bank()
         else:
             self._valve_range = self.u_range
         self.scales = uppers[:3]
@@ -1168,10 +1169,7 @@ class Backstepping(Controller):
             bank.follow(u)
         self.valve, self.lag_bank, self.valve_input = bank, True, False
         self._lag_bank_gains(bank)
-        self._narrow_lag_bank(bank)
-        self.rho = self._lag_rho()
-        if self._compiled:
-            self._kconst[_RHO2] = self.rho[1]
+        self._fit_lag_bank()
         # The step-3 NDO read the lag as a disturbance: forget it, and hold it at 0 while
         # the bank warms up on its fastest model (module docstring).
         self._hold_ndo3(True)
@@ -1182,27 +1180,26 @@ class Backstepping(Controller):
             self._last["mode"] = 2.0
         return bank
 
-    def _narrow_lag_bank(self, bank: ValveModelBank) -> None:
-        """The lag bank's switches and lead where the pressure band is narrow against what
-        the command does in a sample (LAG_BANK_NARROW, LAG_LEAD_*; module docstring)."""
-        x3_lo, x3_hi = self._band[2]
-        share = self.model.g3(0.0, 1.0) * self.h / min(x3_hi, -x3_lo)  # G [1/V]
-        u_lo, u_hi = self._valve_range
-        narrow = share > LAG_BANK_NARROW
-        bank.max_step = 1 if narrow else 0
-        bank.free_samples = round(LAG_BANK_FREE / self.h)
-        tight_u = narrow and share * min(u_hi, -u_lo) < LAG_LEAD_RANGE
-        bank.cap_lead(LAG_LEAD_KR if tight_u else math.inf)
-
-    def _lag_rho(self) -> tuple[float, float, float]:
-        """The barriers' rates with the lag bank: the velocity barrier's slowed where the
-        pressure band moves v by much of the velocity band in a sample (LAG_RHO2_SHARE,
-        LAG_RHO2_FLOOR; module docstring)."""
+    def _fit_lag_bank(self) -> None:
+        """The lag bank's part that depends on the bounds (at the latch and on each new
+        bound; module docstring): the velocity barrier slowed where the pressure band moves
+        v by much of the velocity band in a sample (LAG_RHO2_*), and the bank's switches
+        and lead where the pressure band is narrow against what the command does in a
+        sample (LAG_BANK_NARROW, LAG_LEAD_*)."""
         rho_1, rho_2, rho_3 = self._rho_free
         (v_lo, v_hi), (x3_lo, x3_hi) = self._band[1], self._band[2]
-        share = min(x3_hi, -x3_lo) * self.h / min(v_hi, -v_lo)
+        x3_band = min(x3_hi, -x3_lo)
+        share = x3_band * self.h / min(v_hi, -v_lo)
         slow = max(LAG_RHO2_FLOOR, 1.0 / (1.0 + (share / LAG_RHO2_SHARE) ** 2))
-        return (rho_1, rho_2 * slow, rho_3)
+        self.rho = (rho_1, rho_2 * slow, rho_3)
+        if self._compiled:  # set_bounds packs all constants after this
+            self._kconst[_RHO2] = self.rho[1]
+        volt = self.model.g3(0.0, 1.0) * self.h / x3_band  # G [1/V]
+        u_lo, u_hi = self._valve_range
+        narrow = volt > LAG_BANK_NARROW
+        self.valve.max_step = 1 if narrow else 0
+        tight_u = narrow and volt * min(u_hi, -u_lo) < LAG_LEAD_RANGE
+        self.valve.cap_lead(LAG_LEAD_KR if tight_u else math.inf)
 
     def _hold_ndo3(self, hold: bool) -> None:
         """Zero the step-3 NDO's estimate and hold it (decay 1), or release it (its own
